@@ -1,0 +1,208 @@
+"""The captures manifest (YAML): which images show the chart at which distance and f-number.
+
+Format (see docs/optics.md)::
+
+    camera:
+      focal_length_mm: 50.0
+      focus_distance_m: 1.0
+      pixel_pitch_um: 12.0
+      response: linear          # linear | srgb | gamma:<g>
+      black_level: 0            # DN
+      white_level: 65535        # DN; values at or above it count as clipped
+    target: chart.yaml          # the chart spec written by `dfdcal target`
+    captures:
+      - images: ["cal/d0.800_f2.0_*.png"]   # globs relative to this file; frames are averaged
+        distance_m: 0.800                  # lens to chart plane
+        f_number: 2.0
+        # roi: [x, y, w, h]   optional: one straight edge in this pixel box, no chart needed
+
+This module is the only place that knows the format; it parses into typed objects and
+validates every field, raising ``InputError`` naming the manifest, the entry and the fix.
+"""
+
+from __future__ import annotations
+
+import glob
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from .errors import InputError
+from .optics import Camera, OpticsError
+from .radiometry import parse_response
+
+_CAMERA_KEYS = {"focal_length_mm", "focus_distance_m", "pixel_pitch_um", "response",
+                "black_level", "white_level"}
+_CAMERA_REQUIRED = {"focal_length_mm", "focus_distance_m", "pixel_pitch_um"}
+_TOP_KEYS = {"camera", "target", "captures"}
+_CAPTURE_KEYS = {"images", "distance_m", "f_number", "roi", "name"}
+
+
+@dataclass(frozen=True)
+class CaptureSpec:
+    """One capture: N frames of the chart (or of one edge inside ``roi``) at one setting."""
+
+    name: str
+    images: tuple[Path, ...]
+    distance_m: float
+    f_number: float
+    roi: tuple[int, int, int, int] | None = None
+
+
+@dataclass(frozen=True)
+class Manifest:
+    path: Path
+    camera: Camera
+    response: str
+    black_level: float
+    white_level: float
+    target: Path | None
+    captures: tuple[CaptureSpec, ...]
+
+    @property
+    def f_numbers(self) -> tuple[float, ...]:
+        """Distinct f-numbers, largest (smallest aperture, image 1) first."""
+        return tuple(sorted({c.f_number for c in self.captures}, reverse=True))
+
+
+def _number(value, where: str, positive: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: expected a number, got {value!r}") from None
+    if positive and not v > 0:
+        raise InputError(f"{where}: must be positive, got {value!r}")
+    return v
+
+
+def _unknown(d: dict, allowed: set, where: str):
+    extra = sorted(set(d) - allowed)
+    if extra:
+        raise InputError(f"{where}: unknown key(s) {', '.join(map(str, extra))}; "
+                         f"allowed: {', '.join(sorted(allowed))}")
+
+
+def _parse_camera(d, where: str, f_numbers: tuple[float, float]):
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: 'camera' must be a mapping with {', '.join(sorted(_CAMERA_REQUIRED))}")
+    _unknown(d, _CAMERA_KEYS, f"{where}: camera")
+    missing = sorted(_CAMERA_REQUIRED - set(d))
+    if missing:
+        raise InputError(f"{where}: camera is missing {', '.join(missing)}")
+    F = _number(d["focal_length_mm"], f"{where}: camera.focal_length_mm") * 1e-3
+    Df = _number(d["focus_distance_m"], f"{where}: camera.focus_distance_m")
+    pitch = _number(d["pixel_pitch_um"], f"{where}: camera.pixel_pitch_um") * 1e-6
+    response = str(d.get("response", "linear"))
+    try:
+        parse_response(response)
+    except InputError as e:
+        raise InputError(f"{where}: camera.{e}") from None
+    black = _number(d.get("black_level", 0), f"{where}: camera.black_level", positive=False)
+    white = _number(d.get("white_level", 65535), f"{where}: camera.white_level")
+    if white <= black:
+        raise InputError(f"{where}: camera.white_level ({white}) must exceed black_level ({black})")
+    try:
+        cam = Camera(F, Df, pitch, f_numbers)
+    except OpticsError as e:
+        raise InputError(f"{where}: camera: {e}") from None
+    return cam, response, black, white
+
+
+def _parse_capture(d, i: int, base: Path, where: str) -> CaptureSpec:
+    here = f"{where}: captures[{i}]"
+    if not isinstance(d, dict):
+        raise InputError(f"{here}: must be a mapping with images, distance_m, f_number")
+    _unknown(d, _CAPTURE_KEYS, here)
+    for key in ("images", "distance_m", "f_number"):
+        if key not in d:
+            raise InputError(f"{here}: missing '{key}'")
+    patterns = d["images"]
+    if isinstance(patterns, str):
+        patterns = [patterns]
+    if not isinstance(patterns, list) or not patterns:
+        raise InputError(f"{here}.images: expected a list of glob patterns")
+    files: list[Path] = []
+    for pat in patterns:
+        hits = sorted(glob.glob(str(base / str(pat))))
+        if not hits:
+            raise InputError(f"{here}.images: pattern {pat!r} matches no file (relative to {base})")
+        files.extend(Path(h) for h in hits)
+    distance = _number(d["distance_m"], f"{here}.distance_m")
+    f_number = _number(d["f_number"], f"{here}.f_number")
+    roi = d.get("roi")
+    if roi is not None:
+        if (not isinstance(roi, list) or len(roi) != 4
+                or not all(isinstance(v, int) for v in roi) or roi[2] <= 0 or roi[3] <= 0):
+            raise InputError(f"{here}.roi: expected [x, y, w, h] in whole pixels with w, h > 0, got {roi!r}")
+        roi = tuple(roi)
+    name = str(d.get("name", f"c{i:02d}_d{distance:.3f}_f{f_number:g}"))
+    return CaptureSpec(name, tuple(files), distance, f_number, roi)
+
+
+def load_manifest(path) -> Manifest:
+    """Parse and validate a captures manifest; raises InputError with a one-line reason."""
+    path = Path(path)
+    where = str(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{where}: manifest not found") from None
+    except yaml.YAMLError as e:
+        raise InputError(f"{where}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{where}: expected a mapping with camera, target, captures")
+    _unknown(doc, _TOP_KEYS, where)
+    for key in ("camera", "captures"):
+        if key not in doc:
+            raise InputError(f"{where}: missing '{key}'")
+    if not isinstance(doc["captures"], list) or not doc["captures"]:
+        raise InputError(f"{where}: 'captures' must be a non-empty list")
+    base = path.parent
+    captures = tuple(_parse_capture(c, i, base, where) for i, c in enumerate(doc["captures"]))
+    names = [c.name for c in captures]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"{where}: capture names repeat: {', '.join(dup)}; give each a unique 'name'")
+    fn = sorted({c.f_number for c in captures}, reverse=True)
+    if len(fn) != 2:
+        raise InputError(f"{where}: captures must use exactly two f-numbers (found {fn}); "
+                         "depth from defocus compares two apertures")
+    camera, response, black, white = _parse_camera(doc["camera"], where, (fn[0], fn[1]))
+    target = doc.get("target")
+    if target is not None:
+        target = base / str(target)
+        if not target.exists():
+            raise InputError(f"{where}: target {str(target)!r} does not exist")
+    elif any(c.roi is None for c in captures):
+        raise InputError(f"{where}: no 'target' chart spec, so every capture needs a 'roi'")
+    return Manifest(path, camera, response, black, white, target, captures)
+
+
+def dump_manifest(path, camera: Camera, captures, target=None, response: str = "linear",
+                  black_level: float = 0, white_level: float = 65535) -> None:
+    """Write a manifest (used by the simulator); image globs are made relative to ``path``."""
+    path = Path(path)
+    doc = {
+        "camera": {
+            "focal_length_mm": round(camera.focal_length_m * 1e3, 9),
+            "focus_distance_m": camera.focus_distance_m,
+            "pixel_pitch_um": round(camera.pixel_pitch_m * 1e6, 9),
+            "response": response,
+            "black_level": black_level,
+            "white_level": white_level,
+        },
+        "captures": [
+            {k: v for k, v in {
+                "name": c.name,
+                "images": [str(Path(p)) for p in c.images],
+                "distance_m": float(c.distance_m),
+                "f_number": float(c.f_number),
+                "roi": list(c.roi) if c.roi else None,
+            }.items() if v is not None}
+            for c in captures
+        ],
+    }
+    if target is not None:
+        doc["target"] = str(target)
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))

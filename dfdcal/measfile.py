@@ -1,0 +1,135 @@
+"""measurements.h5: the artifact of `dfdcal measure`, read by `dfdcal fit` (docs/measurements-format.md).
+
+Layout (format_version 1.0)::
+
+    /                       attrs: format="dfdcal-measurements", format_version, dfdcal_version,
+                                   chart_id, camera (JSON: focal_length_m, focus_distance_m,
+                                   pixel_pitch_m, f_numbers, response, black_level, white_level)
+    /captures/<name>        attrs: distance_m, f_number, n_frames, images (JSON list)
+    /captures/<name>/edges/<k>
+        datasets: x_px, lsf, lsf_sigma, esf, freq_cy_per_px, mtf
+        attrs:    angle_deg, center_xy_px, orientation, used, reject_reason
+
+This module is the only place that reads or writes the format.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import __version__
+from .atomic import atomic_path
+from .errors import InputError
+from .optics import Camera
+
+FORMAT = "dfdcal-measurements"
+FORMAT_VERSION = "1.0"
+_ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
+
+
+@dataclass
+class EdgeMeasurement:
+    """One slanted edge: LSF samples along the edge normal (sensor pixels, 0 at the edge)."""
+
+    x_px: np.ndarray
+    lsf: np.ndarray            # unit area
+    lsf_sigma: np.ndarray      # 1-sigma uncertainty per sample
+    esf: np.ndarray            # on the same x_px grid
+    freq_cy_per_px: np.ndarray
+    mtf: np.ndarray            # 1 at zero frequency
+    angle_deg: float           # edge normal angle from the image x axis
+    center_xy_px: tuple[float, float]
+    orientation: str           # "vertical" | "horizontal"
+    used: bool = True
+    reject_reason: str = ""
+
+
+@dataclass
+class CaptureMeasurement:
+    name: str
+    distance_m: float
+    f_number: float
+    n_frames: int
+    images: list[str]
+    edges: list[EdgeMeasurement] = field(default_factory=list)
+
+
+@dataclass
+class MeasurementSet:
+    camera: Camera
+    response: str = "linear"
+    black_level: float = 0.0
+    white_level: float = 65535.0
+    chart_id: str = ""
+    captures: list[CaptureMeasurement] = field(default_factory=list)
+
+
+def _camera_json(ms: MeasurementSet) -> str:
+    c = ms.camera
+    return json.dumps({"focal_length_m": c.focal_length_m, "focus_distance_m": c.focus_distance_m,
+                       "pixel_pitch_m": c.pixel_pitch_m, "f_numbers": list(c.f_numbers),
+                       "response": ms.response, "black_level": ms.black_level,
+                       "white_level": ms.white_level})
+
+
+def write_measurements(path, ms: MeasurementSet) -> None:
+    """Write ``ms`` atomically (temporary file + rename)."""
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, dfdcal_version=__version__,
+                       chart_id=ms.chart_id, camera=_camera_json(ms))
+        caps = f.create_group("captures")
+        for cap in ms.captures:
+            g = caps.create_group(cap.name)
+            g.attrs.update(distance_m=cap.distance_m, f_number=cap.f_number,
+                           n_frames=cap.n_frames, images=json.dumps(list(cap.images)))
+            edges = g.create_group("edges")
+            for k, e in enumerate(cap.edges):
+                eg = edges.create_group(str(k))
+                for name in _ARRAYS:
+                    eg.create_dataset(name, data=np.asarray(getattr(e, name), dtype=np.float64))
+                eg.attrs.update(angle_deg=float(e.angle_deg),
+                                center_xy_px=np.asarray(e.center_xy_px, dtype=np.float64),
+                                orientation=e.orientation, used=bool(e.used),
+                                reject_reason=e.reject_reason)
+
+
+def read_measurements(path) -> MeasurementSet:
+    """Read a measurements file; InputError names the file and what is wrong."""
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except (FileNotFoundError, OSError) as e:
+        raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
+                         "pass the file written by `dfdcal measure`") from None
+    with f:
+        if f.attrs.get("format") != FORMAT:
+            raise InputError(f"{path}: attribute format is {f.attrs.get('format')!r}, "
+                             f"expected {FORMAT!r}; pass the file written by `dfdcal measure`")
+        major = str(f.attrs.get("format_version", "")).split(".")[0]
+        if major != FORMAT_VERSION.split(".")[0]:
+            raise InputError(f"{path}: format_version {f.attrs.get('format_version')!r} is not "
+                             f"supported (this dfdcal reads {FORMAT_VERSION}); upgrade dfdcal")
+        cam = json.loads(f.attrs["camera"])
+        ms = MeasurementSet(
+            camera=Camera(cam["focal_length_m"], cam["focus_distance_m"], cam["pixel_pitch_m"],
+                          tuple(cam["f_numbers"])),
+            response=cam.get("response", "linear"), black_level=cam.get("black_level", 0.0),
+            white_level=cam.get("white_level", 65535.0), chart_id=str(f.attrs.get("chart_id", "")))
+        for name, g in f["captures"].items():
+            cap = CaptureMeasurement(name, float(g.attrs["distance_m"]), float(g.attrs["f_number"]),
+                                     int(g.attrs["n_frames"]), json.loads(g.attrs["images"]))
+            for k in sorted(g["edges"], key=int):
+                eg = g["edges"][k]
+                arrays = {n: eg[n][()] for n in _ARRAYS}
+                cap.edges.append(EdgeMeasurement(
+                    **arrays, angle_deg=float(eg.attrs["angle_deg"]),
+                    center_xy_px=tuple(float(v) for v in eg.attrs["center_xy_px"]),
+                    orientation=str(eg.attrs["orientation"]), used=bool(eg.attrs["used"]),
+                    reject_reason=str(eg.attrs["reject_reason"])))
+            ms.captures.append(cap)
+    return ms

@@ -1,0 +1,226 @@
+"""Thin-lens camera model: blur radius <-> object distance (Ens & Lawrence 1993, sec. I-C).
+
+All lengths are in metres unless the name says otherwise (``_px`` = sensor pixels).
+The sign convention follows eq. (7): R > 0 for objects nearer than the focus distance
+(the paper's set-up, footnote 2), R < 0 beyond it. The blur *size* is |R|.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class OpticsError(ValueError):
+    """A camera or range that the thin-lens model cannot work with."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A thin-lens camera focused at ``focus_distance_m``.
+
+    Parameters
+    ----------
+    focal_length_m : float
+        Focal length F.
+    focus_distance_m : float
+        Object distance that is in sharp focus; fixes the sensor distance D_i by the
+        lens law, eq. (6).
+    pixel_pitch_m : float
+        Sensor pixel pitch; the digitization ratio of eq. (15) is P = 1 / pitch.
+    f_numbers : tuple of float
+        (f_1, f_2): image 1 is the smaller aperture (larger f-number), image 2 the larger.
+    """
+
+    focal_length_m: float
+    focus_distance_m: float
+    pixel_pitch_m: float
+    f_numbers: tuple[float, float] = field(default=(2.0, 1.3))
+
+    def __post_init__(self):
+        for name in ("focal_length_m", "focus_distance_m", "pixel_pitch_m"):
+            if not getattr(self, name) > 0:
+                raise OpticsError(f"camera {name} must be positive, got {getattr(self, name)}")
+        if self.focus_distance_m <= self.focal_length_m:
+            raise OpticsError(
+                f"focus distance {self.focus_distance_m} m must exceed the focal length "
+                f"{self.focal_length_m} m (a real image needs D_o > F)")
+        f1, f2 = self.f_numbers
+        if not (f1 > 0 and f2 > 0):
+            raise OpticsError(f"f-numbers must be positive, got {self.f_numbers}")
+        if f1 <= f2:
+            raise OpticsError(
+                f"f_numbers must be (smaller aperture, larger aperture) with f_1 > f_2, "
+                f"got {self.f_numbers}; swap them")
+
+    @property
+    def sensor_distance_m(self) -> float:
+        """D_i, lens to sensor, from the lens law eq. (6) at the focus distance."""
+        F, Df = self.focal_length_m, self.focus_distance_m
+        return F * Df / (Df - F)
+
+    @property
+    def pixels_per_m(self) -> float:
+        """The digitization ratio P of eq. (15)."""
+        return 1.0 / self.pixel_pitch_m
+
+    def magnification(self, distance_m):
+        """Image scale D_i / D_o of a fronto-parallel plane (chief ray through the lens centre)."""
+        return self.sensor_distance_m / np.asarray(distance_m, dtype=float)
+
+    def blur_radius_m(self, distance_m, f_number):
+        """Signed blur-circle radius R, eq. (7): R = (F D_i + F D_o - D_i D_o) / (2 f D_o)."""
+        F, Di = self.focal_length_m, self.sensor_distance_m
+        Do = np.asarray(distance_m, dtype=float)
+        return (F * Di + F * Do - Di * Do) / (2.0 * f_number * Do)
+
+    def blur_radius_px(self, distance_m, f_number):
+        """Signed blur radius in pixels, R_p = R P, eq. (15)."""
+        return self.blur_radius_m(distance_m, f_number) * self.pixels_per_m
+
+    def distance_from_blur_m(self, radius_m, f_number):
+        """Object distance from a signed blur radius, eq. (8): D_o = F D_i / (2 f R + D_i - F)."""
+        F, Di = self.focal_length_m, self.sensor_distance_m
+        return F * Di / (2.0 * f_number * np.asarray(radius_m, dtype=float) + Di - F)
+
+    def distance_from_blur_px(self, radius_px, f_number):
+        """eq. (8) with R given in pixels (eq. 15 inverted)."""
+        return self.distance_from_blur_m(np.asarray(radius_px, dtype=float) / self.pixels_per_m,
+                                         f_number)
+
+    def dblur_ddistance_px(self, distance_m, f_number):
+        """dR_p/dD_o in pixels per metre: differentiating eq. (7) gives -F D_i P / (2 f D_o^2)."""
+        F, Di = self.focal_length_m, self.sensor_distance_m
+        Do = np.asarray(distance_m, dtype=float)
+        return -F * Di * self.pixels_per_m / (2.0 * f_number * Do**2)
+
+    def side(self, distance_m: float) -> str:
+        """'near' (in front of focus, R > 0), 'far' (behind it, R < 0) or 'focus'."""
+        d = float(distance_m)
+        if np.isclose(d, self.focus_distance_m, rtol=1e-9, atol=0):
+            return "focus"
+        return "near" if d < self.focus_distance_m else "far"
+
+    def range_side(self, near_m: float, far_m: float) -> str:
+        """Side of focus of the range [near, far]; a range that touches or straddles the
+        focus distance is an error, because |R| is not monotonic across it."""
+        if not (0 < near_m < far_m):
+            raise OpticsError(f"range must satisfy 0 < near < far, got near={near_m}, far={far_m}")
+        if near_m <= self.focal_length_m:
+            raise OpticsError(f"near distance {near_m} m is inside the focal length")
+        sides = {self.side(near_m), self.side(far_m)}
+        if "focus" in sides or len(sides) > 1:
+            raise OpticsError(
+                f"range {near_m}-{far_m} m contains the focus distance {self.focus_distance_m} m: "
+                "depth is ambiguous there (the same blur occurs on both sides of focus); "
+                "choose a range entirely in front of or behind the focus distance")
+        return sides.pop()
+
+
+#: The paper's set-up (sec. III): 50 mm lens focused at 1 m, f/2.0 and f/1.3. The pixel pitch
+#: (12 um) is our choice: it gives blur radii of 3-21 px over the working range, close to the
+#: paper's 512x512 digitization of a 2/3" CCD.
+REFERENCE_CAMERA = Camera(focal_length_m=0.050, focus_distance_m=1.0, pixel_pitch_m=12e-6,
+                          f_numbers=(2.0, 1.3))
+#: The paper's working range (sec. III): 0.80 <= D_o <= 0.95 m.
+REFERENCE_RANGE = (0.80, 0.95)
+
+
+def inverse_spaced(near_m: float, far_m: float, n: int) -> np.ndarray:
+    """n distances from near to far, uniform in 1/D (blur is affine in 1/D_o, eq. 7)."""
+    return 1.0 / np.linspace(1.0 / near_m, 1.0 / far_m, n)
+
+
+@dataclass(frozen=True)
+class PlanRow:
+    distance_m: float
+    radius1_px: float
+    radius2_px: float
+    blur_difference_px: float
+    mm_per_0p1px: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What `dfdcal plan` prints: blur and depth resolution over a working range."""
+
+    camera: Camera
+    near_m: float
+    far_m: float
+    side: str
+    rows: tuple[PlanRow, ...]
+    kernel_size: int
+    window_size: int
+    calibration_distances_m: tuple[float, ...]
+
+    def to_dict(self) -> dict:
+        c = self.camera
+        return {
+            "camera": {"focal_length_m": c.focal_length_m, "focus_distance_m": c.focus_distance_m,
+                       "pixel_pitch_m": c.pixel_pitch_m, "f_number_1": c.f_numbers[0],
+                       "f_number_2": c.f_numbers[1], "sensor_distance_m": c.sensor_distance_m},
+            "near_m": self.near_m, "far_m": self.far_m, "side": self.side,
+            "rows": [r.__dict__ for r in self.rows],
+            "recommended": {"kernel_size": self.kernel_size, "window_size": self.window_size,
+                            "calibration_distances_m": list(self.calibration_distances_m)},
+        }
+
+    def format(self) -> str:
+        c = self.camera
+        f1, f2 = c.f_numbers
+        lines = [
+            f"camera: F = {c.focal_length_m * 1e3:g} mm, focus {c.focus_distance_m:g} m "
+            f"(D_i = {c.sensor_distance_m * 1e3:.3f} mm), pixel {c.pixel_pitch_m * 1e6:g} um, "
+            f"f/{f1:g} (image 1) and f/{f2:g} (image 2)",
+            f"range: {self.near_m:g}-{self.far_m:g} m, {self.side} side of focus",
+            "",
+            f"{'D_o [m]':>8} {'R1 [px]':>8} {'R2 [px]':>8} {'R2-R1':>8} {'mm/0.1px':>9}",
+        ]
+        for r in self.rows:
+            lines.append(f"{r.distance_m:8.4f} {r.radius1_px:8.2f} {r.radius2_px:8.2f} "
+                         f"{r.blur_difference_px:8.2f} {r.mm_per_0p1px:9.2f}")
+        cal = ", ".join(f"{d:.3f}" for d in self.calibration_distances_m)
+        lines += ["",
+                  f"recommended h3 kernel size k: {self.kernel_size} px "
+                  "(covers 1.5x the largest blur difference + 2 px on each side)",
+                  f"recommended local window N:   {self.window_size} px "
+                  "(k plus the largest image-2 blur diameter, eq. 72 needs N > k)",
+                  f"recommended calibration distances [m] ({len(self.calibration_distances_m)}, "
+                  f"uniform in 1/D, 5% beyond each end): {cal}"]
+        return "\n".join(lines)
+
+
+def plan_range(camera: Camera, near_m: float, far_m: float, steps: int = 7,
+               n_calibration: int = 11) -> Plan:
+    """Blur radii (eq. 7, 15), blur difference and depth resolution over [near, far].
+
+    Depth resolution is the distance change that moves the blur difference R2 - R1 by
+    0.1 px: 0.1 / |d(R2 - R1)/dD_o|, from the derivative of eq. (7).
+    """
+    side = camera.range_side(near_m, far_m)
+    if steps < 2:
+        raise OpticsError(f"steps must be at least 2, got {steps}")
+    f1, f2 = camera.f_numbers
+    rows = []
+    for d in inverse_spaced(near_m, far_m, steps):
+        r1, r2 = abs(camera.blur_radius_px(d, f1)), abs(camera.blur_radius_px(d, f2))
+        slope = abs(camera.dblur_ddistance_px(d, f2) - camera.dblur_ddistance_px(d, f1))
+        rows.append(PlanRow(float(d), float(r1), float(r2), float(r2 - r1), 0.1 / slope * 1e3))
+    max_diff = max(r.blur_difference_px for r in rows)
+    max_r2 = max(r.radius2_px for r in rows)
+    k = 2 * int(np.ceil(1.5 * max_diff + 2)) + 1
+    n = k + 2 * int(np.ceil(max_r2))
+    n += 1 - n % 2
+    # Calibration spans the range plus 5 % of its inverse-distance width at each end, so
+    # tables never extrapolate the calibration, without crossing the focus distance.
+    inv_near, inv_far = 1 / near_m, 1 / far_m
+    pad = 0.05 * abs(inv_near - inv_far)
+    inv_focus = 1 / camera.focus_distance_m
+    lo, hi = inv_near + pad, inv_far - pad
+    if side == "near":
+        hi = max(hi, inv_focus + 0.5 * (inv_far - inv_focus))
+    else:
+        lo = min(lo, inv_focus - 0.5 * (inv_focus - inv_near))
+    cal = tuple(float(v) for v in 1.0 / np.linspace(lo, hi, n_calibration))
+    return Plan(camera, near_m, far_m, side, tuple(rows), k, n, cal)
