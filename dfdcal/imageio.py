@@ -1,0 +1,58 @@
+"""Reading camera frames (8/16-bit PNG, TIFF, JPEG through OpenCV) and writing float maps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import InputError
+
+#: Rec. 709 luma weights, applied to linear-ish DN of colour frames.
+LUMA = (0.2126, 0.7152, 0.0722)
+CHANNELS = ("luma", "r", "g", "b")
+
+
+def read_frame(path, channel: str = "luma") -> np.ndarray:
+    """One frame as float64 DN (no scaling), 2-D. Colour -> luma or one channel."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: image file not found")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    if img is None:
+        raise InputError(f"{path}: not a readable image (PNG, TIFF or JPEG expected)")
+    img = img.astype(np.float64)
+    if img.ndim == 3:
+        if channel not in CHANNELS:
+            raise InputError(f"{path}: channel {channel!r} is not one of {', '.join(CHANNELS)}")
+        b, g, r = img[..., 0], img[..., 1], img[..., 2]  # OpenCV stores BGR(A)
+        img = {"luma": LUMA[0] * r + LUMA[1] * g + LUMA[2] * b, "r": r, "g": g, "b": b}[channel]
+    return img
+
+
+def write_image(path, img: np.ndarray) -> None:
+    """Write an integer image (uint8/uint16) atomically, format from the extension."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        ok, buf = cv2.imencode(path.suffix or ".png", img)
+        if not ok:
+            raise InputError(f"{path}: cannot encode an image with this extension")
+        tmp.write_bytes(buf.tobytes())
+
+
+def write_float_map(path, data: np.ndarray) -> None:
+    """float32 map to .tif/.tiff (tifffile) or .npy, atomically."""
+    import tifffile
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in (".tif", ".tiff", ".npy"):
+        raise InputError(f"{path}: output must end in .tif, .tiff or .npy")
+    with atomic_path(path) as tmp:
+        if ext == ".npy":
+            with open(tmp, "wb") as fh:
+                np.save(fh, data.astype(np.float32))
+        else:
+            tifffile.imwrite(tmp, data.astype(np.float32))

@@ -1,0 +1,66 @@
+"""A lens = a camera plus the PSF it produces at every (distance, f-number).
+
+Everything downstream of the optics (simulator, h3 tables) asks a ``Lens`` for
+``psf(distance_m, f_number) -> RadialPSF``; fitted models (dfdcal.models / dfdcal.fit)
+and the simulator's ground truth both implement it, and tests plug in lenses outside
+the fitted families (Gaussian-only, bright rim, diffraction) through the same door.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .optics import Camera
+from .psf import Gaussian, Mixture, Pillbox, RadialPSF, Ring, pillbox_gauss
+
+
+@runtime_checkable
+class Lens(Protocol):
+    camera: Camera
+
+    def psf(self, distance_m: float, f_number: float) -> RadialPSF:
+        """The optical PSF (pixel aperture applied when sampled) at this setting."""
+
+
+@dataclass(frozen=True)
+class ThinLens:
+    """Geometric defocus, eq. (2) with R from eq. (7), convolved with a Gaussian of
+    sigma = hypot(sigma_px, sigma_per_px * R) (residual blur growing with defocus)."""
+
+    camera: Camera
+    sigma_px: float = 0.0
+    sigma_per_px: float = 0.0
+    family: str = "pillbox-gauss"
+
+    def psf(self, distance_m, f_number):
+        R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
+        return pillbox_gauss(R, float(np.hypot(self.sigma_px, self.sigma_per_px * R)))
+
+
+@dataclass(frozen=True)
+class GaussianLens:
+    """Pentland's model: a Gaussian with sigma = k R (k = 1/2 matches the pillbox moment)."""
+
+    camera: Camera
+    k: float = 0.5
+    family: str = "gauss"
+
+    def psf(self, distance_m, f_number):
+        R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
+        return Gaussian(max(self.k * R, 1e-3))
+
+
+@dataclass(frozen=True)
+class RimLens:
+    """Pillbox with a bright rim (spherical aberration): (1-w) disk + w ring at R."""
+
+    camera: Camera
+    rim_weight: float = 0.4
+    family: str = "rim"
+
+    def psf(self, distance_m, f_number):
+        R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
+        return Mixture((Pillbox(R), Ring(R)), (1.0 - self.rim_weight, self.rim_weight))
