@@ -64,3 +64,20 @@ class RimLens:
     def psf(self, distance_m, f_number):
         R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
         return Mixture((Pillbox(R), Ring(R)), (1.0 - self.rim_weight, self.rim_weight))
+
+
+#: Simulated lens kinds selectable from the CLI (`dfdcal simulate --psf`).
+LENS_KINDS = ("pillbox", "pillbox-gauss", "gauss", "rim")
+
+
+def make_lens(camera: Camera, kind: str = "pillbox-gauss", sigma_px: float = 0.5) -> Lens:
+    """A simulated lens by name: geometric pillbox, pillbox + Gaussian, Gaussian, bright rim."""
+    if kind == "pillbox":
+        return ThinLens(camera, family="pillbox")
+    if kind == "pillbox-gauss":
+        return ThinLens(camera, sigma_px=sigma_px)
+    if kind == "gauss":
+        return GaussianLens(camera)
+    if kind == "rim":
+        return RimLens(camera)
+    raise ValueError(f"unknown lens kind {kind!r}; choose one of {', '.join(LENS_KINDS)}")
