@@ -1,0 +1,5 @@
+"""`python -m dfdcal` runs the CLI."""
+
+from .cli import main
+
+main()
