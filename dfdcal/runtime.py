@@ -1,0 +1,565 @@
+"""Minimal depth-from-defocus runtime for dfdcal h3 tables (Ens & Lawrence 1993, eq. 72).
+
+This module depends on numpy and h5py only (``scipy.fft`` is used when installed, for
+speed) and imports nothing else from dfdcal, so it can be copied into another project
+alone. It reads a table in the format of docs/table-format.md (version 1.x) and turns a
+pair of linear images into a depth map:
+
+    table = load_table("table.h5")
+    result = estimate_depth(table, image1, image2)      # image 1 = smaller aperture
+    result.depth          # metres, NaN where no confident estimate
+
+Cost (``method``), for the window of N x N pixels centred on every output pixel:
+
+``"ratio"``     eq. (72): i1 convolved with the entry's h3 with the kernel's borders inside
+                the window ("valid" convolution, an (N-k+1)^2 result), compared with the
+                same centre region of i2.
+``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2), both
+                valid inside the window. Well posed (no division), exact when the PSFs are.
+
+Brightness: the larger aperture is brighter and vignetting differs between the apertures, so
+each window gets its own least-squares gain g between the two sides of the comparison,
+
+    min_g sum (b - g a)^2 = S_bb - S_ab^2 / S_aa,      S_xy = sum over the region of x y,
+
+with a = i1 (x) h3 and b = i2 (ratio) or a = i1 (x) h2 and b = i2 (x) h1 (equalize). The
+reported cost is that residual divided by S_bb, ``1 - S_ab^2 / (S_aa S_bb)`` in [0, 1]: for
+``ratio`` S_bb does not depend on the entry, so its argmin is exactly that of eq. (72) with
+the gain; it is invariant to the brightness of either image.
+
+All window sums come from integral images (cumulative sums, float64), and the convolutions
+of a tile with all kernels from one FFT of the tile, so the cost volume (entry, y, x) is
+computed at once, never window by window. Windows are centred on *every* output pixel (no
+stride); pixels closer than the window half-size to the border get no estimate (NaN).
+Images are processed in tiles with an overlap of N - 1 pixels, so memory is bounded by the
+tile size; each output pixel sees exactly the same window data as untiled, and the result
+equals the untiled one to floating-point rounding (the argmin is identical).
+
+``reference_cost`` is the literal, obviously correct per-window implementation of the same
+costs (direct valid convolution), for checking this or any other runtime.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+
+try:  # scipy's FFT is faster (multi-threaded, fast lengths); numpy's gives the same result
+    from scipy import fft as _fft
+
+    def _fast_len(n: int) -> int:
+        return _fft.next_fast_len(n, real=True)
+
+    _FFT_KW = {"workers": -1}
+except ImportError:  # pragma: no cover - exercised only without scipy
+    _fft = np.fft
+
+    def _fast_len(n: int) -> int:
+        return n
+
+    _FFT_KW = {}
+
+FORMAT = "dfdcal-h3-table"
+#: Major version this reader implements; a newer major version is refused.
+FORMAT_MAJOR = 1
+#: Tolerance on the unit sum of stored kernels (float32 storage rounds at ~1e-7 per value).
+SUM_TOL = 1e-4
+METHODS = ("ratio", "equalize")
+
+#: Confidence parameters (see ``estimate_depth``).
+DEFAULT_THRESHOLD = 0.1
+DEFAULT_CONTRAST = 0.02
+DEFAULT_SHARPNESS = 0.05
+#: Entries on each side of the minimum that belong to it (excluded from the runner-up).
+UNIQUENESS_GAP = 2
+
+
+class TableError(ValueError):
+    """A table file that does not follow docs/table-format.md; the message names the
+    file and the violated rule."""
+
+
+# --------------------------------------------------------------------------- the table
+
+@dataclass(frozen=True)
+class TableCamera:
+    """The table's /camera attributes (metres; image 1 = f_number_1 = smaller aperture)."""
+
+    focal_length_m: float
+    focus_distance_m: float
+    pixel_pitch_m: float
+    f_number_1: float
+    f_number_2: float
+
+    @property
+    def expected_gain(self) -> float:
+        """Brightness of image 2 over image 1 from the f-numbers alone: (f_1 / f_2)^2."""
+        return (self.f_number_1 / self.f_number_2) ** 2
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """A loaded, validated h3 table. Arrays are read-only float64 copies of the file's."""
+
+    path: str
+    format_version: str
+    table_id: str
+    camera: TableCamera
+    depth_m: np.ndarray          # [K], strictly monotonic
+    h3: np.ndarray               # [K, k, k]
+    h1: np.ndarray               # [K, m, m]
+    h2: np.ndarray               # [K, m, m]
+    residual: np.ndarray         # [K], eq. (82)
+    depth_sigma_m: np.ndarray | None
+    attrs: dict
+
+    @property
+    def entries(self) -> int:
+        return len(self.depth_m)
+
+    def kernels(self, method: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """(kernels applied to image 1, kernels applied to image 2 or None) for a method."""
+        if method == "ratio":
+            return self.h3, None
+        if method == "equalize":
+            return self.h2, self.h1
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+
+
+_REQUIRED_ROOT = ("format", "format_version", "dfdcal_version", "created_utc", "table_id",
+                  "source_sha256")
+_CAMERA = ("focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2")
+_KERNELS = ("h3", "h1", "h2")
+
+
+def table_id(depth_m: np.ndarray, h3: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> str:
+    """sha256 over the little-endian bytes of /depth_m (float64) then /h3, /h1, /h2
+    (float32), C order: identical tables have the same id."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(depth_m, "<f8").tobytes())
+    for k in (h3, h1, h2):
+        h.update(np.ascontiguousarray(k, "<f4").tobytes())
+    return h.hexdigest()
+
+
+def _text(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _read(f: h5py.File, name: str, path: str, problems: list) -> np.ndarray | None:
+    """Read a dataset; a failed Fletcher-32 checksum or filter is reported, not raised."""
+    if name not in f:
+        problems.append(f"missing dataset /{name}")
+        return None
+    d = f[name]
+    if not isinstance(d, h5py.Dataset):
+        problems.append(f"/{name} is not a dataset")
+        return None
+    try:
+        return d[()]
+    except OSError as e:
+        problems.append(f"/{name} cannot be read (checksum or filter failure, file corrupted?): "
+                        f"{str(e).splitlines()[0]}")
+        return None
+
+
+def _check_kernels(name: str, h, K: int, problems: list) -> None:
+    if h.ndim != 3 or h.shape[0] != K or h.shape[1] != h.shape[2] or h.shape[1] % 2 == 0:
+        problems.append(f"/{name} must be float32 [K={K}, k, k] with k odd, got shape {h.shape}")
+        return
+    if h.dtype != np.float32:
+        problems.append(f"/{name} must be float32, got {h.dtype}")
+    if not np.all(np.isfinite(h)):
+        problems.append(f"/{name} contains non-finite values")
+        return
+    sums = h.astype(np.float64).sum(axis=(1, 2))
+    bad = np.flatnonzero(np.abs(sums - 1.0) > SUM_TOL)
+    if bad.size:
+        problems.append(f"/{name} entry {bad[0]} sums to {sums[bad[0]]:.6g}, not 1 "
+                        f"({bad.size} entries off by more than {SUM_TOL:g})")
+
+
+def load_table(path) -> Table:
+    """Open and validate a dfdcal h3 table (docs/table-format.md, version 1.x).
+
+    Raises ``TableError`` with one line naming the file and every violated MUST: wrong
+    ``format``, a newer major ``format_version``, missing attributes or datasets, wrong
+    shapes/dtypes, non-monotonic depths, kernels not summing to 1, camera attributes that
+    are not positive or f_number_1 <= f_number_2, a Fletcher-32 checksum failure, or a
+    ``table_id`` that does not match the data.
+    """
+    path = str(path)
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, FileNotFoundError) as e:
+        raise TableError(f"{path}: not a readable HDF5 table ({str(e).splitlines()[0]})") from None
+    with f:
+        problems: list[str] = []
+        attrs = {k: (_text(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}
+        fmt = attrs.get("format")
+        if fmt != FORMAT:
+            raise TableError(f"{path}: root attribute format is {fmt!r}, expected {FORMAT!r} "
+                             "(not a dfdcal h3 table)")
+        version = str(attrs.get("format_version", ""))
+        try:
+            major = int(version.split(".")[0])
+        except ValueError:
+            raise TableError(f"{path}: format_version {version!r} is not 'MAJOR.MINOR'") from None
+        if major != FORMAT_MAJOR:
+            raise TableError(f"{path}: format_version {version} is not supported by this reader "
+                             f"(major version {FORMAT_MAJOR}); use a dfdcal runtime that reads "
+                             f"version {major}.x")
+        problems += [f"missing root attribute {a}" for a in _REQUIRED_ROOT if a not in attrs]
+
+        depth = _read(f, "depth_m", path, problems)
+        kern = {n: _read(f, n, path, problems) for n in _KERNELS}
+        residual = _read(f, "residual", path, problems)
+        _read(f, "h3_profile", path, problems)
+        sigma = _read(f, "depth_sigma_m", path, problems) if "depth_sigma_m" in f else None
+        K = 0
+        if depth is not None:
+            if depth.ndim != 1 or depth.dtype != np.float64 or depth.size < 2:
+                problems.append(f"/depth_m must be float64 [K >= 2], got {depth.dtype} {depth.shape}")
+            elif not (np.all(np.isfinite(depth)) and np.all(depth > 0)):
+                problems.append("/depth_m must be finite and positive")
+            elif not (np.all(np.diff(depth) > 0) or np.all(np.diff(depth) < 0)):
+                problems.append("/depth_m is not strictly monotonic")
+            else:
+                K = depth.size
+        if K:
+            for n, h in kern.items():
+                if h is not None:
+                    _check_kernels(n, h, K, problems)
+            if residual is not None and residual.shape != (K,):
+                problems.append(f"/residual must be [K={K}], got {residual.shape}")
+            if sigma is not None and sigma.shape != (K,):
+                problems.append(f"/depth_sigma_m must be [K={K}], got {sigma.shape}")
+
+        cam = {}
+        if "camera" not in f:
+            problems.append("missing group /camera")
+        else:
+            for a in _CAMERA:
+                v = f["camera"].attrs.get(a)
+                if v is None:
+                    problems.append(f"missing /camera attribute {a}")
+                elif not float(v) > 0:
+                    problems.append(f"/camera attribute {a} must be positive, got {v}")
+                else:
+                    cam[a] = float(v)
+            if len(cam) == len(_CAMERA) and cam["f_number_1"] <= cam["f_number_2"]:
+                problems.append(f"/camera f_number_1 ({cam['f_number_1']:g}) must exceed "
+                                f"f_number_2 ({cam['f_number_2']:g}): image 1 is the smaller aperture")
+        problems += [f"missing group /{g}" for g in ("regularization", "provenance") if g not in f]
+
+        if not problems and str(attrs["table_id"]) != table_id(depth, *kern.values()):
+            problems.append("table_id does not match the sha256 of /depth_m, /h3, /h1, /h2 "
+                            "(data changed after writing?)")
+        if problems:
+            raise TableError(f"{path}: " + "; ".join(problems))
+
+    def frozen(a):
+        a = np.array(a, dtype=np.float64)
+        a.flags.writeable = False
+        return a
+
+    return Table(path=path, format_version=version, table_id=str(attrs["table_id"]),
+                 camera=TableCamera(**cam), depth_m=frozen(depth), h3=frozen(kern["h3"]),
+                 h1=frozen(kern["h1"]), h2=frozen(kern["h2"]), residual=frozen(residual),
+                 depth_sigma_m=None if sigma is None else frozen(sigma), attrs=attrs)
+
+
+# --------------------------------------------------------------------------- cost volume
+
+def _box(x: np.ndarray, m: int) -> np.ndarray:
+    """Sums over all m x m windows of the last two axes ('valid'), by integral images."""
+    c = np.cumsum(x, axis=-2, dtype=np.float64)
+    c[..., m:, :] -= c[..., :-m, :].copy()
+    c = np.cumsum(c[..., m - 1:, :], axis=-1)
+    c[..., m:] -= c[..., :-m].copy()
+    return c[..., m - 1:]
+
+
+class _Convolver:
+    """Valid 2-D convolution of image blocks with a fixed kernel stack, by FFT.
+
+    The circular convolution of a block (zero-padded to a fast length) with a kernel
+    placed at the origin equals the linear one wherever the kernel lies inside the block,
+    which is exactly the valid region; kernel spectra are cached per FFT shape.
+    """
+
+    def __init__(self, kernels: np.ndarray):
+        self.kernels = kernels
+        self.k = kernels.shape[-1]
+        self._spectra: dict = {}
+
+    def __call__(self, block: np.ndarray) -> np.ndarray:
+        H, W = block.shape
+        k = self.k
+        shape = (_fast_len(H), _fast_len(W))
+        if shape not in self._spectra:
+            self._spectra[shape] = _fft.rfft2(self.kernels, shape, axes=(-2, -1), **_FFT_KW)
+        spec = _fft.rfft2(block, shape, **_FFT_KW)
+        out = _fft.irfft2(self._spectra[shape] * spec, shape, axes=(-2, -1), **_FFT_KW)
+        return out[:, k - 1:H, k - 1:W]
+
+
+def _cost_block(b1, b2, conv1, conv2, n):
+    """Normalized cost and gain for every window of an image block pair.
+
+    Returns (cost [K, h, w], gain [K, h, w]) for the h x w windows of size n that fit
+    in the blocks (h = rows - n + 1). conv2 None = ratio (i2 itself, centre region).
+    """
+    k = conv1.k
+    a = conv1(b1)
+    if conv2 is None:
+        b = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
+    else:
+        b = conv2(b2)
+    m = n - k + 1
+    s_ab = _box(a * b, m)
+    s_aa = _box(a * a, m)
+    s_bb = _box(b * b, m)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cost = 1.0 - s_ab * s_ab / (s_aa * s_bb)
+        gain = s_ab / s_aa
+    bad = ~np.isfinite(cost)           # a black window: no information
+    cost[bad] = 1.0
+    gain[bad] = np.nan
+    return np.clip(cost, 0.0, 1.0), gain
+
+
+def _texture(b1: np.ndarray, n: int) -> np.ndarray:
+    """Squared contrast var / mean^2 of image 1 in every n x n window."""
+    s1, s2 = _box(b1, n), _box(b1 * b1, n)
+    mean = s1 / n**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c2 = np.maximum(s2 / n**2 - mean**2, 0.0) / mean**2
+    return np.where(np.isfinite(c2), c2, 0.0)
+
+
+# --------------------------------------------------------------------------- minimum
+
+@dataclass(frozen=True)
+class _Minimum:
+    index: np.ndarray       # fractional entry index
+    cost: np.ndarray
+    gain: np.ndarray
+    curvature: np.ndarray   # second difference of the cost at the minimum (per entry^2)
+    runner_up: np.ndarray   # lowest cost of another local minimum (or the maximum)
+    at_end: np.ndarray
+
+
+def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
+    """Argmin over entries, refined by a parabola through the minimum and its neighbours."""
+    K = cost.shape[0]
+    j = np.argmin(cost, axis=0)
+    take = lambda v, i: np.take_along_axis(v, i[None], axis=0)[0]  # noqa: E731
+    c0 = take(cost, j)
+    cl = take(cost, np.maximum(j - 1, 0))
+    cr = take(cost, np.minimum(j + 1, K - 1))
+    interior = (j > 0) & (j < K - 1)
+    den = cl - 2.0 * c0 + cr
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.where(interior & (den > 0), 0.5 * (cl - cr) / den, 0.0)
+    # At a table end only one neighbour exists: its rise, doubled, stands in for curvature.
+    curv = np.where(interior, den, 2.0 * np.where(j == 0, cr, cl) - 2.0 * c0)
+    # Runner-up: the lowest other local minimum farther than UNIQUENESS_GAP entries.
+    padded = np.concatenate([np.full((1,) + c0.shape, np.inf), cost,
+                             np.full((1,) + c0.shape, np.inf)])
+    local = (cost <= padded[:-2]) & (cost <= padded[2:])
+    far = np.abs(np.arange(K)[:, None, None] - j[None]) > UNIQUENESS_GAP
+    other = np.where(local & far, cost, np.inf).min(axis=0)
+    runner = np.where(np.isfinite(other), other, cost.max(axis=0))
+    return _Minimum(j + np.clip(delta, -0.5, 0.5), c0, take(gain, j), curv, runner,
+                    ~interior)
+
+
+def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
+                sharpness: float) -> np.ndarray:
+    """Product of three factors in [0, 1]:
+
+    texture     c^2 / (c^2 + contrast^2), c the contrast (std / mean) of image 1 in the
+                window: flat windows carry no depth;
+    curvature   1 / (1 + (w / sharpness)^2), w = sqrt(cost_min / curvature) / (K - 1) the
+                half-width (as a fraction of the table) at which the parabola doubles the
+                minimum cost: a flat minimum is imprecise;
+    uniqueness  1 - cost_min / runner_up: a second, almost as good minimum is ambiguous.
+    """
+    tex = contrast2 / (contrast2 + contrast**2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.sqrt(m.cost / np.maximum(m.curvature, 0.0)) / (K - 1)
+        sharp = np.where(m.curvature > 0, 1.0 / (1.0 + (w / sharpness) ** 2), 0.0)
+        sharp = np.where(m.cost == 0, 1.0, sharp)
+        unique = np.where(m.runner_up > 0, 1.0 - m.cost / m.runner_up, 0.0)
+    return np.clip(tex * np.nan_to_num(sharp) * np.clip(unique, 0.0, 1.0), 0.0, 1.0)
+
+
+# --------------------------------------------------------------------------- public API
+
+@dataclass(frozen=True, eq=False)
+class DepthResult:
+    """Per-pixel outputs, all at the input resolution (H x W).
+
+    depth       metres; NaN outside the valid region (window does not fit) and where
+                confidence < threshold
+    confidence  [0, 1]; 0 outside the valid region
+    cost        minimum normalized cost 1 - S_ab^2 / (S_aa S_bb) (residual of eq. 72 over
+                the energy of the compared image); NaN outside the valid region
+    index       fractional table index of the minimum (NaN outside the valid region)
+    gain        least-squares brightness gain at the minimum (~ (f_1/f_2)^2 for ratio)
+    at_end      the minimum is at the first or last entry: the true depth may lie
+                outside the table's range (depth is then the end entry's)
+    """
+
+    depth: np.ndarray
+    confidence: np.ndarray
+    cost: np.ndarray
+    index: np.ndarray
+    gain: np.ndarray
+    at_end: np.ndarray
+    method: str
+    window: int
+    threshold: float
+
+
+def default_window(table: Table, method: str = "ratio") -> int:
+    """2 k + 1 for the largest kernel the method convolves with: the compared region
+    (N - k + 1)^2 then has k + 2 pixels a side, comparable to the kernel's support."""
+    k = max(h.shape[-1] for h in table.kernels(method) if h is not None)
+    return 2 * k + 1
+
+
+def _check_images(table: Table, image1, image2, window: int, method: str):
+    i1 = np.asarray(image1, dtype=np.float64)
+    i2 = np.asarray(image2, dtype=np.float64)
+    if i1.ndim != 2 or i2.ndim != 2:
+        raise ValueError(f"images must be 2-D (grey), got shapes {i1.shape} and {i2.shape}")
+    if i1.shape != i2.shape:
+        raise ValueError(f"image 1 is {i1.shape[1]}x{i1.shape[0]} but image 2 is "
+                         f"{i2.shape[1]}x{i2.shape[0]} pixels; both must have the same size")
+    if not (np.all(np.isfinite(i1)) and np.all(np.isfinite(i2))):
+        raise ValueError("images contain non-finite values")
+    k = max(h.shape[-1] for h in table.kernels(method) if h is not None)
+    if not int(window) == window or window <= k:
+        raise ValueError(f"window {window} must be an integer larger than the table's "
+                         f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
+                         f"use --window {2 * k + 1}")
+    if window > min(i1.shape):
+        raise ValueError(f"window {window} is larger than the images ({i1.shape[1]}x{i1.shape[0]})")
+    return i1, i2
+
+
+def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> str | None:
+    """A message when mean(image2) / mean(image1) contradicts (f_1/f_2)^2 by more than
+    ``tolerance`` times either way (swapped images, different exposure times), else None.
+    Not an error: the runtime's per-window gain absorbs any brightness ratio."""
+    m1, m2 = float(np.mean(image1)), float(np.mean(image2))
+    expected = table.camera.expected_gain
+    if m1 <= 0 or m2 <= 0:
+        return f"image means {m1:.4g}, {m2:.4g} are not positive: check --black-level"
+    ratio = m2 / m1
+    if ratio > expected * tolerance or ratio < expected / tolerance:
+        hint = " (are the images swapped?)" if ratio < 1 else ""
+        return (f"brightness ratio image2/image1 = {ratio:.3g}, but the table's f-numbers "
+                f"f/{table.camera.f_number_1:g} and f/{table.camera.f_number_2:g} predict "
+                f"{expected:.3g}{hint}")
+    return None
+
+
+def estimate_depth(table: Table, image1, image2, window: int | None = None,
+                   method: str = "ratio", *, threshold: float = DEFAULT_THRESHOLD,
+                   contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
+                   tile: int = 128, progress=None) -> DepthResult:
+    """Depth from two linear images by searching the table for the minimum of eq. (72).
+
+    Parameters
+    ----------
+    table : Table
+        From ``load_table``.
+    image1, image2 : 2-D arrays, same shape
+        Linear (radiometrically corrected) images; image 1 at the table's f_number_1
+        (smaller aperture), image 2 at f_number_2. Any brightness ratio is allowed.
+    window : int
+        N, the side of the image-1 window centred on each output pixel (N > k). Default
+        ``default_window``. Even N centres the window half a pixel up-left.
+    method : "ratio" | "equalize"
+        Cost criterion (module docstring).
+    threshold : float
+        Depth is NaN where confidence < threshold.
+    contrast, sharpness : float
+        Scales of the texture and curvature factors of the confidence (``_confidence``).
+    tile : int
+        Output pixels per tile side; memory ~ 3 K (tile + N)^2 float64.
+    progress : callable(done, total), optional
+        Called after each tile.
+    """
+    kern1, kern2 = table.kernels(method)
+    n = int(window if window is not None else default_window(table, method))
+    i1, i2 = _check_images(table, image1, image2, n, method)
+    H, W = i1.shape
+    K = table.entries
+    conv1 = _Convolver(kern1)
+    conv2 = None if kern2 is None else _Convolver(kern2)
+
+    out = {name: np.full((H, W), np.nan) for name in ("cost", "index", "gain", "confidence")}
+    at_end = np.zeros((H, W), bool)
+    h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
+    ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
+    tiles = [(y, x) for y in range(0, ny, tile) for x in range(0, nx, tile)]
+    for t, (y, x) in enumerate(tiles):
+        ty, tx = min(tile, ny - y), min(tile, nx - x)
+        sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
+        cost, gain = _cost_block(i1[sl], i2[sl], conv1, conv2, n)
+        m = _minimum(cost, gain)
+        dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
+        out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
+        out["confidence"][dst] = _confidence(m, _texture(i1[sl], n), K, contrast, sharpness)
+        at_end[dst] = m.at_end
+        if progress is not None:
+            progress(t + 1, len(tiles))
+
+    conf = np.nan_to_num(out["confidence"], nan=0.0)
+    inv = 1.0 / table.depth_m
+    depth = np.full((H, W), np.nan)
+    ok = np.isfinite(out["index"]) & (conf >= threshold)
+    # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
+    depth[ok] = 1.0 / np.interp(out["index"][ok], np.arange(K), inv)
+    return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"],
+                       gain=out["gain"], at_end=at_end, method=method, window=n,
+                       threshold=float(threshold))
+
+
+def reference_cost(table: Table, image1, image2, window: int, pixels, method: str = "ratio"):
+    """Literal per-window, per-entry implementation of the normalized eq. (72) cost.
+
+    For each output pixel (y, x) in ``pixels`` and each entry, the n x n window of image 1
+    is convolved with the kernel by a direct sum (valid: the kernel stays inside the window),
+    compared with the centre region of image 2 (or image 2's window convolved with h1 for
+    ``equalize``), with the least-squares gain. Returns cost [len(pixels), K]. Slow on
+    purpose: it is the obviously correct definition the fast runtime is tested against.
+    """
+    kern1, kern2 = table.kernels(method)
+    n = int(window)
+    i1, i2 = _check_images(table, image1, image2, n, method)
+    h0 = n // 2
+
+    def valid_conv(w, h):          # convolution, not correlation: flip the kernel
+        k = h.shape[0]
+        patches = np.lib.stride_tricks.sliding_window_view(w, (k, k))
+        return np.einsum("ijuv,uv->ij", patches, h[::-1, ::-1])
+
+    costs = np.zeros((len(pixels), table.entries))
+    for p, (y, x) in enumerate(pixels):
+        w1 = i1[y - h0:y - h0 + n, x - h0:x - h0 + n]
+        w2 = i2[y - h0:y - h0 + n, x - h0:x - h0 + n]
+        for e in range(table.entries):
+            k = kern1.shape[-1]
+            a = valid_conv(w1, kern1[e])
+            b = w2[k // 2:n - k // 2, k // 2:n - k // 2] if kern2 is None else valid_conv(w2, kern2[e])
+            g = np.sum(a * b) / np.sum(a * a)                 # least-squares gain
+            costs[p, e] = np.sum((b - g * a) ** 2) / np.sum(b * b)
+    return costs
