@@ -130,9 +130,11 @@ def simulate_calibration_cmd(out_dir, chart_yaml, distances, near, far, frames, 
 
 @simulate.command("scene")
 @click.argument("out_dir", type=click.Path(file_okay=False))
-@click.option("--scene", type=click.Choice(["slanted", "step"]), default="slanted", show_default=True,
+@click.option("--scene", type=click.Choice(["slanted", "step", "edges"]), default="slanted",
+              show_default=True,
               help="slanted: the paper's alphabet sheet, far at the left to near at the right; "
-              "step: a near plane occluding a far one.")
+              "step: a near plane occluding a far one; edges: shadow, occlusion and grey ramp "
+              "edges (sec. III-B).")
 @sim_options
 def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed, **kw):
     """A textured scene with a known depth map: image1.png (f1), image2.png (f2), depth_true.tiff."""

@@ -276,6 +276,44 @@ def step_scene(shape, near_m: float = 0.82, far_m: float = 0.93, seed: int = 0):
     return far_tex, np.full(shape, far_m), (near_tex, alpha, near_m), truth
 
 
+def edges_scene(shape, near_m: float = 0.80, far_m: float = 0.95, seed: int = 0):
+    """The paper's scene with various edges (sec. III-B, Figs. 9-11), one band each:
+
+    - top: a soft shadow edge (penumbra, erf profile 6 px wide) on a white plane;
+    - middle: an occlusion edge, a dark near card in front of a white far plane;
+    - bottom: a printed grey ramp edge (linear, 24 px) on a plane.
+
+    The edges are vertical and at the image centre. Returns (far radiance, depth map,
+    occluder, true depth map, bands) where bands maps an edge name to (row slice, depth
+    of the edge's blur: the shadowed plane, the occluding card, the printed plane).
+    """
+    from scipy.special import erf
+
+    h, w = shape
+    span = far_m - near_m
+    x = np.arange(w) - w / 2.0
+    third = h // 3
+    bands = {"shadow edge": slice(0, third), "occlusion edge": slice(third, 2 * third),
+             "printed grey edge": slice(2 * third, h)}
+    depth_plane = {"shadow edge": near_m + 0.6 * span, "occlusion edge": far_m - 0.1 * span,
+                   "printed grey edge": near_m + 0.3 * span}
+    card_depth = near_m + 0.15 * span
+    rad = np.full(shape, 0.85)
+    depth = np.empty(shape)
+    for name, rows in bands.items():
+        depth[rows] = depth_plane[name]
+    rad[bands["shadow edge"]] = (0.25 + 0.6 * 0.5 * (1 + erf(x / 6.0)))[None, :]
+    rad[bands["printed grey edge"]] = np.clip(0.5 + x / 24.0 * 0.6, 0.2, 0.8)[None, :]
+    alpha = np.zeros(shape)
+    alpha[bands["occlusion edge"], : w // 2] = 1.0
+    occluder = (np.full(shape, 0.12), alpha, card_depth)
+    truth = depth.copy()
+    truth[alpha > 0.5] = card_depth
+    edge_depth = {"shadow edge": depth_plane["shadow edge"], "occlusion edge": card_depth,
+                  "printed grey edge": depth_plane["printed grey edge"]}
+    return rad, depth, occluder, truth, {k: (bands[k], edge_depth[k]) for k in bands}
+
+
 # --------------------------------------------------------------------------- sensor
 
 
@@ -379,20 +417,23 @@ def simulate_calibration(out_dir, chart_yaml, lens: Lens, distances_m, f_numbers
     return manifest
 
 
-SCENES = ("slanted", "step")
+SCENES = ("slanted", "step", "edges")
 
 
 def scene_truth(kind: str, shape, seed: int = 0, near_m: float = 0.80, far_m: float = 0.95):
     """(radiance, depth map to render, occluder or None, true depth map) of a named scene:
     'slanted' = the paper's alphabet sheet, far_m at the left to near_m at the right
     (sec. III-A); 'step' = a near plane occluding a far one, 15 % inside the range
-    (an occlusion edge, sec. III-B)."""
+    (an occlusion edge, sec. III-B); 'edges' = shadow, occlusion and grey ramp edges
+    (sec. III-B, see ``edges_scene``)."""
     if kind == "slanted":
         depth = slanted_plane_depth(shape, far_m, near_m)
         return text_texture(shape, seed), depth, None, depth
     if kind == "step":
         inset = 0.15 * (far_m - near_m)
         return step_scene(shape, near_m + inset, far_m - inset, seed)
+    if kind == "edges":
+        return edges_scene(shape, near_m, far_m, seed)[:4]
     raise InputError(f"scene {kind!r} is not one of {', '.join(SCENES)}")
 
 
