@@ -1,0 +1,393 @@
+"""PSF model families for `dfdcal fit`: one interface, several defocus operators.
+
+The paper insists that depth from focus must not depend on one defocus-operator model
+(Ens & Lawrence 1993, sec. I-B-2), so every family here answers the same questions:
+for parameters theta, an object distance D_o and an f-number f, what is the radial OTF
+H(rho) (rho in cycles/pixel), and from it (via :class:`dfdcal.psf.RadialPSF`) the LSF at
+any positions and the pixel-sampled 2-D kernel. All parametric families include the
+square pixel aperture (applied by RadialPSF when sampling).
+
+Parameters shared by every parametric family (the camera, known only roughly):
+
+    focal_length_m, focus_distance_m, f_number_1, f_number_2
+
+They enter only through the signed thin-lens blur radius of eq. (7) in pixels, eq. (15)::
+
+    R_p(D_o, f) = P F^2 / (2 f (D_f - F)) * (1/D_o - 1/D_f)          (eq. 7 with eq. 6)
+
+which is affine in 1/D_o. Blur measured against distance therefore identifies only the
+focus distance D_f (the common zero of both lines) and the two slopes
+A_i = P F^2 / (2 f_i (D_f - F)); F and the f-numbers are degenerate along F^2 / f_i = const
+and are separated only by their priors (see dfdcal.fit and docs/fit.md).
+
+Family-specific shape parameters:
+
+=================  =========================================================================
+``pillbox``        none: geometric optics, eq. (2), OTF eq. (13)
+``gauss``          none: Gaussian with sigma = R/2 (Pentland's model with Subbarao's
+                   second-central-moment match to the pillbox: both have per-axis variance R^2/4)
+``pillbox-gauss``  ``sigma0_px``, ``sigma_per_px``: pillbox convolved with a Gaussian of
+                   sigma = hypot(sigma0, sigma_per_px * R) (aberrations, sensor crosstalk)
+``diffraction``    none; ``wavelength_m`` is a fixed, documented setting (default 550 nm):
+                   defocused circular pupil, Hopkins' OTF computed numerically
+``measured``       non-parametric: the measured LSFs themselves (:class:`MeasuredLens`)
+=================  =========================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy import fft as sfft
+from scipy.special import j1
+
+from .optics import Camera
+from .psf import RadialPSF
+
+#: Camera parameters of every parametric family, in theta order.
+CAMERA_PARAMS = ("focal_length_m", "focus_distance_m", "f_number_1", "f_number_2")
+#: Default wavelength of the diffraction family (green, the peak of a Bayer luminance).
+DEFAULT_WAVELENGTH_M = 550e-9
+
+
+def blur_radius_px(F, Df, f_number, distance_m, pixel_pitch_m):
+    """Signed thin-lens blur radius in pixels, eq. (7) and (15), vectorized over arrays.
+
+    Uses D_i = F D_f / (D_f - F) (lens law, eq. 6), so R = F D_i (1/D_o - 1/D_f) / (2 f),
+    identical to :meth:`dfdcal.optics.Camera.blur_radius_px`.
+    """
+    F, Df = np.asarray(F, float), np.asarray(Df, float)
+    slope = F * F * Df / (Df - F) / (2.0 * np.asarray(f_number, float) * pixel_pitch_m) / Df
+    return slope * (Df / np.asarray(distance_m, float) - 1.0)
+
+
+def _jinc(z):
+    """2 J1(z) / z with the limit 1 at z = 0 (the pillbox OTF of eq. 13 with z = 2 pi R rho)."""
+    z = np.asarray(z, float)
+    small = np.abs(z) < 1e-6
+    zs = np.where(small, 1.0, z)
+    return np.where(small, 1.0 - z * z / 8.0, 2.0 * j1(zs) / zs)
+
+
+class Family:
+    """A parametric defocus-operator family; subclasses define ``otf`` (vectorized)."""
+
+    name: str = ""
+    #: Names, prior boxes (lo, hi) and starting values of the family's shape parameters.
+    shape_params: tuple[str, ...] = ()
+    shape_bounds: tuple[tuple[float, float], ...] = ()
+
+    def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
+        """Radial OTF (without the pixel aperture), broadcasting ``rho`` against
+        ``radius_px``/``f_number``/each entry of ``shape``; H(0) = 1."""
+        raise NotImplementedError
+
+    def support_px(self, radius_px, f_number, shape, pixel_pitch_m) -> float:
+        return abs(radius_px)
+
+    def config(self) -> dict:
+        """Fixed (not fitted) settings that define the family, stored in psf.h5."""
+        return {}
+
+    def psf(self, radius_px, f_number, shape, pixel_pitch_m) -> "FamilyPSF":
+        return FamilyPSF(self, float(radius_px), float(f_number),
+                         tuple(float(s) for s in shape), float(pixel_pitch_m))
+
+
+class PillboxFamily(Family):
+    """Geometric optics: pillbox of eq. (2), OTF 2 J1(2 pi R rho) / (2 pi R rho), eq. (13)."""
+
+    name = "pillbox"
+
+    def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
+        return _jinc(2.0 * np.pi * np.abs(radius_px) * rho)
+
+
+class GaussFamily(Family):
+    """Pentland's Gaussian with sigma = R / 2: Subbarao's generalization matches the second
+    central moment, and a pillbox of radius R has per-axis variance R^2 / 4."""
+
+    name = "gauss"
+
+    def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
+        sigma = 0.5 * np.asarray(radius_px, float)
+        return np.exp(-2.0 * np.pi**2 * sigma**2 * np.asarray(rho, float) ** 2)
+
+    def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
+        return 2.5 * abs(radius_px)
+
+
+class PillboxGaussFamily(Family):
+    """Pillbox (eq. 2, 13) convolved with a Gaussian of sigma = hypot(sigma0, sigma_per_px R):
+    a residual blur (aberrations, sensor) that may grow with defocus."""
+
+    name = "pillbox-gauss"
+    shape_params = ("sigma0_px", "sigma_per_px")
+    shape_bounds = ((0.0, 3.0), (0.0, 0.3))
+
+    @staticmethod
+    def sigma(radius_px, shape):
+        s0, s1 = shape
+        return np.hypot(s0, s1 * np.abs(radius_px))
+
+    def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
+        rho = np.asarray(rho, float)
+        sig = self.sigma(np.asarray(radius_px, float), shape)
+        return (_jinc(2.0 * np.pi * np.abs(radius_px) * rho)
+                * np.exp(-2.0 * np.pi**2 * sig**2 * rho**2))
+
+    def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
+        return abs(radius_px) + 5.0 * float(self.sigma(radius_px, shape))
+
+
+# --- diffraction ---------------------------------------------------------------------------
+#
+# Hopkins' OTF of a defocused circular pupil is the pupil autocorrelation. With the pupil
+# radius as unit, normalized frequency s = 2 rho / rho_c in [0, 2] (rho_c = p / (lambda f)
+# the incoherent cutoff in cycles/pixel for pitch p) and w waves of defocus (W020 / lambda):
+#
+#     H(s) = (4/pi) int_0^{1-s/2} sqrt(1 - (x + s/2)^2) cos(4 pi w s x) dx .
+#
+# Substituting x = (1 - s/2) xi gives H = (4/pi) a int_0^1 sqrt(1-(a xi + s/2)^2) cos(4 pi v xi)
+# with a = 1 - s/2 and v = w s a, a cosine transform in xi: one FFT per s gives H on a
+# uniform v grid, and H(s, v) is smooth in s at fixed v (the oscillation is all in v), so a
+# bilinear table is accurate. For large w it tends to the pillbox (eq. 13) with
+# R = 4 f W020, i.e. w = R p / (4 lambda f) and w s = R rho / 2 (independent of lambda, f).
+
+_S_STEP = 0.005      # table step in s
+_V_STEP = 0.01       # table step in v (H oscillates with period ~0.5 in v)
+_XI_SAMPLES = 2000   # samples of the pupil overlap profile per unit xi
+
+
+@lru_cache(maxsize=4)
+def _hopkins_table(v_max: float) -> np.ndarray:
+    """H(s, v) on s = 0.._S_STEP..2, v = 0.._V_STEP..v_max (rows s, columns v)."""
+    s = np.arange(0.0, 2.0 + _S_STEP / 2, _S_STEP)
+    n_v = int(round(v_max / _V_STEP)) + 1
+    n_fft = int(round(1.0 / (2.0 * _V_STEP) * _XI_SAMPLES))   # N dxi = 1 / (2 dv)
+    xi = np.arange(_XI_SAMPLES + 1) / _XI_SAMPLES
+    w = np.ones_like(xi)
+    w[[0, -1]] = 0.5                                            # trapezoid weights
+    table = np.empty((s.size, n_v))
+    for i, si in enumerate(s):
+        a = 1.0 - si / 2.0
+        g = np.sqrt(np.clip(1.0 - (a * xi + si / 2.0) ** 2, 0.0, None)) * w / _XI_SAMPLES
+        table[i] = (4.0 / np.pi) * a * sfft.rfft(g, n_fft).real[:n_v]
+    table[-1] = 0.0
+    return table
+
+
+def hopkins_otf(s, v):
+    """Defocused diffraction OTF H(s, v) by bilinear lookup (see the comment above)."""
+    s = np.clip(np.asarray(s, float), 0.0, 2.0)
+    v = np.abs(np.asarray(v, float))
+    v_max = float(2.0 ** np.ceil(np.log2(max(float(np.max(v, initial=0.0)), 8.0))))
+    table = _hopkins_table(v_max)
+    fs, fv = s / _S_STEP, v / _V_STEP
+    i = np.minimum(fs.astype(int), table.shape[0] - 2)
+    j = np.minimum(fv.astype(int), table.shape[1] - 2)
+    ts, tv = fs - i, fv - j
+    return ((1 - ts) * ((1 - tv) * table[i, j] + tv * table[i, j + 1])
+            + ts * ((1 - tv) * table[i + 1, j] + tv * table[i + 1, j + 1]))
+
+
+@dataclass(frozen=True)
+class DiffractionFamily(Family):
+    """Defocus with diffraction (Hopkins 1955; Born & Wolf): the OTF of a circular pupil
+    with W020 = R p / (4 f) of defocus at ``wavelength_m``. Tends to the pillbox of eq. (13)
+    for blur much larger than the Airy radius 1.22 lambda f, and to the diffraction-limited
+    MTF in focus; use it when the blur is a few pixels or the pixels are small."""
+
+    wavelength_m: float = DEFAULT_WAVELENGTH_M
+    name: str = field(default="diffraction", init=False)
+
+    def cutoff_cy_per_px(self, f_number, pixel_pitch_m):
+        """Incoherent cutoff p / (lambda f) in cycles per pixel."""
+        return pixel_pitch_m / (self.wavelength_m * np.asarray(f_number, float))
+
+    def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
+        rho = np.asarray(rho, float)
+        s = 2.0 * rho / self.cutoff_cy_per_px(f_number, pixel_pitch_m)
+        v = np.abs(radius_px) * rho / 2.0 * np.clip(1.0 - s / 2.0, 0.0, None)
+        return np.where(s < 2.0, hopkins_otf(s, v), 0.0)
+
+    def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
+        airy = 1.22 * self.wavelength_m * f_number / pixel_pitch_m
+        return abs(radius_px) + 6.0 * airy + 1.0
+
+    def config(self):
+        return {"wavelength_m": self.wavelength_m}
+
+
+@dataclass(frozen=True)
+class FamilyPSF(RadialPSF):
+    """The PSF of a parametric family at one blur radius (pixel aperture applied when sampled)."""
+
+    family: Family
+    radius_px: float
+    f_number: float
+    shape: tuple[float, ...]
+    pixel_pitch_m: float
+
+    def otf(self, rho):
+        return self.family.otf(np.asarray(rho, float), self.radius_px, self.f_number, self.shape,
+                               self.pixel_pitch_m)
+
+    def support_px(self):
+        return self.family.support_px(self.radius_px, self.f_number, self.shape, self.pixel_pitch_m)
+
+
+FAMILY_NAMES = ("pillbox", "gauss", "pillbox-gauss", "diffraction")
+MODEL_NAMES = FAMILY_NAMES + ("measured",)
+
+
+def get_family(name: str, wavelength_m: float = DEFAULT_WAVELENGTH_M) -> Family:
+    """The parametric family called ``name`` (one of FAMILY_NAMES)."""
+    if name == "pillbox":
+        return PillboxFamily()
+    if name == "gauss":
+        return GaussFamily()
+    if name == "pillbox-gauss":
+        return PillboxGaussFamily()
+    if name == "diffraction":
+        return DiffractionFamily(wavelength_m)
+    raise ValueError(f"unknown model family {name!r}; choose one of {', '.join(MODEL_NAMES)}")
+
+
+def param_names(family: Family) -> tuple[str, ...]:
+    """Fitted physical parameters of ``family``, in theta order."""
+    return CAMERA_PARAMS + family.shape_params
+
+
+def _effective_f(f_number, camera: Camera, nominal: tuple[float, float]) -> float:
+    """Map an f-number given either as effective (camera) or nominal (manifest) value."""
+    f = float(f_number)
+    for eff, nom in zip(camera.f_numbers, nominal):
+        if np.isclose(f, eff, rtol=1e-9, atol=0) or np.isclose(f, nom, rtol=1e-6, atol=0):
+            return eff
+    raise ValueError(f"f-number {f:g} is not calibrated: this lens knows nominal f/"
+                     f"{nominal[0]:g}, f/{nominal[1]:g} (effective "
+                     f"{camera.f_numbers[0]:.4g}, {camera.f_numbers[1]:.4g})")
+
+
+@dataclass(frozen=True)
+class ModelLens:
+    """A fitted parametric lens (dfdcal.lens protocol).
+
+    ``camera`` carries the fitted focal length, focus distance and *effective* f-numbers;
+    :meth:`psf` accepts either those or the nominal f-numbers of the manifest
+    (``nominal_f_numbers``), so a table can be built with the f-numbers the user set.
+    """
+
+    camera: Camera
+    model: Family
+    shape: tuple[float, ...] = ()
+    nominal_f_numbers: tuple[float, float] | None = None
+
+    @property
+    def family(self) -> str:
+        return self.model.name
+
+    def _nominal(self):
+        return self.nominal_f_numbers or self.camera.f_numbers
+
+    def blur_radius_px(self, distance_m, f_number):
+        """Signed thin-lens blur radius, eq. (7) and (15), at a nominal or effective f-number."""
+        return self.camera.blur_radius_px(distance_m,
+                                          _effective_f(f_number, self.camera, self._nominal()))
+
+    def psf(self, distance_m, f_number) -> RadialPSF:
+        f = _effective_f(f_number, self.camera, self._nominal())
+        R = float(self.camera.blur_radius_px(distance_m, f))
+        return self.model.psf(R, f, self.shape, self.camera.pixel_pitch_m)
+
+
+def make_lens(family: Family, theta, pixel_pitch_m: float,
+              nominal_f_numbers: tuple[float, float] | None = None) -> ModelLens:
+    """The lens of ``family`` for physical parameters ``theta`` (order of :func:`param_names`)."""
+    theta = [float(t) for t in theta]
+    F, Df, f1, f2 = theta[:4]
+    camera = Camera(F, Df, pixel_pitch_m, (f1, f2))
+    return ModelLens(camera, family, tuple(theta[4:]), nominal_f_numbers)
+
+
+# --- the non-parametric `measured` model -------------------------------------------------
+
+def lsf_to_otf(x_px, lsf, rho):
+    """Radial OTF slice from a sampled LSF by the projection-slice theorem (eq. 74-77):
+    H(rho) = sum_j lsf(x_j) cos(2 pi rho x_j) dx (the symmetric part; normalized H(0) = 1)."""
+    x_px, lsf = np.asarray(x_px, float), np.asarray(lsf, float)
+    dx = np.gradient(x_px)
+    H = np.cos(2.0 * np.pi * np.outer(rho, x_px)) @ (lsf * dx)
+    return H / H[0] if np.ndim(rho) and rho[0] == 0 else H / np.sum(lsf * dx)
+
+
+def width_ratio(radius_px, radius_cal_px):
+    """How much wider the LSF at blur ``radius_px`` is than at ``radius_cal_px``: the ratio of
+    rms widths sqrt(R^2/4 + 1/12) of a pillbox (eq. 2) seen through the pixel box, so
+    near-focus LSFs (dominated by the pixel) are not stretched by the thin-lens R ratio alone."""
+    return np.sqrt((np.square(radius_px) / 4.0 + 1.0 / 12.0)
+                   / (np.square(radius_cal_px) / 4.0 + 1.0 / 12.0))
+
+
+@dataclass(frozen=True)
+class MeasuredPSF(RadialPSF):
+    """A measured operator: tabulated OTF (already containing the pixel aperture)."""
+
+    rho: np.ndarray = field(compare=False)
+    values: np.ndarray = field(compare=False)
+    support: float = 0.0
+    pixel_aperture = False
+
+    def otf(self, rho):
+        rho = np.abs(np.asarray(rho, float))
+        return np.interp(rho, self.rho, self.values, right=0.0)
+
+    def support_px(self):
+        return self.support
+
+
+@dataclass(frozen=True)
+class MeasuredLens:
+    """The `measured` model: per calibration setting the mean measured LSF (as its OTF).
+
+    Between calibration distances the operator is interpolated in the blur-radius domain:
+    the two bracketing measurements are widened by :func:`width_ratio` of the thin-lens
+    blur radii (eq. 7, from ``camera``, usually the best parametric fit) at the requested and
+    the calibration distance (OTF(rho) -> OTF(rho * ratio)), then blended linearly in 1/D_o,
+    along which the blur is affine. Outside the calibrated range the nearest measurement is
+    scaled (extrapolation: avoid it).
+    """
+
+    camera: Camera
+    distances_m: np.ndarray = field(compare=False)     # (n,)
+    f_numbers: np.ndarray = field(compare=False)       # (n,) effective f-number per setting
+    rho: np.ndarray = field(compare=False)             # (K,) cycles/pixel
+    otfs: np.ndarray = field(compare=False)            # (n, K)
+    supports_px: np.ndarray = field(compare=False)     # (n,) half-width of each measured LSF
+    nominal_f_numbers: tuple[float, float] | None = None
+    family: str = "measured"
+
+    def psf(self, distance_m, f_number) -> RadialPSF:
+        f = _effective_f(f_number, self.camera, self.nominal_f_numbers or self.camera.f_numbers)
+        idx = np.flatnonzero(np.isclose(self.f_numbers, f, rtol=1e-6))
+        inv = 1.0 / self.distances_m[idx]
+        order = idx[np.argsort(inv)]
+        inv = np.sort(inv)
+        target = 1.0 / float(distance_m)
+        k = int(np.clip(np.searchsorted(inv, target), 1, len(inv) - 1)) if len(inv) > 1 else 0
+        pair = (order[k - 1], order[k]) if len(inv) > 1 else (order[0], order[0])
+        t = 0.0 if pair[0] == pair[1] else float(np.clip(
+            (target - inv[k - 1]) / (inv[k] - inv[k - 1]), 0.0, 1.0))
+        R = float(self.camera.blur_radius_px(distance_m, f))
+        values = np.zeros_like(self.rho)
+        support = 0.0
+        for j, wgt in zip(pair, (1.0 - t, t)):
+            if wgt == 0.0:
+                continue
+            ratio = float(width_ratio(R, self.camera.blur_radius_px(self.distances_m[j], f)))
+            values += wgt * np.interp(self.rho * ratio, self.rho, self.otfs[j], right=0.0)
+            support = max(support, self.supports_px[j] * ratio)
+        return MeasuredPSF(self.rho, values, support)

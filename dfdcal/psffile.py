@@ -1,0 +1,244 @@
+"""psf.h5: the artifact of `dfdcal fit`, read by `dfdcal build-table` (docs/fit.md).
+
+This module is the only place that reads or writes the format. Layout (format_version 1.0)::
+
+    /   attrs: format="dfdcal-psf", format_version, dfdcal_version, family,
+               chosen_by ("auto: lowest BIC" | "user"), param_names (JSON),
+               family_config (JSON, e.g. {"wavelength_m": 5.5e-07}),
+               nominal_camera (JSON: focal_length_m, focus_distance_m, pixel_pitch_m, f_numbers),
+               measurements_sha256, measurements_path, command_line, created_utc, warnings (JSON)
+    /map                    dataset (d,): MAP of the physical parameters (param_names order);
+                            attrs: noise_scale, log_likelihood, log_posterior
+    /posterior/samples      dataset (n, d): thinned posterior samples of the physical parameters
+    /posterior/noise_scale  dataset (n,)
+    /posterior/log_prob     dataset (n,)
+    /diagnostics            attrs: sampler, n_walkers, n_steps, burn_in, thin, seed,
+                            acceptance_fraction, converged (bool), message,
+                            global_algorithm, local_algorithm, map_evaluations, seconds;
+                            datasets tau (d+1,), ess (d+1,) (last entry: log noise scale)
+    /comparison             datasets family (str), n_params, log_likelihood, bic, delta_bic, waic
+    /residuals              datasets capture (str), edge (int), distance_m, f_number, chi2,
+                            n_samples, shift_px; group /residuals/normalized/<i> per-edge
+                            (y - model) / (s * lsf_sigma) at the MAP
+    /measured               (family "measured" only) datasets distances_m, f_numbers, rho,
+                            otf (n, K), support_px (n,), edge_otf (E, K), edge_setting (E,)
+
+For the `measured` family, ``map`` holds the camera (focal length, focus distance, f-numbers)
+used to interpolate in the blur-radius domain and posterior draws are bootstrap resamples
+of the edges of every setting.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import __version__
+from .atomic import atomic_path
+from .errors import InputError
+from .models import MeasuredLens, get_family, make_lens
+from .optics import Camera
+
+FORMAT = "dfdcal-psf"
+FORMAT_VERSION = "1.0"
+
+
+def sha256_file(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass
+class MeasuredTable:
+    """The data of the `measured` model (see :class:`dfdcal.models.MeasuredLens`)."""
+
+    distances_m: np.ndarray
+    f_numbers: np.ndarray          # effective f-number of each setting
+    rho: np.ndarray
+    otf: np.ndarray                # (n, K) mean over the setting's edges
+    support_px: np.ndarray
+    edge_otf: np.ndarray           # (E, K) every used edge, for the bootstrap
+    edge_setting: np.ndarray       # (E,) setting index of each edge
+
+
+@dataclass
+class PSFRecord:
+    """Everything `dfdcal fit` stores; written by :func:`write_psf_file`."""
+
+    family: str
+    param_names: tuple[str, ...]
+    map_theta: np.ndarray
+    noise_scale: float
+    nominal_camera: Camera
+    family_config: dict = field(default_factory=dict)
+    chosen_by: str = "user"
+    log_likelihood: float = float("nan")
+    log_posterior: float = float("nan")
+    samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    sample_noise_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sample_log_prob: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    diagnostics: dict = field(default_factory=dict)
+    comparison: list[dict] = field(default_factory=list)
+    residuals: list[dict] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    measured: MeasuredTable | None = None
+
+
+def _camera_json(c: Camera) -> str:
+    return json.dumps({"focal_length_m": c.focal_length_m, "focus_distance_m": c.focus_distance_m,
+                       "pixel_pitch_m": c.pixel_pitch_m, "f_numbers": list(c.f_numbers)})
+
+
+def _strings(values):
+    return np.array([str(v) for v in values], dtype=h5py.string_dtype())
+
+
+def write_psf_file(path, rec: PSFRecord, measurements_path=None, command_line: str = "") -> None:
+    """Write ``rec`` atomically (temporary file + rename), with provenance."""
+    sha = sha256_file(measurements_path) if measurements_path else ""
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(
+            format=FORMAT, format_version=FORMAT_VERSION, dfdcal_version=__version__,
+            family=rec.family, chosen_by=rec.chosen_by, param_names=json.dumps(list(rec.param_names)),
+            family_config=json.dumps(rec.family_config), nominal_camera=_camera_json(rec.nominal_camera),
+            measurements_sha256=sha, measurements_path=str(measurements_path or ""),
+            command_line=command_line, warnings=json.dumps(rec.warnings),
+            created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+        m = f.create_dataset("map", data=np.asarray(rec.map_theta, float))
+        m.attrs.update(noise_scale=rec.noise_scale, log_likelihood=rec.log_likelihood,
+                       log_posterior=rec.log_posterior)
+        post = f.create_group("posterior")
+        post.create_dataset("samples", data=np.asarray(rec.samples, float).reshape(-1, len(rec.param_names)))
+        post.create_dataset("noise_scale", data=np.asarray(rec.sample_noise_scale, float))
+        post.create_dataset("log_prob", data=np.asarray(rec.sample_log_prob, float))
+        diag = f.create_group("diagnostics")
+        for key, value in rec.diagnostics.items():
+            if isinstance(value, (list, tuple, np.ndarray)):
+                diag.create_dataset(key, data=np.asarray(value, float))
+            else:
+                diag.attrs[key] = "" if value is None else value
+        comp = f.create_group("comparison")
+        if rec.comparison:
+            comp.create_dataset("family", data=_strings(r["family"] for r in rec.comparison))
+            for key in ("n_params", "log_likelihood", "bic", "delta_bic", "waic"):
+                comp.create_dataset(key, data=np.array([r.get(key, np.nan) for r in rec.comparison], float))
+        res = f.create_group("residuals")
+        if rec.residuals:
+            res.create_dataset("capture", data=_strings(r["capture"] for r in rec.residuals))
+            for key in ("edge", "distance_m", "f_number", "chi2", "n_samples", "shift_px"):
+                res.create_dataset(key, data=np.array([r[key] for r in rec.residuals], float))
+            norm = res.create_group("normalized")
+            for i, r in enumerate(rec.residuals):
+                norm.create_dataset(str(i), data=np.asarray(r["normalized"], float))
+        if rec.measured is not None:
+            g = f.create_group("measured")
+            for key, value in rec.measured.__dict__.items():
+                g.create_dataset(key, data=np.asarray(value))
+
+
+class PSFFile:
+    """A read psf.h5. The API the table builder uses:
+
+    ``camera``           MAP camera (fitted F, focus distance, effective f-numbers)
+    ``nominal_camera``   the camera of the measurements file (manifest values)
+    ``family``           model family name
+    ``source_sha256``    sha256 of the psf.h5 file itself
+    ``lens``             the MAP lens (dfdcal.lens protocol; psf() takes nominal or
+                         effective f-numbers)
+    ``posterior_lenses(m, seed)``  m lenses drawn from the posterior samples
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.source_sha256 = sha256_file(self.path)
+        with h5py.File(self.path, "r") as f:
+            a = f.attrs
+            self.family = str(a["family"])
+            self.chosen_by = str(a.get("chosen_by", ""))
+            self.param_names = tuple(json.loads(a["param_names"]))
+            self.family_config = json.loads(a["family_config"])
+            cam = json.loads(a["nominal_camera"])
+            self.nominal_camera = Camera(cam["focal_length_m"], cam["focus_distance_m"],
+                                         cam["pixel_pitch_m"], tuple(cam["f_numbers"]))
+            self.measurements_sha256 = str(a["measurements_sha256"])
+            self.command_line = str(a["command_line"])
+            self.dfdcal_version = str(a["dfdcal_version"])
+            self.warnings = json.loads(a.get("warnings", "[]"))
+            self.map_theta = f["map"][()]
+            self.noise_scale = float(f["map"].attrs["noise_scale"])
+            self.samples = f["posterior/samples"][()]
+            self.sample_noise_scale = f["posterior/noise_scale"][()]
+            self.diagnostics = dict(f["diagnostics"].attrs)
+            self.diagnostics.update({k: v[()] for k, v in f["diagnostics"].items()})
+            self.comparison = [
+                {"family": fam.decode() if isinstance(fam, bytes) else str(fam),
+                 **{k: float(f["comparison"][k][i]) for k in f["comparison"] if k != "family"}}
+                for i, fam in enumerate(f["comparison"]["family"][()])] if "family" in f["comparison"] else []
+            self.residuals = {k: v[()] for k, v in f["residuals"].items() if isinstance(v, h5py.Dataset)}
+            self.measured = (MeasuredTable(**{k: v[()] for k, v in f["measured"].items()})
+                             if "measured" in f else None)
+        self.lens = self._lens(self.map_theta)
+
+    @property
+    def camera(self) -> Camera:
+        return self.lens.camera
+
+    def _lens(self, theta, measured: MeasuredTable | None = None):
+        pitch = self.nominal_camera.pixel_pitch_m
+        nominal = self.nominal_camera.f_numbers
+        if self.family != "measured":
+            family = get_family(self.family, **self.family_config)
+            return make_lens(family, theta, pitch, nominal)
+        t = measured or self.measured
+        F, Df, f1, f2 = (float(v) for v in theta[:4])
+        return MeasuredLens(Camera(F, Df, pitch, (f1, f2)), t.distances_m, t.f_numbers, t.rho,
+                            t.otf, t.support_px, nominal)
+
+    def posterior_lenses(self, m: int, seed: int = 0) -> list:
+        """``m`` lenses from the posterior: random thinned MCMC samples (parametric families),
+        or bootstrap resamples of each setting's edges (`measured`). Reproducible by ``seed``."""
+        rng = np.random.default_rng(seed)
+        if self.family == "measured":
+            return [self._lens(self.map_theta, self._bootstrap(rng)) for _ in range(m)]
+        if len(self.samples) == 0:
+            raise InputError(f"{self.path}: no posterior samples stored (fit was run with "
+                             "--steps 0); re-run `dfdcal fit` with sampling")
+        idx = rng.choice(len(self.samples), size=m, replace=m > len(self.samples))
+        return [self._lens(self.samples[i]) for i in idx]
+
+    def _bootstrap(self, rng) -> MeasuredTable:
+        t = self.measured
+        otf = t.otf.copy()
+        for s in range(len(t.distances_m)):
+            rows = np.flatnonzero(t.edge_setting == s)
+            if rows.size:
+                otf[s] = t.edge_otf[rng.choice(rows, size=rows.size)].mean(axis=0)
+        return MeasuredTable(t.distances_m, t.f_numbers, t.rho, otf, t.support_px, t.edge_otf,
+                             t.edge_setting)
+
+
+def read_psf_file(path) -> PSFFile:
+    """Open a psf.h5 written by `dfdcal fit`; InputError names the file and what is wrong."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            fmt, ver = f.attrs.get("format"), str(f.attrs.get("format_version", ""))
+    except (FileNotFoundError, OSError) as e:
+        raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
+                         "pass the psf.h5 written by `dfdcal fit`") from None
+    if fmt != FORMAT:
+        raise InputError(f"{path}: attribute format is {fmt!r}, expected {FORMAT!r}; "
+                         "pass the psf.h5 written by `dfdcal fit`")
+    if ver.split(".")[0] != FORMAT_VERSION.split(".")[0]:
+        raise InputError(f"{path}: format_version {ver!r} is not supported (this dfdcal reads "
+                         f"{FORMAT_VERSION}); upgrade dfdcal")
+    return PSFFile(path)
