@@ -25,6 +25,11 @@ class Lens(Protocol):
         """The optical PSF (pixel aperture applied when sampled) at this setting."""
 
 
+def blur_size_px(camera: Camera, distance_m: float, f_number: float) -> float:
+    """|R| in pixels, eq. (7) and (15)."""
+    return abs(float(camera.blur_radius_px(distance_m, f_number)))
+
+
 @dataclass(frozen=True)
 class ThinLens:
     """Geometric defocus, eq. (2) with R from eq. (7), convolved with a Gaussian of
@@ -36,7 +41,7 @@ class ThinLens:
     family: str = "pillbox-gauss"
 
     def psf(self, distance_m, f_number):
-        R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
+        R = blur_size_px(self.camera, distance_m, f_number)
         return pillbox_gauss(R, float(np.hypot(self.sigma_px, self.sigma_per_px * R)))
 
 
@@ -49,7 +54,7 @@ class GaussianLens:
     family: str = "gauss"
 
     def psf(self, distance_m, f_number):
-        R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
+        R = blur_size_px(self.camera, distance_m, f_number)
         return Gaussian(max(self.k * R, 1e-3))
 
 
@@ -62,7 +67,7 @@ class RimLens:
     family: str = "rim"
 
     def psf(self, distance_m, f_number):
-        R = abs(float(self.camera.blur_radius_px(distance_m, f_number)))
+        R = blur_size_px(self.camera, distance_m, f_number)
         return Mixture((Pillbox(R), Ring(R)), (1.0 - self.rim_weight, self.rim_weight))
 
 
