@@ -1,0 +1,311 @@
+"""Choose the h3 regularization (lambda_smooth, lambda_tail, tail power, kernel size, 1-D lift
+vs 2-D solve) by the DEPTH error on a simulated slanted scene, and report residuals too.
+
+Scene: the paper's slanted alphabet sheet (sec. III-A), 0.95 m at the left edge to 0.80 m at
+the right, reference camera, f/2.0 (image 1) and f/1.3 (image 2), shot noise + read noise.
+The space-variant blur is rendered by blending 96 fronto-parallel layers (uniform in 1/D).
+Depth is estimated by a minimal eq. (72) evaluator: for each window (N = 65 px, on a stride
+grid), i1 (x) h3_e on the window's valid region against i2 with a least-squares gain, argmin
+over entries, parabola sub-entry refinement, linear interpolation in 1/D.
+
+    python benchmarks/h3_regularization.py            # writes docs/h3-regularization.md
+
+Takes ~10 min on 2 cores.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import ndimage, signal
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from dfdcal import h3  # noqa: E402
+from dfdcal.lens import RimLens, ThinLens  # noqa: E402
+from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE, inverse_spaced  # noqa: E402
+
+NEAR, FAR = REFERENCE_RANGE
+SHAPE = (224, 768)
+WINDOW = 65
+STRIDE = 12
+ENTRIES = 64
+SEED = 5
+
+
+def alphabet(shape, rng) -> np.ndarray:
+    """Black letters of random size on white (the slanted "alphabet" sheet), values 0..1."""
+    img = np.full(shape, 255, np.uint8)
+    fonts = [cv2.FONT_HERSHEY_SIMPLEX, cv2.FONT_HERSHEY_DUPLEX, cv2.FONT_HERSHEY_TRIPLEX]
+    for y in range(22, shape[0] + 20, 30):
+        x = int(rng.integers(-10, 10))
+        while x < shape[1]:
+            ch = chr(int(rng.integers(65, 91)))
+            scale = float(rng.uniform(0.7, 1.1))
+            cv2.putText(img, ch, (x, y + int(rng.integers(-4, 5))), fonts[int(rng.integers(3))],
+                        scale, 0, int(rng.integers(1, 3)), cv2.LINE_AA)
+            x += int(22 * scale + rng.integers(2, 10))
+    return img.astype(float) / 255.0
+
+
+def scene_depth(shape) -> np.ndarray:
+    """Slanted plane: depth linear in x from FAR (left) to NEAR (right)."""
+    x = np.linspace(0, 1, shape[1])
+    return np.broadcast_to(FAR + (NEAR - FAR) * x, shape)
+
+
+def render(lens, texture, depth, n_layers=96):
+    """Space-variant defocus by blending fronto-parallel layers uniform in 1/D."""
+    f1, f2 = lens.camera.f_numbers
+    layers = np.sort(inverse_spaced(NEAR - 0.005, FAR + 0.005, n_layers))
+    m = h3.psf_size(lens, layers)
+    out = []
+    for f in (f1, f2):
+        stack = np.stack([signal.fftconvolve(np.pad(texture, m // 2, mode="reflect"),
+                                             _unit(lens.psf(d, f).kernel(m)), mode="valid")
+                          for d in layers])
+        t = np.interp(1 / depth, 1 / layers[::-1], np.arange(n_layers)[::-1])
+        i0 = np.clip(np.floor(t).astype(int), 0, n_layers - 2)
+        w = t - i0
+        yy, xx = np.indices(depth.shape)
+        out.append((1 - w) * stack[i0, yy, xx] + w * stack[i0 + 1, yy, xx])
+    return out
+
+
+def _unit(h):
+    return h / h.sum()
+
+
+def expose(irr1, irr2, rng, full_well=20000.0, read_e=3.0, n_frames=4):
+    """Photon + read noise; image 2 is brighter by (f1/f2)^2, white = 0.7 full well at f/1.3."""
+    f1, f2 = REFERENCE_CAMERA.f_numbers
+    gain2 = 0.7 * full_well
+    out = []
+    for irr, g in ((irr1, gain2 * (f2 / f1) ** 2), (irr2, gain2)):
+        frames = [rng.poisson(irr * g) + rng.normal(0, read_e, irr.shape) for _ in range(n_frames)]
+        out.append(np.mean(frames, axis=0) / full_well)
+    return out
+
+
+def grid_centres(shape, window, stride):
+    h = window // 2
+    ys = np.arange(h, shape[0] - h, stride)
+    xs = np.arange(h, shape[1] - h, stride)
+    return ys, xs
+
+
+def estimate(kernels, depths, i1, i2, window=WINDOW, stride=STRIDE, method="ratio"):
+    """Minimal eq. (72) evaluator on a stride grid; kernels [K, k, k] (ratio) or (h1, h2)."""
+    ys, xs = grid_centres(i1.shape, window, stride)
+    sel = np.ix_(ys, xs)
+    if method == "ratio":
+        k = kernels.shape[-1]
+        region = window - k + 1
+        box = lambda a: ndimage.uniform_filter(a, region, mode="constant")[sel]  # noqa: E731
+        s22 = box(i2 * i2)
+        cost = []
+        for h in kernels:
+            c = signal.fftconvolve(i1, h, mode="same")
+            s11, s12 = box(c * c), box(c * i2)
+            cost.append(s22 - s12**2 / np.maximum(s11, 1e-30))
+    else:  # blur equalization: i1 (x) h2 against i2 (x) h1
+        H1, H2 = kernels
+        region = window - H1.shape[-1] + 1
+        box = lambda a: ndimage.uniform_filter(a, region, mode="constant")[sel]  # noqa: E731
+        cost = []
+        for a, b in zip(H1, H2):
+            u, v = signal.fftconvolve(i1, b, mode="same"), signal.fftconvolve(i2, a, mode="same")
+            suu, suv, svv = box(u * u), box(u * v), box(v * v)
+            cost.append(svv - suv**2 / np.maximum(suu, 1e-30))
+    cost = np.stack(cost)
+    t = _subentry(cost)
+    inv = np.interp(t, np.arange(len(depths)), 1 / depths)
+    return 1 / inv, sel
+
+
+def _subentry(cost):
+    K = cost.shape[0]
+    i = np.clip(np.argmin(cost, axis=0), 1, K - 2)
+    a, b, c = (np.take_along_axis(cost, (i + d)[None], 0)[0] for d in (-1, 0, 1))
+    den = a - 2 * b + c
+    off = np.where(den > 0, 0.5 * (a - c) / np.where(den > 0, den, 1), 0.0)
+    return np.clip(i + np.clip(off, -1, 1), 0, K - 1)
+
+
+def depth_error(est, truth):
+    rel = (est - truth) / truth
+    return float(np.sqrt(np.mean(rel**2)) * 100), float(np.sqrt(np.mean((est - truth) ** 2))
+                                                          / (FAR - NEAR) * 100)
+
+
+def wiener_table(pairs, k, eps=1e-3, n=256):
+    """Frequency-domain regularized division H3 = H2 H1* / (|H1|^2 + eps), cropped to k x k
+    (the approach the issue measured as inferior; kept here for comparison)."""
+    out = []
+    for h1, h2 in pairs:
+        F1, F2 = np.fft.fft2(np.fft.ifftshift(_padto(h1, n))), np.fft.fft2(np.fft.ifftshift(_padto(h2, n)))
+        h = np.fft.fftshift(np.real(np.fft.ifft2(F2 * np.conj(F1) / (np.abs(F1) ** 2 + eps))))
+        c = n // 2
+        h = h[c - k // 2:c + k // 2 + 1, c - k // 2:c + k // 2 + 1]
+        out.append(h / h.sum())
+    return np.stack(out)
+
+
+def _padto(h, n):
+    p = (n - h.shape[0]) // 2
+    return np.pad(h, (p, n - h.shape[0] - p))
+
+
+class Case:
+    """A true lens, its rendered noisy scene and cached PSF pairs at the table depths."""
+
+    def __init__(self, name, lens, rng):
+        self.name, self.lens = name, lens
+        self.depths = h3.depth_grid(NEAR, FAR, ENTRIES, "inverse")
+        self.m = h3.psf_size(lens, self.depths)
+        self.pairs = [h3.psf_pair(lens, d, self.m) for d in self.depths]
+        tex = alphabet(SHAPE, rng)
+        self.truth_full = scene_depth(SHAPE)
+        self.i1, self.i2 = expose(*render(lens, tex, self.truth_full), rng)
+
+    def evaluate(self, k, reg, window=WINDOW):
+        ents = [h3.ratio_from_psfs(h1, h2, k, reg, d) for (h1, h2), d in zip(self.pairs, self.depths)]
+        est, sel = estimate(np.stack([e.h3 for e in ents]), self.depths, self.i1, self.i2, window)
+        return ents, est, self.truth_full[sel]
+
+
+def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.md"):
+    t0 = time.time()
+    rng = np.random.default_rng(SEED)
+    cases = [Case("ThinLens(sigma 0.5 px)", ThinLens(REFERENCE_CAMERA, 0.5), rng),
+             Case("RimLens(rim 0.4)", RimLens(REFERENCE_CAMERA, 0.4), rng)]
+    main_case = cases[0]
+    rows, cache = [], {}
+
+    def run(k, reg, case=main_case):
+        key = (case.name, k, reg)
+        if key not in cache:
+            ents, est, truth = case.evaluate(k, reg)
+            cache[key] = (ents, depth_error(est, truth), est, truth)
+            e = cache[key][1]
+            rows.append((case.name, k, reg, e, np.median([x.residual for x in ents]),
+                         np.median([x.residual_profile for x in ents]),
+                         max(x.negative_mass for x in ents)))
+            tqdm.write(f"{case.name} k={k} {reg}: depth err {e[0]:.3f} % dist, "
+                       f"{e[1]:.2f} % range; median residual 2-D {rows[-1][4]:.3f}")
+        return cache[key][1][0]
+
+    # Coordinate search over one parameter at a time, starting from the plan's kernel size.
+    best_k = h3.default_kernel_size(main_case.lens, NEAR, FAR)
+    best = h3.Regularization(1e-3, 1e-2, 2.0, "lift")
+    space = {"k": [21, 29, 37, 43, 51],
+             "lambda_smooth": [0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0],
+             "lambda_tail": [0.0, 1e-3, 1e-2, 1e-1, 1.0],
+             "tail_power": [1.0, 2.0, 4.0]}
+    for _ in range(2):
+        for name, values in tqdm(space.items(), desc="coordinate search", file=sys.stderr):
+            if name == "k":
+                errs = {v: run(v, best) for v in values}
+                best_k = min(errs, key=errs.get)
+            else:
+                errs = {v: run(best_k, replace(best, **{name: v})) for v in values}
+                best = replace(best, **{name: min(errs, key=errs.get)})
+    two_d = replace(best, method="2d")
+    run(best_k, two_d)
+    auto = h3.choose_lambda_lcurve(main_case.lens, main_case.depths, best_k, best.lambda_tail,
+                                   best.tail_power)
+    auto_reg = replace(best, lambda_smooth=auto.lambda_smooth)
+    run(best_k, auto_reg)
+    for c in cases[1:]:
+        run(best_k, best, c)
+    # Reference points: frequency-domain division and blur equalization on the main scene.
+    w_err = depth_error(estimate(wiener_table(main_case.pairs, best_k), main_case.depths,
+                                 main_case.i1, main_case.i2)[0], _truth(main_case))
+    H1 = np.stack([p[0] for p in main_case.pairs]).astype(np.float32)
+    H2 = np.stack([p[1] for p in main_case.pairs]).astype(np.float32)
+    eq_err = depth_error(estimate((H1, H2), main_case.depths, main_case.i1, main_case.i2,
+                                  method="equalize")[0], _truth(main_case))
+    # The window is the runtime's choice: how the best kernel size and the error depend on it.
+    by_window = []
+    for N in (49, 65, 81, 97):
+        errs = {k: depth_error(*main_case.evaluate(k, best, N)[1:]) for k in space["k"] + [61] if k < N - 8}
+        kb = min(errs, key=lambda k: errs[k][0])
+        by_window.append((N, kb, errs[kb]))
+    ents = cache[(main_case.name, best_k, best)][0]
+    est, truth = cache[(main_case.name, best_k, best)][2:]
+    text = report(rows, best_k, best, auto, w_err, eq_err, ents, est, truth, main_case,
+                  by_window, time.time() - t0)
+    out.write_text(text)
+    print(text)
+
+
+def _truth(case):
+    ys, xs = grid_centres(SHAPE, WINDOW, STRIDE)
+    return case.truth_full[np.ix_(ys, xs)]
+
+
+def report(rows, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window, seconds) -> str:
+    L = ["# Choosing the h3 regularization by depth error",
+         "",
+         "Generated by `python benchmarks/h3_regularization.py` (do not edit by hand; "
+         f"{seconds / 60:.1f} min on this machine).",
+         "",
+         f"Scene: slanted alphabet sheet {SHAPE[1]}x{SHAPE[0]} px, {FAR} m (left) to {NEAR} m "
+         f"(right), reference camera f/2.0 vs f/1.3, 4 frames of shot + read noise (full well "
+         f"20000 e-, white 0.7 full well at f/1.3), {ENTRIES} entries uniform in 1/D, window "
+         f"{WINDOW} px on a {STRIDE}-px grid ({truth.size} windows), minimal eq. (72) evaluator "
+         "with a per-window least-squares gain. Depth error: rms in % of distance and in % of "
+         "the expected range (0.15 m). Residual: eq. (82), median over entries. "
+         "Neg. mass: largest sum of |negative values| of an h3 kernel.",
+         "",
+         f"**Chosen defaults: k = {k}, lambda_smooth = {best.lambda_smooth:g}, lambda_tail = "
+         f"{best.lambda_tail:g}, tail weight w(r) = (r/c)^{best.tail_power:g}, method = "
+         f"{best.method}.**",
+         "",
+         "| lens | k | method | lambda_smooth | lambda_tail | tail p | depth err % dist | "
+         "% range | residual 2-D | residual 1-D | neg. mass |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, kk, reg, e, r2, r1, neg in rows:
+        L.append(f"| {name} | {kk} | {reg.method} | {reg.lambda_smooth:g} | {reg.lambda_tail:g} | "
+                 f"{reg.tail_power:g} | {e[0]:.3f} | {e[1]:.2f} | {r2:.3f} | {r1:.3f} | {neg:.2f} |")
+    L += ["",
+          "Reference points on the same scene and table depths:",
+          "",
+          f"- frequency-domain regularized division (H2 H1* / (|H1|^2 + 1e-3), cropped to k x k): "
+          f"{w_err[0]:.3f} % of distance, {w_err[1]:.2f} % of range;",
+          f"- blur equalization with /h1, /h2 (i1 (x) h2 vs i2 (x) h1): {eq_err[0]:.3f} % of "
+          f"distance, {eq_err[1]:.2f} % of range.",
+          "",
+          "Automatic choice (`--auto-lambda`): " + auto.explain() + ".",
+          "",
+          "## Window size (the runtime's choice) with the chosen lambdas",
+          "",
+          "| window N | best k | depth err % dist | % range |",
+          "|---|---|---|---|"]
+    L += [f"| {N} | {kb} | {e[0]:.3f} | {e[1]:.2f} |" for N, kb, e in by_window]
+    L += ["",
+          "",
+          "## Per entry, chosen defaults",
+          "",
+          "Depth error per entry: rms % of distance over the windows whose true depth is "
+          "nearest to that entry.",
+          "",
+          "| entry | depth [m] | residual 2-D | residual 1-D | neg. mass | windows | depth err % |",
+          "|---|---|---|---|---|---|---|"]
+    nearest = np.argmin(np.abs(truth.ravel()[:, None] - case.depths[None, :]), axis=1)
+    rel = ((est - truth) / truth).ravel() * 100
+    for i, e in enumerate(ents):
+        sel = nearest == i
+        err = f"{np.sqrt(np.mean(rel[sel] ** 2)):.3f}" if sel.any() else "-"
+        L.append(f"| {i} | {e.depth_m:.4f} | {e.residual:.3f} | {e.residual_profile:.3f} | "
+                 f"{e.negative_mass:.2f} | {int(sel.sum())} | {err} |")
+    return "\n".join(L) + "\n"
+
+
+if __name__ == "__main__":
+    main()
