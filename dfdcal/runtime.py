@@ -42,6 +42,9 @@ costs (direct valid convolution), for checking this or any other runtime.
 from __future__ import annotations
 
 import hashlib
+import os
+import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import h5py
@@ -72,7 +75,7 @@ METHODS = ("ratio", "equalize")
 #: Confidence parameters (see ``estimate_depth``).
 DEFAULT_THRESHOLD = 0.1
 DEFAULT_CONTRAST = 0.02
-DEFAULT_SHARPNESS = 0.05
+DEFAULT_SHARPNESS = 0.1
 #: Entries on each side of the minimum that belong to it (excluded from the runner-up).
 UNIQUENESS_GAP = 2
 
@@ -110,8 +113,8 @@ class Table:
     camera: TableCamera
     depth_m: np.ndarray          # [K], strictly monotonic
     h3: np.ndarray               # [K, k, k]
-    h1: np.ndarray               # [K, m, m]
-    h2: np.ndarray               # [K, m, m]
+    h1: np.ndarray | None        # [K, m, m] (optional in the format, needed by "equalize")
+    h2: np.ndarray | None        # [K, m, m]
     residual: np.ndarray         # [K], eq. (82)
     depth_sigma_m: np.ndarray | None
     attrs: dict
@@ -125,23 +128,30 @@ class Table:
         if method == "ratio":
             return self.h3, None
         if method == "equalize":
+            if self.h1 is None:
+                raise ValueError(f"{self.path}: method 'equalize' needs /h1 and /h2, which this "
+                                 "table does not store; use method 'ratio'")
             return self.h2, self.h1
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
 
 
-_REQUIRED_ROOT = ("format", "format_version", "dfdcal_version", "created_utc", "table_id",
-                  "source_sha256")
+_ROOT = ("dfdcal_version", "created_utc", "table_id", "source_sha256")
 _CAMERA = ("focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2")
-_KERNELS = ("h3", "h1", "h2")
+_GROUPS = {"regularization": ("lambda_smooth", "lambda_tail", "smooth_operator", "tail_operator",
+                              "kernel_size"),
+           "provenance": ("family", "command_line", "parameters")}
+_HEX64 = re.compile(r"^[0-9a-f]{64}$")
+_UTC = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d+)?Z$")
 
 
-def table_id(depth_m: np.ndarray, h3: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> str:
-    """sha256 over the little-endian bytes of /depth_m (float64) then /h3, /h1, /h2
-    (float32), C order: identical tables have the same id."""
+def table_id(depth_m, h3, h1=None, h2=None) -> str:
+    """sha256 (hex) over the little-endian bytes of /depth_m (float64) then /h3 and, when
+    present, /h1 and /h2 (float32, C order): identical tables have the same id."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(depth_m, "<f8").tobytes())
     for k in (h3, h1, h2):
-        h.update(np.ascontiguousarray(k, "<f4").tobytes())
+        if k is not None:
+            h.update(np.ascontiguousarray(k, "<f4").tobytes())
     return h.hexdigest()
 
 
@@ -149,47 +159,131 @@ def _text(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
-def _read(f: h5py.File, name: str, path: str, problems: list) -> np.ndarray | None:
-    """Read a dataset; a failed Fletcher-32 checksum or filter is reported, not raised."""
-    if name not in f:
-        problems.append(f"missing dataset /{name}")
-        return None
-    d = f[name]
-    if not isinstance(d, h5py.Dataset):
-        problems.append(f"/{name} is not a dataset")
-        return None
-    try:
-        return d[()]
-    except OSError as e:
-        problems.append(f"/{name} cannot be read (checksum or filter failure, file corrupted?): "
-                        f"{str(e).splitlines()[0]}")
-        return None
+def _version_problem(attrs) -> str | None:
+    """The checks that decide whether the file can be interpreted at all."""
+    if _text(attrs.get("format", "")) != FORMAT:
+        return (f"root attribute format is {attrs.get('format')!r}, expected {FORMAT!r} "
+                "(not a dfdcal h3 table)")
+    v = _text(attrs.get("format_version", ""))
+    m = re.fullmatch(r"(\d+)\.(\d+)", v)
+    if not m:
+        return f"root attribute format_version {v!r} is not 'MAJOR.MINOR'"
+    if int(m.group(1)) != FORMAT_MAJOR:
+        return (f"format_version {v} cannot be read by this runtime (it reads "
+                f"{FORMAT_MAJOR}.x); use a runtime for version {m.group(1)}.x")
+    return None
 
 
-def _check_kernels(name: str, h, K: int, problems: list) -> None:
-    if h.ndim != 3 or h.shape[0] != K or h.shape[1] != h.shape[2] or h.shape[1] % 2 == 0:
-        problems.append(f"/{name} must be float32 [K={K}, k, k] with k odd, got shape {h.shape}")
+def _read_datasets(f, problems) -> dict:
+    """Read every dataset fully, so HDF5 verifies its Fletcher-32 checksum; check filters."""
+    data = {}
+    for name, obj in f.items():
+        if not isinstance(obj, h5py.Dataset):
+            continue
+        if not (obj.compression == "gzip" and obj.shuffle and obj.fletcher32):
+            problems.append(f"/{name} is not stored with gzip + shuffle + fletcher32")
+        try:
+            data[name] = obj[()]
+        except OSError as e:
+            problems.append(f"/{name} cannot be read: Fletcher-32 checksum or compressed data "
+                            f"corrupted ({str(e).splitlines()[0]})")
+    return data
+
+
+def _check_array(name, a, dtype, shape, problems, unit_sum=False) -> None:
+    """dtype, shape (None = any size, 'odd' = odd size), finiteness, optional unit sums."""
+    if a is None:
+        problems.append(f"required dataset /{name} is missing")
         return
-    if h.dtype != np.float32:
-        problems.append(f"/{name} must be float32, got {h.dtype}")
-    if not np.all(np.isfinite(h)):
+    if a.dtype != np.dtype(dtype):
+        problems.append(f"/{name} is {a.dtype}, must be {np.dtype(dtype).name}")
+    ok = a.ndim == len(shape) and all(
+        s is None or (s == "odd" and n % 2 == 1) or n == s for n, s in zip(a.shape, shape))
+    if not ok:
+        problems.append(f"/{name} has shape {a.shape}, must be {tuple(shape)}")
+        return
+    if not np.all(np.isfinite(a)):
         problems.append(f"/{name} contains non-finite values")
         return
-    sums = h.astype(np.float64).sum(axis=(1, 2))
-    bad = np.flatnonzero(np.abs(sums - 1.0) > SUM_TOL)
-    if bad.size:
-        problems.append(f"/{name} entry {bad[0]} sums to {sums[bad[0]]:.6g}, not 1 "
-                        f"({bad.size} entries off by more than {SUM_TOL:g})")
+    if unit_sum:
+        sums = a.reshape(a.shape[0], -1).astype(np.float64).sum(axis=1)
+        bad = np.flatnonzero(np.abs(sums - 1.0) > SUM_TOL)
+        if bad.size:
+            problems.append(f"/{name} entry {bad[0]} sums to {sums[bad[0]]:.6g}, not 1 "
+                            f"({bad.size} entries off by more than {SUM_TOL:g})")
+
+
+def _table_problems(f, attrs: dict, d: dict) -> list[str]:
+    """Every MUST of docs/table-format.md the open file violates (the validator's rules)."""
+    problems = [f"missing root attribute {a}" for a in _ROOT if a not in attrs]
+    if "created_utc" in attrs and not _UTC.match(_text(attrs["created_utc"])):
+        problems.append("root attribute created_utc is not ISO 8601 UTC (YYYY-MM-DDTHH:MM:SSZ)")
+    problems += [f"root attribute {a} is not 64 lowercase hex digits"
+                 for a in ("table_id", "source_sha256")
+                 if a in attrs and not _HEX64.match(_text(attrs[a]))]
+    depth = d.get("depth_m")
+    _check_array("depth_m", depth, "<f8", (None,), problems)
+    K = None
+    if depth is not None and depth.ndim == 1 and depth.size >= 2:
+        if np.all(np.isfinite(depth)) and np.all(depth > 0) and np.all(np.diff(depth) > 0):
+            K = depth.size
+        else:
+            problems.append("/depth_m must be finite, positive and strictly increasing")
+    elif depth is not None:
+        problems.append("/depth_m must have K >= 2 entries")
+    h3 = d.get("h3")
+    _check_array("h3", h3, "<f4", (K, "odd", "odd"), problems, unit_sum=True)
+    k = h3.shape[-1] if h3 is not None and h3.ndim == 3 else None
+    _check_array("h3_profile", d.get("h3_profile"), "<f4", (K, k), problems, unit_sum=True)
+    for name in ("residual", "residual_profile"):
+        _check_array(name, d.get(name), "<f4", (K,), problems)
+        if name in d and np.any(d[name] < 0):
+            problems.append(f"/{name} must be >= 0")
+    if ("h1" in d) != ("h2" in d):
+        problems.append("/h1 and /h2 must be present together")
+    elif "h1" in d:
+        for name in ("h1", "h2"):
+            _check_array(name, d[name], "<f4", (K, "odd", "odd"), problems, unit_sum=True)
+        if d["h1"].shape != d["h2"].shape:
+            problems.append("/h1 and /h2 must have the same shape")
+    if "depth_sigma_m" in d:
+        s = d["depth_sigma_m"]
+        _check_array("depth_sigma_m", s, "<f8", (K,), problems)
+        if np.any(s < 0):
+            problems.append("/depth_sigma_m must be >= 0")
+    groups = {}
+    for g, names in {"camera": _CAMERA, **_GROUPS}.items():
+        if g not in f or not isinstance(f[g], h5py.Group):
+            problems.append(f"missing group /{g}")
+            continue
+        groups[g] = dict(f[g].attrs)
+        problems += [f"missing /{g} attribute {n}" for n in names if n not in groups[g]]
+    cam = groups.get("camera", {})
+    if all(n in cam for n in _CAMERA):
+        if not all(float(cam[n]) > 0 for n in _CAMERA):
+            problems.append("/camera attributes must be positive")
+        elif not float(cam["f_number_1"]) > float(cam["f_number_2"]):
+            problems.append("/camera f_number_1 (image 1, the smaller aperture) must exceed "
+                            "f_number_2")
+    reg = groups.get("regularization", {})
+    if "kernel_size" in reg and k is not None and int(reg["kernel_size"]) != k:
+        problems.append(f"/regularization kernel_size {int(reg['kernel_size'])} != /h3 size {k}")
+    problems += [f"/regularization {n} must be >= 0" for n in ("lambda_smooth", "lambda_tail")
+                 if n in reg and not float(reg[n]) >= 0]
+    if not problems and _text(attrs["table_id"]) != table_id(depth, h3, d.get("h1"), d.get("h2")):
+        problems.append("table_id does not match the sha256 of /depth_m, /h3, /h1, /h2 "
+                        "(data changed after writing)")
+    return problems
 
 
 def load_table(path) -> Table:
     """Open and validate a dfdcal h3 table (docs/table-format.md, version 1.x).
 
-    Raises ``TableError`` with one line naming the file and every violated MUST: wrong
-    ``format``, a newer major ``format_version``, missing attributes or datasets, wrong
-    shapes/dtypes, non-monotonic depths, kernels not summing to 1, camera attributes that
-    are not positive or f_number_1 <= f_number_2, a Fletcher-32 checksum failure, or a
-    ``table_id`` that does not match the data.
+    Applies the same MUSTs as ``dfdcal validate``: format and major version, root attributes,
+    dataset dtypes/shapes/filters, Fletcher-32 checksums, strictly increasing depths,
+    unit-sum odd square kernels, camera attributes (f_number_1 > f_number_2), the
+    /regularization and /provenance attributes and the table_id. Raises ``TableError``
+    with one line naming the file and every violation.
     """
     path = str(path)
     try:
@@ -197,90 +291,47 @@ def load_table(path) -> Table:
     except (OSError, FileNotFoundError) as e:
         raise TableError(f"{path}: not a readable HDF5 table ({str(e).splitlines()[0]})") from None
     with f:
-        problems: list[str] = []
         attrs = {k: (_text(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}
-        fmt = attrs.get("format")
-        if fmt != FORMAT:
-            raise TableError(f"{path}: root attribute format is {fmt!r}, expected {FORMAT!r} "
-                             "(not a dfdcal h3 table)")
-        version = str(attrs.get("format_version", ""))
-        try:
-            major = int(version.split(".")[0])
-        except ValueError:
-            raise TableError(f"{path}: format_version {version!r} is not 'MAJOR.MINOR'") from None
-        if major != FORMAT_MAJOR:
-            raise TableError(f"{path}: format_version {version} is not supported by this reader "
-                             f"(major version {FORMAT_MAJOR}); use a dfdcal runtime that reads "
-                             f"version {major}.x")
-        problems += [f"missing root attribute {a}" for a in _REQUIRED_ROOT if a not in attrs]
-
-        depth = _read(f, "depth_m", path, problems)
-        kern = {n: _read(f, n, path, problems) for n in _KERNELS}
-        residual = _read(f, "residual", path, problems)
-        _read(f, "h3_profile", path, problems)
-        sigma = _read(f, "depth_sigma_m", path, problems) if "depth_sigma_m" in f else None
-        K = 0
-        if depth is not None:
-            if depth.ndim != 1 or depth.dtype != np.float64 or depth.size < 2:
-                problems.append(f"/depth_m must be float64 [K >= 2], got {depth.dtype} {depth.shape}")
-            elif not (np.all(np.isfinite(depth)) and np.all(depth > 0)):
-                problems.append("/depth_m must be finite and positive")
-            elif not (np.all(np.diff(depth) > 0) or np.all(np.diff(depth) < 0)):
-                problems.append("/depth_m is not strictly monotonic")
-            else:
-                K = depth.size
-        if K:
-            for n, h in kern.items():
-                if h is not None:
-                    _check_kernels(n, h, K, problems)
-            if residual is not None and residual.shape != (K,):
-                problems.append(f"/residual must be [K={K}], got {residual.shape}")
-            if sigma is not None and sigma.shape != (K,):
-                problems.append(f"/depth_sigma_m must be [K={K}], got {sigma.shape}")
-
-        cam = {}
-        if "camera" not in f:
-            problems.append("missing group /camera")
-        else:
-            for a in _CAMERA:
-                v = f["camera"].attrs.get(a)
-                if v is None:
-                    problems.append(f"missing /camera attribute {a}")
-                elif not float(v) > 0:
-                    problems.append(f"/camera attribute {a} must be positive, got {v}")
-                else:
-                    cam[a] = float(v)
-            if len(cam) == len(_CAMERA) and cam["f_number_1"] <= cam["f_number_2"]:
-                problems.append(f"/camera f_number_1 ({cam['f_number_1']:g}) must exceed "
-                                f"f_number_2 ({cam['f_number_2']:g}): image 1 is the smaller aperture")
-        problems += [f"missing group /{g}" for g in ("regularization", "provenance") if g not in f]
-
-        if not problems and str(attrs["table_id"]) != table_id(depth, *kern.values()):
-            problems.append("table_id does not match the sha256 of /depth_m, /h3, /h1, /h2 "
-                            "(data changed after writing?)")
+        fatal = _version_problem(attrs)
+        if fatal:
+            raise TableError(f"{path}: {fatal}")
+        problems: list[str] = []
+        d = _read_datasets(f, problems)
+        problems += _table_problems(f, attrs, d)
         if problems:
             raise TableError(f"{path}: " + "; ".join(problems))
+        cam = {n: float(f["camera"].attrs[n]) for n in _CAMERA}
 
     def frozen(a):
+        if a is None:
+            return None
         a = np.array(a, dtype=np.float64)
         a.flags.writeable = False
         return a
 
-    return Table(path=path, format_version=version, table_id=str(attrs["table_id"]),
-                 camera=TableCamera(**cam), depth_m=frozen(depth), h3=frozen(kern["h3"]),
-                 h1=frozen(kern["h1"]), h2=frozen(kern["h2"]), residual=frozen(residual),
-                 depth_sigma_m=None if sigma is None else frozen(sigma), attrs=attrs)
+    return Table(path=path, format_version=attrs["format_version"],
+                 table_id=attrs["table_id"], camera=TableCamera(**cam),
+                 depth_m=frozen(d["depth_m"]), h3=frozen(d["h3"]), h1=frozen(d.get("h1")),
+                 h2=frozen(d.get("h2")), residual=frozen(d["residual"]),
+                 depth_sigma_m=frozen(d.get("depth_sigma_m")), attrs=attrs)
 
 
 # --------------------------------------------------------------------------- cost volume
 
 def _box(x: np.ndarray, m: int) -> np.ndarray:
-    """Sums over all m x m windows of the last two axes ('valid'), by integral images."""
-    c = np.cumsum(x, axis=-2, dtype=np.float64)
-    c[..., m:, :] -= c[..., :-m, :].copy()
-    c = np.cumsum(c[..., m - 1:, :], axis=-1)
-    c[..., m:] -= c[..., :-m].copy()
-    return c[..., m - 1:]
+    """Sums over all m x m windows of the last two axes ('valid'), by integral images
+    (float64 cumulative sums; one subtraction per axis, no temporaries)."""
+    out = x
+    for axis in (x.ndim - 2, x.ndim - 1):
+        c = np.cumsum(out, axis=axis, dtype=np.float64)
+        shape = list(c.shape)
+        shape[axis] -= m - 1
+        out = np.empty(shape)
+        lead = (slice(None),) * axis
+        out[lead + (0,)] = c[lead + (m - 1,)]
+        np.subtract(c[lead + (slice(m, None),)], c[lead + (slice(0, -m),)],
+                    out=out[lead + (slice(1, None),)])
+    return out
 
 
 class _Convolver:
@@ -288,48 +339,66 @@ class _Convolver:
 
     The circular convolution of a block (zero-padded to a fast length) with a kernel
     placed at the origin equals the linear one wherever the kernel lies inside the block,
-    which is exactly the valid region; kernel spectra are cached per FFT shape.
+    which is exactly the valid region.
     """
 
-    def __init__(self, kernels: np.ndarray):
+    def __init__(self, kernels: np.ndarray, block_shape: tuple[int, int], workers: int):
         self.kernels = kernels
         self.k = kernels.shape[-1]
-        self._spectra: dict = {}
+        # One FFT size for every tile (edge tiles are smaller): kernel spectra computed once.
+        self.shape = (_fast_len(block_shape[0]), _fast_len(block_shape[1]))
+        self.kw = {"workers": workers} if _FFT_KW else {}
+        self.spectra = _fft.rfft2(kernels, self.shape, axes=(-2, -1), **self.kw)
 
-    def __call__(self, block: np.ndarray) -> np.ndarray:
-        H, W = block.shape
-        k = self.k
-        shape = (_fast_len(H), _fast_len(W))
-        if shape not in self._spectra:
-            self._spectra[shape] = _fft.rfft2(self.kernels, shape, axes=(-2, -1), **_FFT_KW)
-        spec = _fft.rfft2(block, shape, **_FFT_KW)
-        out = _fft.irfft2(self._spectra[shape] * spec, shape, axes=(-2, -1), **_FFT_KW)
-        return out[:, k - 1:H, k - 1:W]
+    def spectrum(self, block: np.ndarray) -> np.ndarray:
+        return _fft.rfft2(block, self.shape, **self.kw)
+
+    def __call__(self, spec: np.ndarray, block_shape, sel: slice) -> np.ndarray:
+        """Valid convolutions of the block (spectrum ``spec``) with kernels[sel]:
+        [entries, H - k + 1, W - k + 1]."""
+        H, W = block_shape
+        out = _fft.irfft2(self.spectra[sel] * spec, self.shape, axes=(-2, -1), **self.kw)
+        return out[:, self.k - 1:H, self.k - 1:W]
 
 
-def _cost_block(b1, b2, conv1, conv2, n):
+def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 8):
     """Normalized cost and gain for every window of an image block pair.
 
-    Returns (cost [K, h, w], gain [K, h, w]) for the h x w windows of size n that fit
-    in the blocks (h = rows - n + 1). conv2 None = ratio (i2 itself, centre region).
+    Returns (cost float64 [K, h, w], gain float32 [K, h, w]) for the h x w windows of size
+    n that fit in the blocks (h = rows - n + 1). conv2 None = ratio (image 2 itself, its
+    centre region). Entries are processed ``chunk`` at a time to bound the temporaries.
+    A black window (S_aa S_bb = 0) carries no information: cost 1, gain NaN.
     """
     k = conv1.k
-    a = conv1(b1)
+    m = n - k + 1
+    K = conv1.kernels.shape[0]
+    h, w = b1.shape[0] - n + 1, b1.shape[1] - n + 1
+    cost = np.empty((K, h, w))
+    gain = np.empty((K, h, w), np.float32)
+    spec1 = conv1.spectrum(b1)
     if conv2 is None:
         b = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
+        s_bb = _box(b * b, m)
     else:
-        b = conv2(b2)
-    m = n - k + 1
-    s_ab = _box(a * b, m)
-    s_aa = _box(a * a, m)
-    s_bb = _box(b * b, m)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cost = 1.0 - s_ab * s_ab / (s_aa * s_bb)
-        gain = s_ab / s_aa
-    bad = ~np.isfinite(cost)           # a black window: no information
-    cost[bad] = 1.0
-    gain[bad] = np.nan
-    return np.clip(cost, 0.0, 1.0), gain
+        spec2 = conv2.spectrum(b2)
+    for e in range(0, K, chunk):
+        sel = slice(e, min(e + chunk, K))
+        a = conv1(spec1, b1.shape, sel)
+        if conv2 is not None:
+            b = conv2(spec2, b2.shape, sel)
+            s_bb = _box(b * b, m)
+        s_ab = _box(a * b, m)
+        s_aa = _box(a * a, m)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.divide(s_ab, s_aa, out=gain[sel], casting="same_kind")
+            c = cost[sel]
+            np.multiply(s_ab, s_ab, out=c)
+            s_aa *= s_bb
+            c /= s_aa
+        np.subtract(1.0, c, out=c)
+        np.clip(c, 0.0, 1.0, out=c)     # NaN (0/0) passes through clip
+        c[s_aa == 0] = 1.0
+    return cost, gain
 
 
 def _texture(b1: np.ndarray, n: int) -> np.ndarray:
@@ -368,11 +437,13 @@ def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
     # At a table end only one neighbour exists: its rise, doubled, stands in for curvature.
     curv = np.where(interior, den, 2.0 * np.where(j == 0, cr, cl) - 2.0 * c0)
     # Runner-up: the lowest other local minimum farther than UNIQUENESS_GAP entries.
-    padded = np.concatenate([np.full((1,) + c0.shape, np.inf), cost,
-                             np.full((1,) + c0.shape, np.inf)])
-    local = (cost <= padded[:-2]) & (cost <= padded[2:])
-    far = np.abs(np.arange(K)[:, None, None] - j[None]) > UNIQUENESS_GAP
-    other = np.where(local & far, cost, np.inf).min(axis=0)
+    local = np.ones(cost.shape, bool)
+    np.less_equal(cost[1:], cost[:-1], out=local[1:])
+    local[:-1] &= cost[:-1] <= cost[1:]
+    others = np.where(local, cost, np.inf)
+    for d in range(-UNIQUENESS_GAP, UNIQUENESS_GAP + 1):
+        np.put_along_axis(others, np.clip(j + d, 0, K - 1)[None], np.inf, axis=0)
+    other = others.min(axis=0)
     runner = np.where(np.isfinite(other), other, cost.max(axis=0))
     return _Minimum(j + np.clip(delta, -0.5, 0.5), c0, take(gain, j), curv, runner,
                     ~interior)
@@ -473,7 +544,8 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
                    method: str = "ratio", *, threshold: float = DEFAULT_THRESHOLD,
                    contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
-                   tile: int = 128, progress=None) -> DepthResult:
+                   tile: int = 128, threads: int | None = None,
+                   progress=None) -> DepthResult:
     """Depth from two linear images by searching the table for the minimum of eq. (72).
 
     Parameters
@@ -493,7 +565,10 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     contrast, sharpness : float
         Scales of the texture and curvature factors of the confidence (``_confidence``).
     tile : int
-        Output pixels per tile side; memory ~ 3 K (tile + N)^2 float64.
+        Output pixels per tile side; memory ~ 12 K tile^2 bytes for the cost volume
+        plus ~ 40 chunk (tile + N)^2 bytes of temporaries.
+    threads : int, optional
+        Tiles processed in parallel (default: CPU count); results do not depend on it.
     progress : callable(done, total), optional
         Called after each tile.
     """
@@ -502,25 +577,33 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     i1, i2 = _check_images(table, image1, image2, n, method)
     H, W = i1.shape
     K = table.entries
-    conv1 = _Convolver(kern1)
-    conv2 = None if kern2 is None else _Convolver(kern2)
-
-    out = {name: np.full((H, W), np.nan) for name in ("cost", "index", "gain", "confidence")}
-    at_end = np.zeros((H, W), bool)
     h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
     ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
     tiles = [(y, x) for y in range(0, ny, tile) for x in range(0, nx, tile)]
-    for t, (y, x) in enumerate(tiles):
+    threads = max(1, min(threads or os.cpu_count() or 1, len(tiles)))
+    block = (min(tile + n - 1, H), min(tile + n - 1, W))
+    fft_workers = -1 if threads == 1 else 1
+    conv1 = _Convolver(kern1, block, fft_workers)
+    conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers)
+
+    out = {name: np.full((H, W), np.nan) for name in ("cost", "index", "gain", "confidence")}
+    at_end = np.zeros((H, W), bool)
+
+    def run(tile_origin):
+        y, x = tile_origin
         ty, tx = min(tile, ny - y), min(tile, nx - x)
         sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
-        cost, gain = _cost_block(i1[sl], i2[sl], conv1, conv2, n)
-        m = _minimum(cost, gain)
+        m = _minimum(*_cost_block(i1[sl], i2[sl], conv1, conv2, n))
         dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
         out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
         out["confidence"][dst] = _confidence(m, _texture(i1[sl], n), K, contrast, sharpness)
         at_end[dst] = m.at_end
-        if progress is not None:
-            progress(t + 1, len(tiles))
+
+    # Tiles are independent and numpy/FFT release the GIL: threads use both cores.
+    with ThreadPoolExecutor(threads) as pool:
+        for t, _ in enumerate(pool.map(run, tiles)):
+            if progress is not None:
+                progress(t + 1, len(tiles))
 
     conf = np.nan_to_num(out["confidence"], nan=0.0)
     inv = 1.0 / table.depth_m

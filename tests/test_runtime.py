@@ -1,0 +1,282 @@
+"""The depth runtime (dfdcal.runtime): table loading, eq. (72) cost volume, confidence,
+tiling, and the `dfdcal depth` command."""
+
+import ast
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from dfdcal import runtime, tableio
+
+sys.path.insert(0, str(Path(__file__).parent))
+import _tables as T  # noqa: E402
+
+RUNTIME_PY = Path(runtime.__file__)
+
+
+@pytest.fixture(scope="module")
+def table_path(tmp_path_factory):
+    return T.write(tmp_path_factory.mktemp("tables") / "table.h5")
+
+
+@pytest.fixture(scope="module")
+def table(table_path):
+    return runtime.load_table(table_path)
+
+
+@pytest.fixture(scope="module")
+def slanted():
+    return T.slanted_pair()
+
+
+def inverse_step(table):
+    """Relative depth spacing of neighbouring entries (uniform in 1/D)."""
+    return float(np.max(np.abs(np.diff(1 / table.depth_m)) * table.depth_m[1:]))
+
+
+# --------------------------------------------------------------------------- vendorable
+
+def test_runtime_imports_only_numpy_h5py_scipy_and_stdlib():
+    tree = ast.parse(RUNTIME_PY.read_text())
+    roots = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, "relative import in runtime.py"
+            roots.add(node.module.split(".")[0])
+    third_party = roots - set(sys.stdlib_module_names)
+    assert third_party <= {"numpy", "h5py", "scipy"}, third_party
+
+
+def test_runtime_works_vendored_alone(tmp_path, table_path):
+    """Copied out of the package, it loads a table without importing dfdcal."""
+    shutil.copy(RUNTIME_PY, tmp_path / "dfd_runtime.py")
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import dfd_runtime as r; "
+            "t = r.load_table(sys.argv[2]); "
+            "assert not any(m.split('.')[0] == 'dfdcal' for m in sys.modules), 'dfdcal imported'; "
+            "print(t.entries)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path), str(table_path)],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout) == T.ENTRIES
+
+
+# --------------------------------------------------------------------------- loading
+
+def test_load_table_matches_the_writer(table, table_path):
+    src = T.table_object()
+    assert table.table_id == src.table_id
+    np.testing.assert_array_equal(table.depth_m, src.depth_m)
+    np.testing.assert_array_equal(table.h3, src.h3.astype(np.float64))
+    assert table.camera.f_number_1 == 2.0 and table.camera.f_number_2 == 1.3
+    assert table.camera.expected_gain == pytest.approx((2.0 / 1.3) ** 2)
+    with pytest.raises(ValueError):
+        table.h3[0, 0, 0] = 1.0          # frozen arrays
+
+
+def _corrupt(src, dst, edit):
+    shutil.copy(src, dst)
+    with h5py.File(dst, "a") as f:
+        edit(f)
+    return dst
+
+
+def _flip_byte(path, dataset="h3"):
+    with h5py.File(path, "r") as f:
+        offset = f[dataset].id.get_chunk_info(3).byte_offset
+    data = bytearray(Path(path).read_bytes())
+    data[offset + 20] ^= 0xFF
+    Path(path).write_bytes(bytes(data))
+
+
+CORRUPTIONS = {
+    "newer major version": (lambda f: f.attrs.__setitem__("format_version", "2.0"), "2.0"),
+    "not a table": (lambda f: f.attrs.__setitem__("format", "something-else"), "format"),
+    "missing h3": (lambda f: f.__delitem__("h3"), "/h3"),
+    "swapped f-numbers": (lambda f: f["camera"].attrs.__setitem__("f_number_1", 1.0), "f_number_1"),
+    "decreasing depth": (lambda f: f["depth_m"].__setitem__(slice(0, 2), [0.95, 0.90]), "depth_m"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CORRUPTIONS))
+def test_load_rejects_what_the_validator_rejects(name, table_path, tmp_path):
+    edit, word = CORRUPTIONS[name]
+    bad = _corrupt(table_path, tmp_path / "bad.h5", edit)
+    assert tableio.validate(bad), "the validator should reject this file too"
+    with pytest.raises(runtime.TableError) as e:
+        runtime.load_table(bad)
+    msg = str(e.value)
+    assert "\n" not in msg and str(bad) in msg and word in msg
+
+
+def test_load_rejects_flipped_byte(table_path, tmp_path):
+    bad = tmp_path / "flipped.h5"
+    shutil.copy(table_path, bad)
+    _flip_byte(bad)
+    assert tableio.validate(bad)
+    with pytest.raises(runtime.TableError, match="checksum"):
+        runtime.load_table(bad)
+
+
+def test_load_rejects_non_hdf5(tmp_path):
+    p = tmp_path / "x.h5"
+    p.write_text("hello")
+    with pytest.raises(runtime.TableError, match="not a readable HDF5"):
+        runtime.load_table(p)
+
+
+# --------------------------------------------------------------------------- eq. (72)
+
+@pytest.mark.parametrize("method", runtime.METHODS)
+def test_fast_cost_equals_literal_eq72(table, slanted, method):
+    i1, i2, _ = slanted
+    i1, i2 = i1[:64, 60:130], i2[:64, 60:130]
+    fast = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method)
+    rng = np.random.default_rng(1)
+    h0 = T.WINDOW // 2
+    pixels = [(int(y), int(x)) for y, x in zip(rng.integers(h0, 64 - h0, 10),
+                                                 rng.integers(h0, 70 - h0, 10))]
+    ref = runtime.reference_cost(table, i1, i2, T.WINDOW, pixels, method)
+    for (y, x), c in zip(pixels, ref):
+        assert abs(fast.index[y, x] - np.argmin(c)) <= 0.5
+        assert fast.cost[y, x] == pytest.approx(c.min(), rel=1e-8, abs=1e-14)
+
+
+@pytest.mark.parametrize("method", runtime.METHODS)
+def test_fast_argmin_identical_to_literal(table, slanted, method):
+    """The integer argmin of the fast cost volume equals the literal one at every pixel of a crop."""
+    i1, i2, _ = slanted
+    i1, i2 = i1[:50, 80:130], i2[:50, 80:130]
+    h0 = T.WINDOW // 2
+    n1 = i1.shape[0] - T.WINDOW + 1
+    n2 = i1.shape[1] - T.WINDOW + 1
+    pixels = [(y + h0, x + h0) for y in range(n1) for x in range(n2)]
+    ref = runtime.reference_cost(table, i1, i2, T.WINDOW, pixels, method)
+    k1, k2 = table.kernels(method)
+    conv1 = runtime._Convolver(k1, i1.shape, 1)
+    conv2 = None if k2 is None else runtime._Convolver(k2, i1.shape, 1)
+    cost, _ = runtime._cost_block(i1, i2, conv1, conv2, T.WINDOW)
+    np.testing.assert_array_equal(cost.reshape(table.entries, -1).argmin(axis=0), ref.argmin(axis=1))
+    np.testing.assert_allclose(cost.reshape(table.entries, -1).T, ref, rtol=1e-8, atol=1e-14)
+
+
+@pytest.mark.parametrize("method", runtime.METHODS)
+def test_tiled_equals_untiled(table, slanted, method):
+    i1, i2, _ = slanted
+    whole = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method, tile=10_000)
+    tiled = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method, tile=17,
+                                   threads=2)
+    for name in ("index", "cost", "confidence", "gain"):
+        a, b = getattr(whole, name), getattr(tiled, name)
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9, equal_nan=True, err_msg=name)
+    np.testing.assert_array_equal(np.floor(whole.index + 0.5), np.floor(tiled.index + 0.5))
+    np.testing.assert_array_equal(whole.at_end, tiled.at_end)
+
+
+def test_threads_do_not_change_the_result(table, slanted):
+    i1, i2, _ = slanted
+    a = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, tile=32, threads=1)
+    b = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, tile=32, threads=2)
+    np.testing.assert_array_equal(a.index, b.index)
+
+
+@pytest.mark.parametrize("method", runtime.METHODS)
+def test_gain_invariance(table, slanted, method):
+    """Image 2 scaled by 2.4 (exposure, vignetting) gives the same depth; the gain scales."""
+    i1, i2, _ = slanted
+    a = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method)
+    b = runtime.estimate_depth(table, i1, 2.4 * i2, window=T.WINDOW, method=method)
+    np.testing.assert_allclose(a.index, b.index, rtol=0, atol=1e-7, equal_nan=True)
+    np.testing.assert_allclose(b.gain, 2.4 * a.gain, rtol=1e-5, equal_nan=True)
+
+
+def test_gain_estimates_the_aperture_brightness_ratio(table, slanted):
+    """Per-window gain ~ (f1/f2)^2 times the vignetting ratio, which is <= 1 off-centre."""
+    i1, i2, _ = slanted
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    g = r.gain[np.isfinite(r.gain)]
+    expected = table.camera.expected_gain
+    assert np.all(g < expected * 1.01) and np.median(g) > 0.9 * expected
+
+
+# --------------------------------------------------------------------------- accuracy
+
+@pytest.mark.parametrize("method", runtime.METHODS)
+def test_slanted_plane_depth_accuracy(table, slanted, method):
+    """Noisy slanted plane: rms depth error well below one table step (sub-entry
+    interpolation works), most of the valid pixels confident."""
+    i1, i2, truth = slanted
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method)
+    valid = np.isfinite(r.index)
+    kept = np.isfinite(r.depth)
+    assert kept.sum() > 0.8 * valid.sum()
+    rel = (r.depth[kept] - truth[kept]) / truth[kept]
+    assert np.sqrt(np.mean(rel**2)) < 0.5 * inverse_step(table)
+    # a slanted plane: depth decreases left to right
+    cols = np.flatnonzero(np.isfinite(r.depth).any(axis=0))
+    col = np.nanmedian(r.depth[:, cols], axis=0)
+    assert np.corrcoef(np.arange(col.size), col)[0, 1] < -0.95
+
+
+@pytest.mark.parametrize("entry", [3, 8, 12])
+def test_fronto_parallel_plane_sub_entry(table, entry):
+    """Noise-free plane halfway between two entries: fractional index within 0.25."""
+    inv = 1 / table.depth_m
+    d = 1 / (0.5 * (inv[entry] + inv[entry + 1]))
+    i1, i2 = T.plane_pair(d)
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    assert np.nanmedian(r.index) == pytest.approx(entry + 0.5, abs=0.25)
+
+
+def test_beyond_the_table_is_flagged(table):
+    i1, i2 = T.plane_pair(0.975)            # table ends at 0.95 m
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    valid = np.isfinite(r.index)
+    assert r.at_end[valid].mean() > 0.9
+    assert np.nanmedian(r.depth) == pytest.approx(table.depth_m[-1], rel=1e-9)
+
+
+def test_flat_region_has_no_confidence(table):
+    i1 = np.full((60, 60), 0.4) + np.random.default_rng(0).normal(0, 1e-4, (60, 60))
+    i2 = 2.37 * np.full((60, 60), 0.4) + np.random.default_rng(1).normal(0, 1e-4, (60, 60))
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    assert np.all(r.confidence < 0.05) and np.all(np.isnan(r.depth))
+
+
+def test_outputs_at_input_resolution(table, slanted):
+    i1, i2, _ = slanted
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    h0 = T.WINDOW // 2
+    for a in (r.depth, r.confidence, r.cost, r.index, r.gain, r.at_end):
+        assert a.shape == i1.shape
+    assert np.all(np.isnan(r.index[:h0])) and np.all(np.isnan(r.index[:, -(T.WINDOW - h0 - 1):]))
+    assert np.all(np.isfinite(r.index[h0:-h0, h0:-h0]))
+    assert np.all((r.confidence >= 0) & (r.confidence <= 1))
+
+
+# --------------------------------------------------------------------------- bad inputs
+
+def test_bad_inputs(table, slanted):
+    i1, i2, _ = slanted
+    with pytest.raises(ValueError, match="same size"):
+        runtime.estimate_depth(table, i1, i2[:, :-1], window=T.WINDOW)
+    with pytest.raises(ValueError, match="larger than the table"):
+        runtime.estimate_depth(table, i1, i2, window=table.h3.shape[-1])
+    with pytest.raises(ValueError, match="method"):
+        runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method="magic")
+    with pytest.raises(ValueError, match="2-D"):
+        runtime.estimate_depth(table, np.dstack([i1] * 3), np.dstack([i2] * 3))
+
+
+def test_brightness_warning(table, slanted):
+    i1, i2, _ = slanted
+    assert runtime.brightness_warning(table, i1, i2) is None
+    msg = runtime.brightness_warning(table, i2, i1)
+    assert "swapped" in msg and "2.37" in msg
