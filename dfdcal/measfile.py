@@ -30,6 +30,7 @@ from .optics import Camera
 FORMAT = "dfdcal-measurements"
 FORMAT_VERSION = "1.0"
 _ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
+_EDGE_ATTRS = ("angle_deg", "center_xy_px", "orientation", "used", "reject_reason")
 
 
 @dataclass
@@ -47,6 +48,8 @@ class EdgeMeasurement:
     orientation: str           # "vertical" | "horizontal"
     used: bool = True
     reject_reason: str = ""
+    #: further scalar/string attrs (rms width, window, levels, ...), stored as HDF5 attrs
+    extra: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -92,6 +95,7 @@ def write_measurements(path, ms: MeasurementSet) -> None:
                 eg = edges.create_group(str(k))
                 for name in _ARRAYS:
                     eg.create_dataset(name, data=np.asarray(getattr(e, name), dtype=np.float64))
+                eg.attrs.update(e.extra)
                 eg.attrs.update(angle_deg=float(e.angle_deg),
                                 center_xy_px=np.asarray(e.center_xy_px, dtype=np.float64),
                                 orientation=e.orientation, used=bool(e.used),
@@ -126,10 +130,12 @@ def read_measurements(path) -> MeasurementSet:
             for k in sorted(g["edges"], key=int):
                 eg = g["edges"][k]
                 arrays = {n: eg[n][()] for n in _ARRAYS}
+                extra = {a: (v.item() if hasattr(v, "item") else v)
+                         for a, v in eg.attrs.items() if a not in _EDGE_ATTRS}
                 cap.edges.append(EdgeMeasurement(
                     **arrays, angle_deg=float(eg.attrs["angle_deg"]),
                     center_xy_px=tuple(float(v) for v in eg.attrs["center_xy_px"]),
                     orientation=str(eg.attrs["orientation"]), used=bool(eg.attrs["used"]),
-                    reject_reason=str(eg.attrs["reject_reason"])))
+                    reject_reason=str(eg.attrs["reject_reason"]), extra=extra))
             ms.captures.append(cap)
     return ms

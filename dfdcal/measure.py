@@ -1,0 +1,408 @@
+"""Slanted-edge measurement: captures -> linear images -> ESF -> LSF -> MTF per edge.
+
+The method follows ISO 12233 slanted-edge practice (as in sfrmat and MTF Mapper) and the
+LSF measurement of Lei & Tiziani (1988; ref. [18] of Ens & Lawrence), sized for *defocus*
+rather than for sharp lenses:
+
+1. **Edge line.** Per pixel row across a near-vertical edge (columns for near-horizontal
+   edges, by transposing) the centroid of the row derivative, weighted by a Hamming window
+   centred on the current estimate (ISO 12233:2014), gives the edge position. A line, or a
+   quadratic when its curvature is significant (lens distortion), is fitted with outlier
+   rejection; three passes re-centre the windows.
+2. **ESF.** Every pixel centre is projected onto the local edge normal (distance to the
+   fitted curve, positive on the light side) and binned at 1/4 px (4x oversampling). The
+   bin mean is the ESF convolved with a 1/4-px box.
+3. **LSF.** Forward difference of adjacent bins (a second 1/4-px box; the LSF samples sit
+   at the bin midpoints, where the ESF is stored too), then the 3-tap correction
+   ``[-1/12, 7/6, -1/12]``, which cancels the second moment of the two boxes exactly
+   (so the LSF's rms width is unbiased) and their transfer to O(f^4).
+4. **Window.** A Tukey window, flat over the LSF's support and cosine-tapered just beyond
+   it: the support is where the ESF has risen from ``ESF_TAIL`` to ``1 - ESF_TAIL``
+   (or the noise level), times 1.15, plus 1.5 px. A defocused LSF has hard edges at +-R; a
+   window that is flat over them leaves the MTF lobes intact (a Hamming window over the
+   whole region would smear the 0.03-cy/px lobes of a 20-px blur).
+5. **MTF.** |FFT| of the windowed LSF, zero-padded to a 1/128-cy/px grid (finer than the
+   1/64 needed to resolve a 20-px blur's lobes), normalized at zero frequency and divided by
+   the residual transfer of step 2-3, ``sinc(f/4)^2 (7/6 - cos(pi f / 2) / 6)``;
+   frequencies in cycles/pixel, 0..1.
+6. **rms width** of the LSF inside the same window (the noisy tails of a wide LSF would
+   otherwise dominate the second moment); the window keeps > 99.5 % of a pillbox-Gaussian
+   LSF, so it agrees with the full-support truth ``sqrt(psf.lsf_variance_px2())``.
+7. **Uncertainty.** Per-pixel noise variance (frame-to-frame variance / n, or for a single
+   frame from the flat ESF regions, linear in the signal as shot noise is) propagated
+   exactly through bin means, the difference and the correction filter: ``lsf_sigma``.
+   Neighbouring LSF samples are correlated (they share ESF bins).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .measfile import EdgeMeasurement
+
+#: ESF oversampling factor along the edge normal (ISO 12233).
+OVERSAMPLE = 4
+BIN_PX = 1.0 / OVERSAMPLE
+#: LSF correction filter: cancels the second moment of the bin box and the difference box.
+CORRECTION = np.array([-1.0 / 12.0, 7.0 / 6.0, -1.0 / 12.0])
+#: Fraction of the edge step below/above which the ESF counts as settled (window support).
+ESF_TAIL = 0.002
+#: Window: flat to WINDOW_SCALE x support + WINDOW_PAD_PX, taper over max(pad, 25 %).
+WINDOW_SCALE, WINDOW_PAD_PX = 1.15, 1.5
+#: MTF grid: zero-padding gives this frequency step or finer (cycles/pixel).
+MTF_STEP = 1.0 / 128.0
+MTF_MAX = 1.0
+#: Quality limits.
+MIN_ROWS = 20
+MIN_CNR = 10.0
+MIN_SLANT_DEG, MAX_SLANT_DEG = 1.0, 44.0
+#: Slants where the pixel phases repeat after few rows (tan = 0, 1/4, 1/2, 1): binning
+#: at 4x leaves bins empty or unevenly filled (ISO 12233 practice).
+BAD_SLANTS_DEG = (0.0, np.degrees(np.arctan(0.25)), np.degrees(np.arctan(0.5)), 45.0)
+SLANT_WARN_DEG = 1.5
+MAX_EMPTY_BINS = 0.05
+STRAIGHTNESS_CHI = 3.0
+STRAIGHTNESS_FLOOR_PX = 0.2
+
+
+def correction_transfer(freq):
+    """Transfer of bin box x difference box x correction filter at ``freq`` (cy/px)."""
+    f = np.asarray(freq, float)
+    return np.sinc(f * BIN_PX) ** 2 * (7.0 / 6.0 - np.cos(2 * np.pi * f * BIN_PX) / 6.0)
+
+
+def tukey(x, flat, end):
+    """1 for |x| <= flat, cosine taper to 0 at |x| = end."""
+    ax = np.abs(np.asarray(x, float))
+    t = np.clip((ax - flat) / max(end - flat, 1e-9), 0.0, 1.0)
+    return 0.5 * (1.0 + np.cos(np.pi * t))
+
+
+@dataclass
+class Strip:
+    """Pixels across an edge, in the working frame where the edge is near-vertical:
+    ``values[i, j]`` is the pixel at row ``rows[i]``, column ``cols[i, j]`` (NaN outside)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    values: np.ndarray
+    var: np.ndarray | None
+    clipped: np.ndarray
+    transposed: bool
+
+
+def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
+    """Sheared strip of pixels within ``half_width_px`` (normal distance) of segment p0-p1.
+
+    ``p0``, ``p1`` are (x, y) image px; ``box`` = (x, y, w, h) limits the pixels used.
+    Near-horizontal edges are handled by transposing, so rows always cross the edge.
+    """
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    transposed = abs(p1[0] - p0[0]) > abs(p1[1] - p0[1])
+    if transposed:
+        img, p0, p1 = img.T, p0[::-1], p1[::-1]
+        var = None if var is None else var.T
+        clipped = clipped.T
+        if box is not None:
+            box = (box[1], box[0], box[3], box[2])
+    if p0[1] > p1[1]:
+        p0, p1 = p1, p0
+    h, w = img.shape
+    x_lo, y_lo, x_hi, y_hi = 0, 0, w - 1, h - 1
+    if box is not None:
+        x_lo, y_lo = max(0, box[0]), max(0, box[1])
+        x_hi, y_hi = min(w - 1, box[0] + box[2] - 1), min(h - 1, box[1] + box[3] - 1)
+    slope = (p1[0] - p0[0]) / (p1[1] - p0[1])
+    rows = np.arange(max(int(np.ceil(p0[1])), y_lo), min(int(np.floor(p1[1])), y_hi) + 1)
+    half_cols = int(np.ceil(half_width_px * np.hypot(1.0, slope))) + 1
+    centre = np.rint(p0[0] + (rows - p0[1]) * slope).astype(int)
+    cols = centre[:, None] + np.arange(-half_cols, half_cols + 1)[None, :]
+    inside = (cols >= x_lo) & (cols <= x_hi)
+    cc = np.clip(cols, 0, w - 1)
+    rr = rows[:, None]
+    values = np.where(inside, img[rr, cc], np.nan)
+    v = None if var is None else np.where(inside, var[rr, cc], np.nan)
+    return Strip(rows, cols, values, v, inside & clipped[rr, cc], transposed)
+
+
+def _row_centroids(strip: Strip, line, half_cols):
+    """Hamming-weighted centroid of each row's derivative around ``line(rows)``, and the
+    variance of each centroid propagated from the pixel noise (NaN if unknown)."""
+    v = strip.values
+    d = np.diff(v, axis=1)
+    x = strip.cols[:, :-1] + 0.5
+    sign = np.sign(np.nansum(d))
+    d = d * (sign if sign != 0 else 1.0)
+    c0 = line(strip.rows)[:, None]
+    u = (x - c0) / half_cols
+    w = np.where(np.abs(u) <= 1, 0.54 + 0.46 * np.cos(np.pi * u), 0.0)
+    wd = np.where(np.isfinite(d), w * d, 0.0)
+    s = wd.sum(axis=1)
+    cen = (wd * x).sum(axis=1) / np.where(s > 0, s, np.nan)
+    if strip.var is None:
+        return cen, np.full(cen.shape, np.nan)
+    # d_j = v_{j+1} - v_j: centroid = sum(g_j d_j) / S with g_j = w_j (x_j - cen)
+    g = np.where(np.isfinite(d), w * (x - cen[:, None]), 0.0)
+    coef = np.zeros(v.shape)
+    coef[:, 1:] += g
+    coef[:, :-1] -= g
+    cvar = np.nansum(coef**2 * strip.var, axis=1) / s**2
+    return cen, cvar
+
+
+@dataclass
+class EdgeFit:
+    coef: np.ndarray          # polynomial in t = (row - row_mid) / row_half, highest first
+    row_mid: float
+    row_half: float
+    residual_rms_px: float
+    expected_rms_px: float
+    n_rows: int
+
+    def x(self, rows):
+        return np.polyval(self.coef, (np.asarray(rows, float) - self.row_mid) / self.row_half)
+
+    def slope(self, rows):
+        return np.polyval(np.polyder(self.coef), (np.asarray(rows, float) - self.row_mid)
+                          / self.row_half) / self.row_half
+
+
+def _robust_polyfit(t, y, deg, wts):
+    keep = np.isfinite(y)
+    for _ in range(3):
+        c = np.polyfit(t[keep], y[keep], deg, w=wts[keep])
+        r = y - np.polyval(c, t)
+        mad = 1.4826 * np.median(np.abs(r[keep]))
+        new = np.isfinite(y) & (np.abs(r) <= max(4 * mad, 1e-6))
+        if new.sum() < deg + 3 or np.array_equal(new, keep):
+            break
+        keep = new
+    return c, keep
+
+
+def fit_edge(strip: Strip, line0) -> EdgeFit:
+    """Edge position per row (derivative centroid) and a polynomial fit of degree 1 or 2;
+    the quadratic is kept only when its coefficient exceeds 3 sigma (a curved edge)."""
+    rows = strip.rows.astype(float)
+    half_cols = (strip.cols.shape[1] - 1) / 2.0
+    row_mid, row_half = 0.5 * (rows[0] + rows[-1]), max(0.5 * (rows[-1] - rows[0]), 1.0)
+    t = (rows - row_mid) / row_half
+    line = line0
+    for _ in range(3):
+        cen, cvar = _row_centroids(strip, line, half_cols)
+        wts = np.ones_like(t)
+        c, keep = _robust_polyfit(t, cen, 1, wts)
+        c2, keep2 = _robust_polyfit(t, cen, 2, wts)
+        r2 = cen[keep2] - np.polyval(c2, t[keep2])
+        # sigma of the quadratic coefficient from the residual scatter
+        A = np.vander(t[keep2], 3)
+        cov = np.linalg.pinv(A.T @ A) * np.mean(r2**2)
+        if abs(c2[0]) > 3.0 * np.sqrt(cov[0, 0]):
+            c, keep = c2, keep2
+        line = (lambda cc: (lambda r: np.polyval(cc, (np.asarray(r, float) - row_mid) / row_half)))(c)
+    res = cen[keep] - np.polyval(c, t[keep])
+    expected = float(np.sqrt(np.nanmean(cvar[keep]))) if np.isfinite(cvar).any() else np.nan
+    return EdgeFit(np.asarray(c), row_mid, row_half, float(np.sqrt(np.mean(res**2))), expected,
+                   int(keep.sum()))
+
+
+@dataclass
+class EdgeAnalysis:
+    """Everything measured on one edge (the arrays go to measurements.h5)."""
+
+    measurement: EdgeMeasurement
+    rms_width_px: float
+    mtf50: float
+    warnings: list[str] = field(default_factory=list)
+
+
+def _bin(d, values, var, half_width):
+    nb = int(np.ceil(half_width / BIN_PX)) * 2
+    lo = -nb / 2 * BIN_PX
+    idx = np.floor((d - lo) / BIN_PX).astype(int)
+    ok = (idx >= 0) & (idx < nb) & np.isfinite(values)
+    idx, vals = idx[ok], values[ok]
+    n = np.bincount(idx, minlength=nb).astype(float)
+    s = np.bincount(idx, vals, minlength=nb)
+    centres = lo + (np.arange(nb) + 0.5) * BIN_PX
+    filled = n > 0
+    esf = np.interp(centres, centres[filled], s[filled] / n[filled])
+    if var is not None:
+        vs = np.bincount(idx, var[ok], minlength=nb)
+        evar = np.interp(centres, centres[filled], vs[filled] / n[filled] ** 2)
+    else:
+        evar = None
+    return centres, esf, evar, n, idx, vals, d[ok]
+
+
+def _support(x, e, noise):
+    """Half-width where the normalized ESF has settled: outermost |x| of the rise from
+    max(ESF_TAIL, 3 noise) to 1 - that (searched outwards from the edge)."""
+    k = np.ones(OVERSAMPLE) / OVERSAMPLE
+    es = np.convolve(e, k, mode="same")
+    tail = max(ESF_TAIL, 3.0 * noise)
+    left = np.where((x < 0) & (es <= tail))[0]
+    right = np.where((x > 0) & (es >= 1.0 - tail))[0]
+    xl = -x[left[-1]] if left.size else -x[0]
+    xr = x[right[0]] if right.size else x[-1]
+    return max(xl, xr, BIN_PX)
+
+
+def analyse_strip(strip: Strip, line0, half_width_px, *, white_clipped_note="") -> EdgeAnalysis:
+    """Steps 1-7 of the module docstring on one strip; quality flags set ``used``/reason."""
+    fit = fit_edge(strip, line0)
+    rows = strip.rows[:, None].astype(float)
+    xe = fit.x(strip.rows)[:, None]
+    slope = fit.slope(strip.rows)[:, None]
+    v = strip.values
+    pol = np.sign(np.nanmean(v[:, -3:]) - np.nanmean(v[:, :3])) or 1.0
+    d = pol * (strip.cols - xe) / np.sqrt(1.0 + slope**2)
+    x, esf_raw, evar, counts, idx, vals, dk = _bin(d.ravel(), v.ravel(),
+                                               None if strip.var is None else strip.var.ravel(),
+                                               half_width_px)
+    outer = np.abs(x) > 0.75 * half_width_px
+    lo0, hi0 = np.mean(esf_raw[outer & (x < 0)]), np.mean(esf_raw[outer & (x > 0)])
+    contrast0 = hi0 - lo0
+    # noise model: measured per pixel, else from the flat ESF parts (linear in signal)
+    if evar is None:
+        resid = vals - np.interp(dk, x, esf_raw)
+        far = np.abs(x[idx]) > 0.75 * half_width_px
+        dark, light = far & (x[idx] < 0), far & (x[idx] > 0)
+        s_lo = np.var(resid[dark]) if dark.sum() > 5 else np.var(resid)
+        s_hi = np.var(resid[light]) if light.sum() > 5 else np.var(resid)
+        frac = np.clip((vals - lo0) / (contrast0 or 1.0), 0, 1)
+        pix_var = s_lo + (s_hi - s_lo) * frac
+        nb = x.size
+        vs = np.bincount(idx, pix_var, minlength=nb)
+        filled = counts > 0
+        evar = np.interp(x, x[filled], vs[filled] / counts[filled] ** 2)
+        pixel_sigma = float(np.sqrt(max(np.mean(pix_var), 1e-30)))
+    else:
+        pixel_sigma = float(np.sqrt(np.nanmedian(strip.var)))
+    e = (esf_raw - lo0) / contrast0
+    noise_bin = float(np.sqrt(np.median(evar))) / abs(contrast0)
+    a = WINDOW_SCALE * _support(x, e, noise_bin * 2.0 / OVERSAMPLE) + WINDOW_PAD_PX
+    b = min(a + max(WINDOW_PAD_PX, 0.25 * a), x[-1])
+    # final plateau levels beyond the window (fall back to the outer quarter)
+    dark = x < -a if (x < -a).sum() >= 4 else (outer & (x < 0))
+    light = x > a if (x > a).sum() >= 4 else (outer & (x > 0))
+    lo, hi = np.mean(esf_raw[dark]), np.mean(esf_raw[light])
+    contrast = hi - lo
+    e = (esf_raw - lo) / contrast
+    ev = evar / contrast**2
+    # LSF at bin midpoints: forward difference, then the correction filter (steps 3)
+    xm = 0.5 * (x[1:] + x[:-1])
+    lsf = np.diff(e) / BIN_PX
+    lsf = np.convolve(np.pad(lsf, 1, mode="edge"), CORRECTION[::-1], mode="valid")
+    esf_mid = 0.5 * (e[1:] + e[:-1])
+    c = np.array([1 / 12, -5 / 4, 5 / 4, -1 / 12]) / BIN_PX   # on e[k-1..k+2]
+    evp = np.pad(ev, 1, mode="edge")
+    lsf_var = sum(c[i] ** 2 * evp[i:i + xm.size] for i in range(4))
+    w = tukey(xm, a, b)
+    area = float(np.sum(w * lsf) * BIN_PX)
+    lsf, lsf_sigma = lsf / area, np.sqrt(lsf_var) / abs(area)
+    mu = float(np.sum(w * lsf * xm) * BIN_PX)
+    rms = float(np.sqrt(max(np.sum(w * lsf * (xm - mu) ** 2) * BIN_PX, 0.0)))
+    freq, mtf = lsf_mtf(lsf * w)
+    mtf50 = _mtf50(freq, mtf)
+    # geometry of the fitted edge in image coordinates
+    mid = strip.rows[len(strip.rows) // 2]
+    xm_img, sl = float(fit.x(mid)), float(fit.slope(mid))
+    nx, ny = pol / np.hypot(1, sl), -pol * sl / np.hypot(1, sl)
+    centre = (xm_img, float(mid))
+    if strip.transposed:
+        nx, ny, centre = ny, nx, centre[::-1]
+    angle = float(np.degrees(np.arctan2(ny, nx)))
+    slant = abs(float(np.degrees(np.arctan(sl))))
+    # quality flags (first failing reason wins; warnings are kept separately)
+    warnings = [f"edge slant {slant:.1f} deg is near {bad:.1f} deg: pixel phases repeat "
+                "(ISO 12233 binning problem)"
+                for bad in BAD_SLANTS_DEG if abs(slant - bad) < SLANT_WARN_DEG]
+    core = np.abs(x) <= a
+    empty = float(np.mean(counts[core] == 0))
+    cnr = abs(contrast) / pixel_sigma
+    reasons = []
+    n_clip = int(np.sum(strip.clipped))
+    if n_clip:
+        reasons.append(f"clipped: {n_clip} pixels at or above the white level{white_clipped_note}")
+    if cnr < MIN_CNR:
+        reasons.append(f"contrast too low for the noise: step/sigma = {cnr:.1f} < {MIN_CNR:g}")
+    if fit.n_rows < MIN_ROWS:
+        reasons.append(f"region too short: {fit.n_rows} rows < {MIN_ROWS}")
+    if a >= x[-1] - 1.0:
+        reasons.append(f"region too short for the blur width: the ESF has not settled within "
+                       f"+-{half_width_px:.0f} px (needs about +-{a:.0f} px)")
+    if not (MIN_SLANT_DEG <= slant <= MAX_SLANT_DEG):
+        reasons.append(f"edge angle outside the range the method handles: slant {slant:.2f} deg "
+                       f"not in [{MIN_SLANT_DEG:g}, {MAX_SLANT_DEG:g}]")
+    elif empty > MAX_EMPTY_BINS:
+        reasons.append(f"edge angle/length give too few pixel phases: {100 * empty:.0f} % of the "
+                       "1/4-px bins empty")
+    limit = max(STRAIGHTNESS_CHI * fit.expected_rms_px, STRAIGHTNESS_FLOOR_PX)
+    if np.isfinite(fit.expected_rms_px) and fit.residual_rms_px > limit:
+        reasons.append(f"poor straightness: rms deviation {fit.residual_rms_px:.2f} px from the "
+                       f"fitted curve > {limit:.2f} px")
+    extra = {"rms_width_px": rms, "mtf50_cy_per_px": mtf50, "window_flat_px": a,
+             "window_end_px": b, "slant_deg": slant, "dark_level": float(lo),
+             "light_level": float(hi), "contrast_to_noise": float(cnr), "n_rows": fit.n_rows,
+             "edge_poly_degree": len(fit.coef) - 1, "straightness_rms_px": fit.residual_rms_px,
+             "lsf_filter": "forward difference of 1/4-px bins, then [-1/12, 7/6, -1/12]",
+             "warnings": json.dumps(warnings)}
+    m = EdgeMeasurement(x_px=xm, lsf=lsf, lsf_sigma=lsf_sigma, esf=esf_mid,
+                        freq_cy_per_px=freq, mtf=mtf, angle_deg=angle, center_xy_px=centre,
+                        orientation="horizontal" if strip.transposed else "vertical",
+                        used=not reasons, reject_reason="; ".join(reasons), extra=extra)
+    return EdgeAnalysis(m, rms, mtf50, warnings)
+
+
+def lsf_mtf(windowed_lsf):
+    """MTF (normalized at 0, corrected for the filters of step 3) on a <= 1/128 cy/px grid."""
+    n = max(int(2 ** np.ceil(np.log2(windowed_lsf.size))), int(np.ceil(1.0 / (MTF_STEP * BIN_PX))))
+    spec = np.abs(np.fft.rfft(windowed_lsf, n))
+    freq = np.fft.rfftfreq(n, BIN_PX)
+    keep = freq <= MTF_MAX + 1e-12
+    mtf = spec[keep] / spec[0] / correction_transfer(freq[keep])
+    return freq[keep], mtf
+
+
+def _mtf50(freq, mtf):
+    below = np.where(mtf < 0.5)[0]
+    if not below.size or below[0] == 0:
+        return float("nan")
+    i = below[0]
+    return float(freq[i - 1] + (mtf[i - 1] - 0.5) / (mtf[i - 1] - mtf[i]) * (freq[i] - freq[i - 1]))
+
+
+def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None) -> EdgeAnalysis:
+    """Measure one edge predicted along p0-p1 (image px) within ``half_width_px`` of it."""
+    if clipped is None:
+        clipped = np.zeros(img.shape, bool)
+    strip = extract_strip(img, var, clipped, p0, p1, half_width_px, box)
+    a, b = np.asarray(p0, float), np.asarray(p1, float)
+    if strip.transposed:
+        a, b = a[::-1], b[::-1]
+    slope = (b[0] - a[0]) / (b[1] - a[1])
+    line0 = lambda r: a[0] + (np.asarray(r, float) - a[1]) * slope  # noqa: E731
+    return analyse_strip(strip, line0, half_width_px)
+
+
+# --------------------------------------------------------------------------- test images
+
+
+def edge_image(shape, psf, normal_angle_deg, centre_xy, lo=0.1, hi=0.9):
+    """Exact image of a straight edge (dark ``lo`` behind, light ``hi`` ahead of the normal)
+    blurred by ``psf`` with the pixel aperture: each pixel is the ESF, the integral of
+    ``psf.lsf`` along the normal, at its centre's signed distance from the edge line.
+    For tests and benchmarks, independent of any chart rendering."""
+    th = np.radians(normal_angle_deg)
+    half = psf.support_px() + 10.0
+    u = np.arange(-half, half + 1e-9, 1.0 / 64.0)
+    lsf = psf.lsf(u, th)
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (lsf[1:] + lsf[:-1])) / 64.0])
+    cdf /= cdf[-1]
+    y, x = np.mgrid[:shape[0], :shape[1]]
+    dist = (x - centre_xy[0]) * np.cos(th) + (y - centre_xy[1]) * np.sin(th)
+    return lo + (hi - lo) * np.interp(dist, u, cdf, left=0.0, right=1.0)
