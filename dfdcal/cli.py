@@ -146,6 +146,68 @@ def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed
     click.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
+@cli.command()
+@click.argument("table", type=click.Path(dir_okay=False))
+@click.argument("image1", type=click.Path(dir_okay=False))
+@click.argument("image2", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+              help="Depth map in metres: float32 TIFF (.tif/.tiff) or .npy; NaN = no estimate.")
+@click.option("--method", type=click.Choice(["ratio", "equalize", "inverse-filter"]),
+              default="ratio", show_default=True,
+              help="ratio: eq. (72) with the table's h3; equalize: i1*h2 vs i2*h1; "
+                   "inverse-filter: the paper's baseline, eq. (41)-(62).")
+@click.option("--confidence", type=click.Path(dir_okay=False), default=None,
+              help="Also write the confidence map in [0, 1] (float32 TIFF or .npy).")
+@click.option("--preview", type=click.Path(dir_okay=False), default=None,
+              help="Also write a colour-mapped PNG of the depth with a colour bar in metres.")
+@click.option("--window", type=int, default=None,
+              help="Window side N in pixels, larger than the kernels [default: 2k + 1; 64 for "
+                   "inverse-filter].")
+@click.option("--response", default="linear", show_default=True,
+              help="Camera response of both frames: linear, srgb or gamma:<g>.")
+@click.option("--black-level", type=float, default=0.0, show_default=True,
+              help="Black level in DN, subtracted before linearizing.")
+def depth(table, image1, image2, output, method, confidence, preview, window, response,
+          black_level):
+    """Depth map from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
+    aperture) with an h3 TABLE from `dfdcal build-table`."""
+    from pathlib import Path
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from .depth import run_depth, write_preview
+    from .imageio import write_float_map
+
+    bars = []
+
+    def progress(done, total):      # the bar appears once the inputs are validated
+        if not bars:
+            bars.append(tqdm(total=total, desc="depth", unit="tile", file=sys.stderr,
+                             leave=False))
+        bars[0].update(done - bars[0].n)
+
+    try:
+        run = run_depth(table, image1, image2, method, window, response, black_level,
+                        progress=progress)
+    finally:
+        for b in bars:
+            b.close()
+    for w in run.warnings:
+        click.echo(f"dfdcal: warning: {w}", err=True)
+    r = run.result
+    write_float_map(output, r.depth)
+    if confidence:
+        write_float_map(confidence, r.confidence)
+    if preview:
+        write_preview(preview, r.depth, f"{Path(image1).name}: {method}, window {r.window}")
+    ok = np.isfinite(r.depth)
+    rng = f", {np.nanmin(r.depth):.3f}-{np.nanmax(r.depth):.3f} m" if ok.any() else ""
+    click.echo(f"wrote {output}: {r.depth.shape[1]}x{r.depth.shape[0]}, method {method}, "
+               f"window {r.window}, {100 * ok.mean():.1f} % of pixels with depth{rng}, "
+               f"{int(r.at_end[ok].sum())} at a table end")
+
+
 def main(argv=None):
     """Console entry point: InputError / OpticsError -> one line on stderr, exit 2."""
     try:
