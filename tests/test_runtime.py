@@ -280,3 +280,75 @@ def test_brightness_warning(table, slanted):
     assert runtime.brightness_warning(table, i1, i2) is None
     msg = runtime.brightness_warning(table, i2, i1)
     assert "swapped" in msg and "2.37" in msg
+
+
+# --------------------------------------------------------------------------- CLI
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory, slanted):
+    import cv2
+
+    d = tmp_path_factory.mktemp("frames")
+    i1, i2, _ = slanted
+    paths = {"i1": d / "i1.png", "i2": d / "i2.png", "narrow": d / "narrow.png"}
+    for key, img in (("i1", i1), ("i2", i2), ("narrow", i2[:, :-5])):
+        cv2.imwrite(str(paths[key]), np.rint(img).astype(np.uint16))
+    return paths
+
+
+def _cli(argv, capsys):
+    from dfdcal.cli import main
+
+    try:
+        main([str(a) for a in argv])
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cli_depth_writes_maps_and_preview(table, table_path, frames, tmp_path, capsys, slanted):
+    import tifffile
+
+    out, conf, prev = tmp_path / "depth.tiff", tmp_path / "conf.tiff", tmp_path / "p.png"
+    code, stdout, stderr = _cli(["depth", table_path, frames["i1"], frames["i2"], "-o", out,
+                                 "--confidence", conf, "--preview", prev,
+                                 "--window", T.WINDOW], capsys)
+    assert code == 0, stderr
+    d = tifffile.imread(out)
+    truth = slanted[2]
+    assert d.dtype == np.float32 and d.shape == truth.shape
+    ok = np.isfinite(d)
+    assert ok.mean() > 0.3
+    assert np.sqrt(np.mean(((d[ok] - truth[ok]) / truth[ok]) ** 2)) < 0.5 * inverse_step(table)
+    c = tifffile.imread(conf)
+    assert c.shape == truth.shape and np.all((c >= 0) & (c <= 1))
+    assert prev.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "warning" not in stderr
+
+
+def test_cli_depth_npy_and_inverse_filter(table_path, frames, tmp_path, capsys):
+    out = tmp_path / "depth.npy"
+    code, _, stderr = _cli(["depth", table_path, frames["i1"], frames["i2"], "-o", out,
+                            "--method", "inverse-filter", "--window", 48], capsys)
+    assert code == 0, stderr
+    assert np.load(out).shape == (80, 200)
+
+
+@pytest.mark.parametrize("case,word", [("sizes", "same size"), ("window", "--window"),
+                                        ("table", "HDF5")])
+def test_cli_depth_errors_exit_2_with_one_line(case, word, table_path, frames, tmp_path, capsys):
+    args = {"sizes": [table_path, frames["i1"], frames["narrow"]],
+            "window": [table_path, frames["i1"], frames["i2"], "--window", 9],
+            "table": [frames["i1"], frames["i1"], frames["i2"]]}[case]
+    code, _, stderr = _cli(["depth", *args, "-o", tmp_path / "d.tiff"], capsys)
+    line = [ln for ln in stderr.splitlines() if "error" in ln]
+    assert code == 2 and len(line) == 1 and word in line[0]
+    assert not (tmp_path / "d.tiff").exists()
+
+
+def test_cli_depth_warns_on_swapped_images(table_path, frames, tmp_path, capsys):
+    code, _, stderr = _cli(["depth", table_path, frames["i2"], frames["i1"], "-o",
+                            tmp_path / "d.tiff", "--window", T.WINDOW], capsys)
+    assert code == 0 and "warning" in stderr and "swapped" in stderr
