@@ -146,6 +146,97 @@ def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed
     click.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
+@cli.command("build-table")
+@click.argument("source")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+              help="Table file to write (HDF5, docs/table-format.md).")
+@click.option("--near", type=float, required=True, help="Near end of the range, metres.")
+@click.option("--far", type=float, required=True, help="Far end of the range, metres.")
+@click.option("--entries", type=int, default=64, show_default=True, help="Number of depths K.")
+@click.option("--spacing", type=click.Choice(["inverse", "linear"]), default="inverse",
+              show_default=True, help="Depth grid: uniform in 1/D (blur is affine in 1/D) or in D.")
+@click.option("--kernel-size", type=int, default=None,
+              help="Odd h3 size k [default: 2 ceil(2.5 s3) + 1, s3 the rms width of the ratio].")
+@click.option("--lambda-smooth", type=float, default=None,
+              help="Smoothness weight lambda_1 of eq. (81), relative [default: see docs/h3-regularization.md].")
+@click.option("--lambda-tail", type=float, default=None, help="Tail weight lambda_2 of eq. (81), relative.")
+@click.option("--tail-power", type=float, default=None, help="Tail weighting w(r) = (r/c)^p.")
+@click.option("--method", type=click.Choice(["lift", "2d"]), default=None,
+              help="Solve in 1-D and lift to 2-D (default), or solve the 2-D problem directly.")
+@click.option("--auto-lambda", is_flag=True, help="Choose lambda_1 by the L-curve (printed).")
+@click.option("--posterior-samples", type=int, default=0, show_default=True,
+              help="Propagate M posterior PSF samples to /depth_sigma_m.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Posterior sampling seed.")
+def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, lambda_smooth,
+                    lambda_tail, tail_power, method, auto_lambda, posterior_samples, seed):
+    """Build a versioned h3 table (eq. 81) from SOURCE: a psf.h5 written by `dfdcal fit`, or
+    `reference` for the built-in reference camera with a thin-lens PSF."""
+    import numpy as np
+
+    from . import h3
+    from .tableio import write_table
+
+    if auto_lambda and lambda_smooth is not None:
+        raise InputError("--auto-lambda chooses lambda_smooth: do not give --lambda-smooth too")
+    src = h3.open_source(source)
+    d = h3.Regularization()
+    reg = "auto" if auto_lambda else h3.Regularization(
+        d.lambda_smooth if lambda_smooth is None else lambda_smooth,
+        d.lambda_tail if lambda_tail is None else lambda_tail,
+        d.tail_power if tail_power is None else tail_power, method or d.method)
+    try:
+        post = src.posterior(posterior_samples, seed) if posterior_samples > 0 and src.posterior else None
+        if posterior_samples > 0 and post is None:
+            raise InputError(f"{source}: has no posterior samples; omit --posterior-samples")
+        table = h3.build_table(src.lens, near, far, entries, spacing, kernel_size, reg,
+                               posterior_lenses=post, source_sha256=src.source_sha256,
+                               provenance={"family": src.family,
+                                           "command_line": " ".join(["dfdcal"] + sys.argv[1:])},
+                               progress=True)
+    except ValueError as e:
+        if isinstance(e, (InputError, OpticsError)):
+            raise
+        raise InputError(f"build-table: {e}") from None
+    write_table(output, table)
+    if auto_lambda:
+        click.echo(table.regularization["auto"])
+    click.echo(f"wrote {output}: {len(table.depth_m)} entries, k = {table.kernel_size}, "
+               f"residual median {float(np.median(table.residual)):.3f}, table_id {table.table_id[:16]}")
+
+
+@cli.command()
+@click.argument("table", type=click.Path(exists=True, dir_okay=False))
+@click.option("--plot", type=click.Path(dir_okay=False), default=None,
+              help="Write a PNG montage of kernels across the range.")
+def inspect(table, plot):
+    """Human summary of an h3 table: camera, range, K, k, residuals, kernel statistics."""
+    from . import h3
+    from .tableio import read_table, warnings
+
+    t = read_table(table)
+    click.echo(h3.summarize(t))
+    for w in warnings(t):
+        click.echo(f"note: {w}")
+    if plot:
+        h3.plot_montage(t, plot)
+        click.echo(f"wrote {plot}")
+
+
+@cli.command()
+@click.argument("table", type=click.Path(dir_okay=False))
+def validate(table):
+    """Check every MUST of docs/table-format.md and the checksums: exit 0 if valid, else 1."""
+    from .tableio import validate as check
+
+    problems = check(table)
+    for p in problems:
+        click.echo(f"{table}: {p}")
+    if problems:
+        click.echo(f"{table}: INVALID ({len(problems)} violation(s))")
+        raise click.exceptions.Exit(1)
+    click.echo(f"{table}: valid h3 table (format 1.x)")
+
+
 @cli.command()
 @click.argument("table", type=click.Path(dir_okay=False))
 @click.argument("image1", type=click.Path(dir_okay=False))
@@ -206,6 +297,63 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
     click.echo(f"wrote {output}: {r.depth.shape[1]}x{r.depth.shape[0]}, method {method}, "
                f"window {r.window}, {100 * ok.mean():.1f} % of pixels with depth{rng}, "
                f"{int(r.at_end[ok].sum())} at a table end")
+
+
+@cli.command()
+@click.argument("out_dir", type=click.Path(file_okay=False))
+@click.option("--width-mm", type=float, required=True, help="Chart width (printed size).")
+@click.option("--height-mm", type=float, required=True, help="Chart height (printed size).")
+@click.option("--dpi", type=int, default=600, show_default=True, help="Resolution of chart.png.")
+@click.option("--slant-deg", type=float, default=5.0, show_default=True,
+              help="Rotation of the edges from the image axes (ISO 12233 uses about 5).")
+@click.option("--max-blur-px", type=float, default=None,
+              help="Largest blur radius to design for [default: the largest `dfdcal plan` "
+              "predicts over the calibration distances at the larger aperture].")
+@camera_options
+def target(out_dir, width_mm, height_mm, dpi, slant_deg, max_blur_px, focal_length_mm, focus_m,
+           f1, f2, pixel_um, near, far):
+    """Printable slanted-edge chart: chart.pdf (vector, 100 %), chart.png, chart.yaml.
+
+    The chart is made for a maximum blur radius: its edges are long enough, and far enough
+    from each other, the markers and the border (edge strips of 2.25 R + 4 px, clearance
+    R more), to measure the whole blur at the distance where the camera options put the
+    largest blur (the near end of the calibration distances, at the larger aperture). The
+    chart must be fully in view there; the command prints its size in pixels.
+    """
+    from .targets import design_for_camera, write_chart
+
+    cam = make_camera(focal_length_mm, focus_m, f1, f2, pixel_um)
+    design = design_for_camera(cam, near, far, width_mm, height_mm, slant_deg, dpi, max_blur_px)
+    spec = write_chart(out_dir, design)
+    w, h = spec["size_px_at_intended_distance"]
+    click.echo(f"wrote chart.pdf, chart.png, chart.yaml to {out_dir}: {spec['chart_id']}, "
+               f"{len(spec['rectangles'])} rectangles, {len(spec['edges'])} edges, markers "
+               f"{[m['id'] for m in spec['markers']]} ({spec['aruco_dictionary']})")
+    click.echo(f"designed for blur radius {spec['max_blur_radius_px']:.1f} px at "
+               f"{spec['intended_distance_m']:.3f} m, where the chart spans {w:.0f} x {h:.0f} px "
+               f"({spec['mm_per_px']:.3f} mm/px); print chart.pdf at 100 % and check its scale bar")
+
+
+@cli.command()
+@click.argument("manifest", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default="measurements.h5",
+              show_default=True, help="Measurements file (docs/measurements-format.md).")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
+              help="Write a PNG per capture (edge regions, ESF, LSF, MTF) into this folder.")
+@click.option("--skip-bad", is_flag=True,
+              help="Report and leave out captures that cannot be measured instead of stopping.")
+@click.option("--channel", type=click.Choice(["luma", "r", "g", "b"]), default="luma",
+              show_default=True, help="Colour frames: luminance or one channel.")
+def measure(manifest, output, plots_dir, skip_bad, channel):
+    """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5."""
+    from .measfile import write_measurements
+    from .measure import measure_manifest
+
+    res = measure_manifest(manifest, channel, plots_dir, skip_bad, progress=True,
+                           log=lambda m: click.echo(m, err=True))
+    write_measurements(output, res.measurements)
+    click.echo(res.table())
+    click.echo(f"wrote {output}")
 
 
 def main(argv=None):

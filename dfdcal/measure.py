@@ -39,9 +39,11 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from .measfile import EdgeMeasurement
+from .errors import InputError
+from .measfile import EdgeMeasurement, MeasurementSet
 
 #: ESF oversampling factor along the edge normal (ISO 12233).
 OVERSAMPLE = 4
@@ -120,7 +122,9 @@ def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
     half_cols = int(np.ceil(half_width_px * np.hypot(1.0, slope))) + 1
     centre = np.rint(p0[0] + (rows - p0[1]) * slope).astype(int)
     cols = centre[:, None] + np.arange(-half_cols, half_cols + 1)[None, :]
-    inside = (cols >= x_lo) & (cols <= x_hi)
+    complete = (cols[:, 0] >= x_lo) & (cols[:, -1] <= x_hi)   # rows crossing the whole strip
+    rows, cols = rows[complete], cols[complete]
+    inside = np.ones(cols.shape, bool)
     cc = np.clip(cols, 0, w - 1)
     rr = rows[:, None]
     values = np.where(inside, img[rr, cc], np.nan)
@@ -382,11 +386,255 @@ def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None) -> EdgeAnal
         clipped = np.zeros(img.shape, bool)
     strip = extract_strip(img, var, clipped, p0, p1, half_width_px, box)
     a, b = np.asarray(p0, float), np.asarray(p1, float)
+    if len(strip.rows) < MIN_ROWS:
+        centre = tuple(float(v) for v in 0.5 * (a + b))
+        return _unmeasured(f"region too short: {len(strip.rows)} complete rows inside the image "
+                           f"< {MIN_ROWS}", centre, strip.transposed)
     if strip.transposed:
         a, b = a[::-1], b[::-1]
     slope = (b[0] - a[0]) / (b[1] - a[1])
     line0 = lambda r: a[0] + (np.asarray(r, float) - a[1]) * slope  # noqa: E731
     return analyse_strip(strip, line0, half_width_px)
+
+
+def _unmeasured(reason, centre, transposed) -> EdgeAnalysis:
+    empty = np.zeros(0)
+    m = EdgeMeasurement(empty, empty, empty, empty, empty, empty, float("nan"), centre,
+                        "horizontal" if transposed else "vertical", False, reason)
+    return EdgeAnalysis(m, float("nan"), float("nan"))
+
+
+# --------------------------------------------------------------------------- captures
+
+
+@dataclass
+class CaptureImage:
+    """Averaged linear frames of one capture, with the per-pixel noise variance of the mean."""
+
+    mean: np.ndarray
+    var: np.ndarray | None      # None for a single frame (then estimated per edge)
+    clipped: np.ndarray          # any frame at or above the white level
+    n_frames: int
+
+
+def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
+                 channel="luma") -> CaptureImage:
+    """Read, check, linearize and average the frames of one capture."""
+    from .imageio import read_frame
+    from .radiometry import linearize
+
+    frames, clipped, shape = [], None, None
+    for f in files:
+        raw = read_frame(f, channel)
+        if shape is None:
+            shape = raw.shape
+        elif raw.shape != shape:
+            raise InputError(f"{f}: frame is {raw.shape[1]}x{raw.shape[0]} px, the capture's first "
+                             f"frame {files[0]} is {shape[1]}x{shape[0]}; all frames of a capture "
+                             "must have the same size")
+        if raw.max() <= black_level:
+            raise InputError(f"{f}: frame is all black (max {raw.max():g} DN <= black_level "
+                             f"{black_level:g}); check the exposure or remove the file")
+        c = raw >= white_level
+        clipped = c if clipped is None else clipped | c
+        frames.append(linearize(raw, response, black_level, white_level))
+    stack = np.asarray(frames)
+    n = len(frames)
+    var = stack.var(axis=0, ddof=1) / n if n > 1 else None
+    return CaptureImage(stack.mean(axis=0), var, clipped, n)
+
+
+def roi_edge_line(img, roi):
+    """Initial line of the one straight edge inside ``roi`` = (x, y, w, h): direction from
+    the doubled-angle mean of the gradient, position from the gradient-energy centroid.
+    Returns (p0, p1, half_width_px): the edge clipped to the box and the normal half-width
+    that keeps every row's strip inside the box."""
+    x, y, w, h = roi
+    sub = img[y:y + h, x:x + w].astype(np.float32)
+    if sub.shape != (h, w) or min(h, w) < 16:
+        raise InputError(f"roi {list(roi)} is not inside the {img.shape[1]}x{img.shape[0]} image "
+                         "or smaller than 16 px")
+    gy, gx = np.gradient(cv2.GaussianBlur(sub, (0, 0), 1.0))
+    e = gx**2 + gy**2
+    theta = 0.5 * np.arctan2(2 * np.sum(gx * gy), np.sum(gx**2 - gy**2))   # normal direction
+    yy, xx = np.mgrid[:h, :w]
+    c = np.array([np.sum(e * xx), np.sum(e * yy)]) / np.sum(e)
+    n = np.array([np.cos(theta), np.sin(theta)])
+    u = np.array([-n[1], n[0]])
+    # extent of the line inside the box, 2 px from its sides
+    lo, hi = -np.inf, np.inf
+    for k in range(2):
+        if abs(u[k]) > 1e-9:
+            t0, t1 = (2 - c[k]) / u[k], ((w, h)[k] - 3 - c[k]) / u[k]
+            lo, hi = max(lo, min(t0, t1)), min(hi, max(t0, t1))
+    p0, p1 = c + lo * u, c + hi * u
+    # normal half-width such that each row/column across the edge stays in the box
+    vertical = abs(u[1]) >= abs(u[0])
+    k = 0 if vertical else 1
+    span = min(min(p0[k], p1[k]), (w, h)[k] - 1 - max(p0[k], p1[k]))
+    half = span * abs(n[k]) - 2.0
+    off = np.array([x, y], float)
+    return p0 + off, p1 + off, half
+
+
+@dataclass
+class CaptureReport:
+    name: str
+    distance_m: float
+    f_number: float
+    n_used: int
+    n_rejected: int
+    rms_width_px: float          # median over used edges
+    mtf50: float                 # median over used edges
+    located_by: str
+    notes: list[str] = field(default_factory=list)
+
+
+def measure_capture(cap, image: CaptureImage, chart=None, white_note=""):
+    """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
+    Returns (CaptureMeasurement, CaptureReport, detection or None)."""
+    from .measfile import CaptureMeasurement
+
+    analyses, det = [], None
+    if cap.roi is not None:
+        p0, p1, half = roi_edge_line(image.mean, cap.roi)
+        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half, cap.roi))
+        located = f"roi {list(cap.roi)}"
+    else:
+        from .targets import ChartNotFound, detect_chart
+
+        try:
+            det = detect_chart(image.mean, chart)
+        except ChartNotFound as e:
+            raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
+        located = (f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
+                   f"markers {det.marker_ids or 'none decoded'}, corner rms "
+                   f"{det.reprojection_rms_px:.2f} px")
+        for edge in chart["edges"]:
+            p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
+            mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
+            W = chart["roi_half_width_mm"]
+            q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
+            half = float(np.linalg.norm(q[1] - q[0]))
+            analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half))
+    edges = [a.measurement for a in analyses]
+    used = [a for a in analyses if a.measurement.used]
+    notes = [f"edge {k}: rejected: {a.measurement.reject_reason}"
+             for k, a in enumerate(analyses) if not a.measurement.used]
+    notes += [f"edge {k}: warning: {w}" for k, a in enumerate(analyses) for w in a.warnings]
+    if det is not None:
+        notes += det.notes
+    med = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
+    report = CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
+                           len(analyses) - len(used), med([a.rms_width_px for a in used]),
+                           med([a.mtf50 for a in used]), located, notes)
+    cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
+                            [str(p) for p in cap.images], edges)
+    return cm, report, det
+
+
+@dataclass
+class MeasureResult:
+    measurements: MeasurementSet
+    reports: list[CaptureReport]
+    skipped: list[tuple[str, str]]
+
+    def table(self) -> str:
+        """The summary printed at the end of `dfdcal measure`."""
+        lines = [f"{'capture':<24} {'D [m]':>7} {'f':>5} {'used':>5} {'rej':>4} "
+                 f"{'LSF rms [px]':>12} {'MTF50 [cy/px]':>13}"]
+        for r in self.reports:
+            lines.append(f"{r.name:<24} {r.distance_m:7.4f} {r.f_number:5.2g} {r.n_used:5d} "
+                         f"{r.n_rejected:4d} {r.rms_width_px:12.3f} {r.mtf50:13.4f}")
+        for name, why in self.skipped:
+            lines.append(f"{name:<24} skipped: {why}")
+        return "\n".join(lines)
+
+
+def measure_manifest(manifest_path, channel="luma", plots_dir=None, skip_bad=False,
+                     progress=True, log=None) -> MeasureResult:
+    """`dfdcal measure`: every capture of a manifest -> MeasurementSet (not yet written).
+
+    A capture that cannot be measured (unreadable or inconsistent frames, chart not found)
+    raises InputError naming the file, unless ``skip_bad``: then it is reported and left out.
+    """
+    import sys
+
+    from tqdm import tqdm
+
+    from .manifest import load_manifest
+
+    man = load_manifest(manifest_path)
+    chart = None
+    if man.target is not None:
+        from .targets import load_spec
+        chart = load_spec(man.target)
+    ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
+                        chart["chart_id"] if chart else "")
+    reports, skipped = [], []
+    for cap in tqdm(man.captures, desc="measure captures", unit="capture", file=sys.stderr,
+                    disable=not progress):
+        try:
+            image = load_capture(cap.images, man.response, man.black_level, man.white_level,
+                                 channel)
+            cm, rep, det = measure_capture(cap, image, chart)
+        except InputError as e:
+            if not skip_bad:
+                raise
+            skipped.append((cap.name, str(e)))
+            if log:
+                log(f"skipped {cap.name}: {e}")
+            continue
+        ms.captures.append(cm)
+        reports.append(rep)
+        if log:
+            for note in rep.notes:
+                log(f"{cap.name}: {note}")
+        if plots_dir is not None:
+            plot_capture(plots_dir, cap.name, image.mean, cm, det)
+    if not ms.captures:
+        raise InputError(f"{manifest_path}: no capture could be measured "
+                         f"({len(skipped)} skipped); nothing written")
+    return MeasureResult(ms, reports, skipped)
+
+
+def plot_capture(plots_dir, name, img, cm, det=None) -> None:
+    """<plots_dir>/<name>.png: the capture with its edge regions, and ESF, LSF, MTF per edge."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from pathlib import Path
+
+    from matplotlib.figure import Figure
+
+    from .atomic import atomic_path
+
+    fig = Figure(figsize=(11, 8))
+    ax = fig.add_subplot(2, 2, 1)
+    ax.imshow(img, cmap="gray")
+    ax.set_title(f"{name}: {cm.distance_m:g} m, f/{cm.f_number:g}")
+    for k, e in enumerate(cm.edges):
+        ax.text(*e.center_xy_px, str(k), color="lime" if e.used else "red", fontsize=9,
+                ha="center", va="center")
+    axes = [fig.add_subplot(2, 2, i) for i in (2, 3, 4)]
+    for k, e in enumerate(cm.edges):
+        if not e.x_px.size:
+            continue
+        style = dict(lw=0.8, alpha=1.0 if e.used else 0.3, label=f"{k}{'' if e.used else ' (rej)'}")
+        axes[0].plot(e.x_px, e.esf, **style)
+        axes[1].plot(e.x_px, e.lsf, **style)
+        axes[2].plot(e.freq_cy_per_px, e.mtf, **style)
+    for a, t, xl in zip(axes, ("ESF", "LSF (unit area)", "MTF"),
+                        ("px from edge", "px from edge", "cycles/pixel")):
+        a.set_title(t)
+        a.set_xlabel(xl)
+        a.grid(alpha=0.3)
+    axes[2].set_xlim(0, 0.5)
+    axes[2].legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    out = Path(plots_dir) / f"{name}.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=80)
 
 
 # --------------------------------------------------------------------------- test images
