@@ -147,7 +147,8 @@ def layout(design: ChartDesign) -> dict:
     base = 3 * (zlib.crc32(f"{d.width_mm:g}x{d.height_mm:g}/{d.max_blur_radius_px:.2f}/"
                            f"{d.slant_deg:g}".encode()) % 16)
     origins = [(cell, cell), (d.width_mm - cell - M, cell), (cell, d.height_mm - cell - M)]
-    markers = [{"id": base + k, "corners_mm": [[x0, y0], [x0 + M, y0], [x0 + M, y0 + M], [x0, y0 + M]]}
+    markers = [{"id": base + k, "corners_mm": np.round([[x0, y0], [x0 + M, y0], [x0 + M, y0 + M],
+                                                        [x0, y0 + M]], 6).tolist()}
                for k, (x0, y0) in enumerate(origins)]
     return {"nx": nx, "ny": ny, "rects": rects, "edges": edges, "markers": markers,
             "marker_cell_mm": cell}
@@ -263,7 +264,7 @@ def write_pdf(path, spec) -> None:
               f"at {spec['intended_distance_m']:g} m, ArUco {spec['aruco_dictionary']} ids "
               f"{', '.join(str(m['id']) for m in spec['markers'])}", fontsize=4, va="center")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="pdf")
+        fig.savefig(tmp, format="pdf", metadata={"CreationDate": None})
 
 
 def write_chart(out_dir, design: ChartDesign) -> dict:
