@@ -2,8 +2,8 @@
 vs 2-D solve) by the DEPTH error on a simulated slanted scene, and report residuals too.
 
 Scene: the paper's slanted alphabet sheet (sec. III-A), 0.95 m at the left edge to 0.80 m at
-the right, reference camera, f/2.0 (image 1) and f/1.3 (image 2), shot noise + read noise.
-The space-variant blur is rendered by blending 96 fronto-parallel layers (uniform in 1/D).
+the right, reference camera, f/2.0 (image 1) and f/1.3 (image 2), rendered by the project's
+simulator (dfdcal.simulate: scatter model, shot + read noise, 4 frames averaged).
 Depth is estimated by a minimal eq. (72) evaluator: for each window (N = 65 px, on a stride
 grid), i1 (x) h3_e on the window's valid region against i2 with a least-squares gain, argmin
 over entries, parabola sub-entry refinement, linear interpolation in 1/D.
@@ -20,76 +20,22 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 from scipy import ndimage, signal
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from dfdcal import h3  # noqa: E402
+from dfdcal import h3, simulate  # noqa: E402
 from dfdcal.lens import RimLens, ThinLens  # noqa: E402
-from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE, inverse_spaced  # noqa: E402
+from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
 
 NEAR, FAR = REFERENCE_RANGE
-SHAPE = (224, 768)
+SHAPE = (240, 640)
+N_FRAMES = 4
 WINDOW = 65
 STRIDE = 12
 ENTRIES = 64
-SEED = 5
-
-
-def alphabet(shape, rng) -> np.ndarray:
-    """Black letters of random size on white (the slanted "alphabet" sheet), values 0..1."""
-    img = np.full(shape, 255, np.uint8)
-    fonts = [cv2.FONT_HERSHEY_SIMPLEX, cv2.FONT_HERSHEY_DUPLEX, cv2.FONT_HERSHEY_TRIPLEX]
-    for y in range(22, shape[0] + 20, 30):
-        x = int(rng.integers(-10, 10))
-        while x < shape[1]:
-            ch = chr(int(rng.integers(65, 91)))
-            scale = float(rng.uniform(0.7, 1.1))
-            cv2.putText(img, ch, (x, y + int(rng.integers(-4, 5))), fonts[int(rng.integers(3))],
-                        scale, 0, int(rng.integers(1, 3)), cv2.LINE_AA)
-            x += int(22 * scale + rng.integers(2, 10))
-    return img.astype(float) / 255.0
-
-
-def scene_depth(shape) -> np.ndarray:
-    """Slanted plane: depth linear in x from FAR (left) to NEAR (right)."""
-    x = np.linspace(0, 1, shape[1])
-    return np.broadcast_to(FAR + (NEAR - FAR) * x, shape)
-
-
-def render(lens, texture, depth, n_layers=96):
-    """Space-variant defocus by blending fronto-parallel layers uniform in 1/D."""
-    f1, f2 = lens.camera.f_numbers
-    layers = np.sort(inverse_spaced(NEAR - 0.005, FAR + 0.005, n_layers))
-    m = h3.psf_size(lens, layers)
-    out = []
-    for f in (f1, f2):
-        stack = np.stack([signal.fftconvolve(np.pad(texture, m // 2, mode="reflect"),
-                                             _unit(lens.psf(d, f).kernel(m)), mode="valid")
-                          for d in layers])
-        t = np.interp(1 / depth, 1 / layers[::-1], np.arange(n_layers)[::-1])
-        i0 = np.clip(np.floor(t).astype(int), 0, n_layers - 2)
-        w = t - i0
-        yy, xx = np.indices(depth.shape)
-        out.append((1 - w) * stack[i0, yy, xx] + w * stack[i0 + 1, yy, xx])
-    return out
-
-
-def _unit(h):
-    return h / h.sum()
-
-
-def expose(irr1, irr2, rng, full_well=20000.0, read_e=3.0, n_frames=4):
-    """Photon + read noise; image 2 is brighter by (f1/f2)^2, white = 0.7 full well at f/1.3."""
-    f1, f2 = REFERENCE_CAMERA.f_numbers
-    gain2 = 0.7 * full_well
-    out = []
-    for irr, g in ((irr1, gain2 * (f2 / f1) ** 2), (irr2, gain2)):
-        frames = [rng.poisson(irr * g) + rng.normal(0, read_e, irr.shape) for _ in range(n_frames)]
-        out.append(np.mean(frames, axis=0) / full_well)
-    return out
+SEEDS = (0, 1)
 
 
 def grid_centres(shape, window, stride):
@@ -162,28 +108,39 @@ def _padto(h, n):
 
 
 class Case:
-    """A true lens, its rendered noisy scene and cached PSF pairs at the table depths."""
+    """A true lens, its rendered noisy scenes (dfdcal.simulate, as the demo renders them: one
+    text texture per seed) and cached PSF pairs at the table depths."""
 
-    def __init__(self, name, lens, rng):
+    def __init__(self, name, lens, seeds=SEEDS):
         self.name, self.lens = name, lens
         self.depths = h3.depth_grid(NEAR, FAR, ENTRIES, "inverse")
         self.m = h3.psf_size(lens, self.depths)
         self.pairs = [h3.psf_pair(lens, d, self.m) for d in self.depths]
-        tex = alphabet(SHAPE, rng)
-        self.truth_full = scene_depth(SHAPE)
-        self.i1, self.i2 = expose(*render(lens, tex, self.truth_full), rng)
+        self.scenes = []
+        for seed in seeds:
+            radiance, depth, _, truth = simulate.scene_truth("slanted", SHAPE, seed, NEAR, FAR)
+            i1, i2 = simulate.simulate_pair(radiance, depth, lens, simulate.Sensor(),
+                                            np.random.default_rng(seed), N_FRAMES)
+            self.scenes.append((i1, i2, truth))
+
+    def estimate(self, kernels, window=WINDOW, method="ratio"):
+        """(estimated, true) depths of every window of every scene, raveled."""
+        est, truth = [], []
+        for i1, i2, t in self.scenes:
+            e, sel = estimate(kernels, self.depths, i1, i2, window, method=method)
+            est.append(e.ravel())
+            truth.append(t[sel].ravel())
+        return np.concatenate(est), np.concatenate(truth)
 
     def evaluate(self, k, reg, window=WINDOW):
         ents = [h3.ratio_from_psfs(h1, h2, k, reg, d) for (h1, h2), d in zip(self.pairs, self.depths)]
-        est, sel = estimate(np.stack([e.h3 for e in ents]), self.depths, self.i1, self.i2, window)
-        return ents, est, self.truth_full[sel]
+        return (ents, *self.estimate(np.stack([e.h3 for e in ents]).astype(np.float32), window))
 
 
 def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.md"):
     t0 = time.time()
-    rng = np.random.default_rng(SEED)
-    cases = [Case("ThinLens(sigma 0.5 px)", ThinLens(REFERENCE_CAMERA, 0.5), rng),
-             Case("RimLens(rim 0.4)", RimLens(REFERENCE_CAMERA, 0.4), rng)]
+    cases = [Case("ThinLens(sigma 0.5 px)", ThinLens(REFERENCE_CAMERA, 0.5)),
+             Case("RimLens(rim 0.4)", RimLens(REFERENCE_CAMERA, 0.4))]
     main_case = cases[0]
     rows, cache = [], {}
 
@@ -197,13 +154,14 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
                          np.median([x.residual_profile for x in ents]),
                          max(x.negative_mass for x in ents)))
             tqdm.write(f"{case.name} k={k} {reg}: depth err {e[0]:.3f} % dist, "
-                       f"{e[1]:.2f} % range; median residual 2-D {rows[-1][4]:.3f}")
+                       f"{e[1]:.2f} % range; median residual 2-D {rows[-1][4]:.3f}", file=sys.stderr)
         return cache[key][1][0]
 
-    # Coordinate search over one parameter at a time, starting from the plan's kernel size.
+    # Coordinate search over one parameter at a time, from the plan's kernel size.
     best_k = h3.default_kernel_size(main_case.lens, NEAR, FAR)
     best = h3.Regularization(1e-3, 1e-2, 2.0, "lift")
-    space = {"k": [21, 29, 37, 43, 51],
+    space = {"k": [21, 25, 29, 33, 37, 43],
+             "method": ["lift", "radial"],
              "lambda_smooth": [0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0],
              "lambda_tail": [0.0, 1e-3, 1e-2, 1e-1, 1.0],
              "tail_power": [1.0, 2.0, 4.0]}
@@ -215,38 +173,29 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
             else:
                 errs = {v: run(best_k, replace(best, **{name: v})) for v in values}
                 best = replace(best, **{name: min(errs, key=errs.get)})
-    two_d = replace(best, method="2d")
-    run(best_k, two_d)
+    for method in h3.METHODS:
+        run(best_k, replace(best, method=method))
+        run(best_k, replace(best, method=method), cases[1])
     auto = h3.choose_lambda_lcurve(main_case.lens, main_case.depths, best_k, best.lambda_tail,
                                    best.tail_power)
-    auto_reg = replace(best, lambda_smooth=auto.lambda_smooth)
-    run(best_k, auto_reg)
-    for c in cases[1:]:
-        run(best_k, best, c)
-    # Reference points: frequency-domain division and blur equalization on the main scene.
-    w_err = depth_error(estimate(wiener_table(main_case.pairs, best_k), main_case.depths,
-                                 main_case.i1, main_case.i2)[0], _truth(main_case))
+    run(best_k, replace(best, lambda_smooth=auto.lambda_smooth))
+    # Reference points: frequency-domain division and blur equalization on the same scenes.
+    w_err = depth_error(*main_case.estimate(wiener_table(main_case.pairs, best_k)))
     H1 = np.stack([p[0] for p in main_case.pairs]).astype(np.float32)
     H2 = np.stack([p[1] for p in main_case.pairs]).astype(np.float32)
-    eq_err = depth_error(estimate((H1, H2), main_case.depths, main_case.i1, main_case.i2,
-                                  method="equalize")[0], _truth(main_case))
+    eq_err = depth_error(*main_case.estimate((H1, H2), method="equalize"))
     # The window is the runtime's choice: how the best kernel size and the error depend on it.
     by_window = []
     for N in (49, 65, 81, 97):
-        errs = {k: depth_error(*main_case.evaluate(k, best, N)[1:]) for k in space["k"] + [61] if k < N - 8}
+        errs = {k: depth_error(*main_case.evaluate(k, best, N)[1:])
+                for k in space["k"] + [51, 61] if k < N - 8}
         kb = min(errs, key=lambda k: errs[k][0])
         by_window.append((N, kb, errs[kb]))
-    ents = cache[(main_case.name, best_k, best)][0]
-    est, truth = cache[(main_case.name, best_k, best)][2:]
+    ents, _, est, truth = cache[(main_case.name, best_k, best)]
     text = report(rows, best_k, best, auto, w_err, eq_err, ents, est, truth, main_case,
                   by_window, time.time() - t0)
     out.write_text(text)
     print(text)
-
-
-def _truth(case):
-    ys, xs = grid_centres(SHAPE, WINDOW, STRIDE)
-    return case.truth_full[np.ix_(ys, xs)]
 
 
 def report(rows, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window, seconds) -> str:
@@ -256,9 +205,11 @@ def report(rows, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window
          f"{seconds / 60:.1f} min on this machine).",
          "",
          f"Scene: slanted alphabet sheet {SHAPE[1]}x{SHAPE[0]} px, {FAR} m (left) to {NEAR} m "
-         f"(right), reference camera f/2.0 vs f/1.3, 4 frames of shot + read noise (full well "
-         f"20000 e-, white 0.7 full well at f/1.3), {ENTRIES} entries uniform in 1/D, window "
-         f"{WINDOW} px on a {STRIDE}-px grid ({truth.size} windows), minimal eq. (72) evaluator "
+         f"(right), reference camera f/2.0 vs f/1.3, rendered by `dfdcal.simulate` (the demo's "
+         f"scene: text texture, scatter model, default Sensor, {N_FRAMES} noisy frames averaged), "
+         f"{ENTRIES} entries uniform in 1/D, window "
+         f"{WINDOW} px on a {STRIDE}-px grid ({truth.size} windows over {len(SEEDS)} scenes), "
+         "minimal eq. (72) evaluator "
          "with a per-window least-squares gain. Depth error: rms in % of distance and in % of "
          "the expected range (0.15 m). Residual: eq. (82), median over entries. "
          "Neg. mass: largest sum of |negative values| of an h3 kernel.",
@@ -297,8 +248,8 @@ def report(rows, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window
           "",
           "| entry | depth [m] | residual 2-D | residual 1-D | neg. mass | windows | depth err % |",
           "|---|---|---|---|---|---|---|"]
-    nearest = np.argmin(np.abs(truth.ravel()[:, None] - case.depths[None, :]), axis=1)
-    rel = ((est - truth) / truth).ravel() * 100
+    nearest = np.argmin(np.abs(truth[:, None] - case.depths[None, :]), axis=1)
+    rel = (est - truth) / truth * 100
     for i, e in enumerate(ents):
         sel = nearest == i
         err = f"{np.sqrt(np.mean(rel[sel] ** 2)):.3f}" if sel.any() else "-"

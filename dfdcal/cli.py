@@ -146,6 +146,23 @@ def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed
     click.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
+def _command_line(ctx) -> str:
+    """The running command with every option that has a value, as a shell line (provenance:
+    running it again rebuilds the same artifact)."""
+    import shlex
+
+    parts = ["dfdcal", ctx.info_name]
+    for p in ctx.command.params:
+        v = ctx.params.get(p.name)
+        if isinstance(p, click.Argument):
+            parts.append(str(v))
+        elif v is True:
+            parts.append(max(p.opts, key=len))
+        elif v is not None and v is not False:
+            parts += [max(p.opts, key=len), str(v)]
+    return " ".join(shlex.quote(x) for x in parts)
+
+
 @cli.command("build-table")
 @click.argument("source")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
@@ -191,7 +208,7 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
         table = h3.build_table(src.lens, near, far, entries, spacing, kernel_size, reg,
                                posterior_lenses=post, source_sha256=src.source_sha256,
                                provenance={"family": src.family,
-                                           "command_line": " ".join(["dfdcal"] + sys.argv[1:])},
+                                           "command_line": _command_line(click.get_current_context())},
                                progress=True)
     except ValueError as e:
         if isinstance(e, (InputError, OpticsError)):
@@ -233,7 +250,7 @@ def validate(table):
         click.echo(f"{table}: {p}")
     if problems:
         click.echo(f"{table}: INVALID ({len(problems)} violation(s))")
-        raise click.exceptions.Exit(1)
+        sys.exit(1)
     click.echo(f"{table}: valid h3 table (format 1.x)")
 
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg, signal
 
-from .optics import OpticsError, inverse_spaced
+from .optics import inverse_spaced
 from .tableio import Table
 
 #: Defaults chosen by the depth error on a simulated slanted scene, not by the residual
@@ -51,6 +51,9 @@ DEFAULT_LAMBDA_SMOOTH = 1e-3
 DEFAULT_LAMBDA_TAIL = 1e-2
 DEFAULT_TAIL_POWER = 2.0
 DEFAULT_METHOD = "lift"
+#: "lift": 1-D solve + inverse-Abel lift; "radial": 2-D solve over circularly symmetric
+#: kernels; "2d": 2-D solve over all k^2 pixels.
+METHODS = ("lift", "radial", "2d")
 #: Grid of lambda_smooth values scanned by the automatic (L-curve) choice.
 AUTO_LAMBDA_GRID = np.logspace(-6, 0, 25)
 
@@ -69,15 +72,15 @@ class Regularization:
             raise ValueError(f"lambdas must be >= 0, got {self.lambda_smooth}, {self.lambda_tail}")
         if not self.tail_power > 0:
             raise ValueError(f"tail_power must be positive, got {self.tail_power}")
-        if self.method not in ("lift", "2d"):
-            raise ValueError(f"method must be 'lift' or '2d', got {self.method!r}")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
 
     def attrs(self) -> dict:
         """What the table's /regularization group records (docs/table-format.md)."""
         return {"lambda_smooth": float(self.lambda_smooth), "lambda_tail": float(self.lambda_tail),
                 "tail_power": float(self.tail_power), "method": self.method,
                 "smooth_operator": ("circulant second difference [1, -2, 1]" if self.method == "lift"
-                                    else "circulant 2-D Laplacian (5-point)"),
+                                    else "circulant 2-D Laplacian (5-point) on the k x k kernel"),
                 "tail_operator": f"diagonal w(r) = (r / c)^{self.tail_power:g}, c = k // 2",
                 "lambda_scaling": "relative: l = lambda * tr(A'A) / tr(B'B) for B = C, T"}
 
@@ -136,20 +139,24 @@ def tail_weight(r: np.ndarray, k: int, power: float) -> np.ndarray:
     return (np.abs(r) / c) ** power
 
 
-def _solve_unit_sum(AtA, Atb, penalties) -> np.ndarray:
-    """Minimize the quadratic form of eq. (80) with sum(h) = 1 (Lagrange multiplier).
-
-    ``penalties`` are (lambda, B'B) pairs, scaled relative to the data term (module docs)."""
+def _penalized(AtA, penalties) -> np.ndarray:
+    """A'A + sum l B'B of eq. (81), each lambda scaled relative to the data term (module docs)."""
     scale = np.trace(AtA)
     M = AtA.copy()
     for lam, BtB in penalties:
         tr = np.trace(BtB)
         if lam > 0 and tr > 0:
             M += lam * scale / tr * BtB
+    return M
+
+
+def _solve_unit_sum(M, rhs, ones=None) -> np.ndarray:
+    """Minimize h'Mh - 2 h'rhs subject to ones'h = 1 (Lagrange multiplier, exact)."""
+    ones = np.ones_like(rhs) if ones is None else ones
     cf = linalg.cho_factor(M)
-    u = linalg.cho_solve(cf, Atb)
-    v = linalg.cho_solve(cf, np.ones_like(Atb))
-    return u + v * (1.0 - u.sum()) / v.sum()
+    u = linalg.cho_solve(cf, rhs)
+    v = linalg.cho_solve(cf, ones)
+    return u + v * (1.0 - ones @ u) / (ones @ v)
 
 
 def solve_profile(h1y: np.ndarray, h2y: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
@@ -160,8 +167,9 @@ def solve_profile(h1y: np.ndarray, h2y: np.ndarray, k: int, reg: Regularization)
     b = np.pad(h2y, k // 2)
     x = np.arange(k) - k // 2
     C, T = smoothness_operator(k), np.diag(tail_weight(x, k, reg.tail_power))
-    p = _solve_unit_sum(A.T @ A, A.T @ b, [(reg.lambda_smooth, C.T @ C),
-                                           (reg.lambda_tail, T.T @ T)])
+    AtA = A.T @ A
+    p = _solve_unit_sum(_penalized(AtA, [(reg.lambda_smooth, C.T @ C), (reg.lambda_tail, T.T @ T)]),
+                        A.T @ b)
     return 0.5 * (p + p[::-1])  # exact mirror symmetry (the problem is symmetric)
 
 
@@ -197,8 +205,8 @@ def _symmetrize(h: np.ndarray) -> np.ndarray:
     return sum(hs) / len(hs)
 
 
-def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
-    """eq. (81) in 2-D: the k x k kernel h3 with h1 (x) h3 ~ h2 (eq. 73), k^2 unknowns.
+def _normal_2d(h1, h2, k: int, reg: Regularization):
+    """Penalized normal matrix and right-hand side of eq. (81) in 2-D, over k^2 pixels.
 
     (A'A)[j, j'] = R[j - j'] with R the autocorrelation of h1, and (A'b)[j] the correlation
     of h2 with h1, so the (m+k-1)^2 x k^2 matrix A is never formed."""
@@ -208,12 +216,26 @@ def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization)
     off = R.shape[0] // 2
     yy, xx = np.divmod(np.arange(k * k), k)
     AtA = R[off + yy[:, None] - yy[None, :], off + xx[:, None] - xx[None, :]]
-    b = np.pad(h2, k // 2)
-    Atb = signal.correlate(b, h1, mode="valid").ravel()
+    Atb = signal.correlate(np.pad(h2, k // 2), h1, mode="valid").ravel()
     r = np.hypot(yy - k // 2, xx - k // 2)
     L, T = laplacian_2d(k), tail_weight(r, k, reg.tail_power)
-    h = _solve_unit_sum(AtA, Atb, [(reg.lambda_smooth, L.T @ L), (reg.lambda_tail, np.diag(T**2))])
-    return _symmetrize(h.reshape(k, k))
+    return _penalized(AtA, [(reg.lambda_smooth, L.T @ L), (reg.lambda_tail, np.diag(T**2))]), Atb
+
+
+def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
+    """eq. (81) in 2-D: the k x k kernel h3 with h1 (x) h3 ~ h2 (eq. 73), k^2 unknowns."""
+    M, Atb = _normal_2d(h1, h2, k, reg)
+    return _symmetrize(_solve_unit_sum(M, Atb).reshape(k, k))
+
+
+def solve_kernel_radial(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
+    """eq. (81) in 2-D restricted to circularly symmetric kernels h3 = sum_i g_i B_i, B_i the
+    pixel-integrated 1-px annuli of ``lift_profile``: the 2-D data term and operators of
+    ``solve_kernel_2d``, but only k // 2 + 1 unknowns (exact circular symmetry)."""
+    M, Atb = _normal_2d(h1, h2, k, reg)
+    B = _annulus_basis(k).reshape(k // 2 + 1, k * k).T      # [k^2, c+1]
+    g = _solve_unit_sum(B.T @ M @ B, B.T @ Atb, B.sum(axis=0))
+    return (B @ g).reshape(k, k)
 
 
 def residual_1d(h1y, profile, h2y) -> float:
@@ -261,7 +283,7 @@ def ratio_from_psfs(h1, h2, k: int, reg: Regularization, depth_m: float = float(
         profile = solve_profile(h1y, h2y, k, reg)
         h3 = lift_profile(profile)
     else:
-        h3 = solve_kernel_2d(h1, h2, k, reg)
+        h3 = (solve_kernel_2d if reg.method == "2d" else solve_kernel_radial)(h1, h2, k, reg)
         profile = project(h3)
     h3 = h3 / h3.sum()
     return Entry(float(depth_m), h3, profile, h1, h2, residual_2d(h1, h3, h2),
@@ -269,12 +291,12 @@ def ratio_from_psfs(h1, h2, k: int, reg: Regularization, depth_m: float = float(
 
 
 def default_kernel_size(lens, near_m: float, far_m: float) -> int:
-    """Default k: 2 ceil(2.5 s3) + 1, s3 = sqrt(var2 - var1) the rms width of the true ratio
-    at the far-from-focus end (variances add under convolution); chosen by the benchmark."""
-    f1, f2 = lens.camera.f_numbers
-    s3 = max(np.sqrt(max(lens.psf(d, f2).variance_px2() - lens.psf(d, f1).variance_px2(), 0.25))
-             for d in (near_m, far_m))
-    return 2 * int(np.ceil(2.5 * s3)) + 1
+    """Default k: the kernel size `dfdcal plan` recommends (1.5x the largest blur-radius
+    difference R2 - R1 + 2 px on each side, eq. 7 and 15). The benchmark
+    (docs/h3-regularization.md) finds the depth error flat for k between about 0.7x and
+    1.15x this value with a 65-px window, and rising for larger k (fewer valid pixels)."""
+    from .optics import plan_range
+    return plan_range(lens.camera, near_m, far_m).kernel_size
 
 
 def depth_grid(near_m: float, far_m: float, entries: int, spacing: str) -> np.ndarray:
@@ -457,6 +479,88 @@ def _describe_sha256(lens) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-__all__ = ["Regularization", "Entry", "build_table", "ratio_entry", "solve_profile",
-           "solve_kernel_2d", "lift_profile", "residual_1d", "residual_2d", "project",
-           "choose_lambda_lcurve", "depth_sigma", "OpticsError"]
+
+
+# --- what the CLI needs: sources, summaries, plots -----------------------------------------
+
+#: SOURCE value of `dfdcal build-table` for the built-in reference camera (no psf.h5).
+REFERENCE_SOURCE = "reference"
+#: The reference lens: thin-lens pillbox of the reference camera, Gaussian sigma 0.5 px.
+REFERENCE_SIGMA_PX = 0.5
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a table's PSFs come from: a lens, its identity and (optionally) its posterior."""
+
+    lens: object
+    family: str
+    source_sha256: str
+    posterior: object = None      # callable (m, seed) -> list of lenses, or None
+
+
+def open_source(source: str) -> Source:
+    """A psf.h5 written by `dfdcal fit` (dfdcal.psffile), or "reference" for the built-in
+    reference camera with a thin-lens PSF (ThinLens, sigma 0.5 px)."""
+    if source == REFERENCE_SOURCE:
+        from .lens import ThinLens
+        from .optics import REFERENCE_CAMERA
+        lens = ThinLens(REFERENCE_CAMERA, REFERENCE_SIGMA_PX)
+        return Source(lens, lens.family, _describe_sha256(lens))
+    from .psffile import read_psf_file
+    p = read_psf_file(source)
+    return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses)
+
+
+def summarize(table: Table) -> str:
+    """Human summary for `dfdcal inspect`: camera, range, K, k, residual and kernel stats."""
+    c, d, h = table.camera, table.depth_m, table.h3.astype(np.float64)
+    neg = -np.where(h < 0, h, 0).reshape(len(h), -1).sum(axis=1)
+    reg = table.regularization
+    lines = [
+        f"table_id {table.table_id}",
+        f"format {table.format_version}, dfdcal {table.dfdcal_version}, created {table.created_utc}",
+        f"source sha256 {table.source_sha256} ({table.provenance.get('family', '?')})",
+        f"camera: F = {c.focal_length_m * 1e3:g} mm, focus {c.focus_distance_m:g} m, pixel "
+        f"{c.pixel_pitch_m * 1e6:g} um, f/{c.f_numbers[0]:g} (image 1) and f/{c.f_numbers[1]:g} (image 2)",
+        f"range: {d[0]:.4f}-{d[-1]:.4f} m, K = {len(d)} entries, h3 k = {table.kernel_size}, "
+        f"h1/h2 m = {table.h1.shape[-1] if table.h1 is not None else '-'}",
+        f"regularization: method {reg.get('method')}, lambda_smooth {reg.get('lambda_smooth')}, "
+        f"lambda_tail {reg.get('lambda_tail')}, tail power {reg.get('tail_power')}",
+        f"residual eq. (82), 2-D: median {np.median(table.residual):.3f}, max "
+        f"{table.residual.max():.3f} (entry {int(table.residual.argmax())}); 1-D: median "
+        f"{np.median(table.residual_profile):.3f}, max {table.residual_profile.max():.3f}",
+        f"h3 negative mass: median {np.median(neg):.3f}, max {neg.max():.3f}; kernel sums "
+        f"{h.sum(axis=(1, 2)).min():.6f}..{h.sum(axis=(1, 2)).max():.6f}",
+    ]
+    if table.depth_sigma_m is not None:
+        s = table.depth_sigma_m
+        lines.append(f"depth sigma (posterior): {s.min() * 1e3:.2f}-{s.max() * 1e3:.2f} mm")
+    return "\n".join(lines)
+
+
+def plot_montage(table: Table, png_path, n: int = 8) -> None:
+    """PNG montage of ``n`` h3 kernels across the range, with their profiles below."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .atomic import atomic_path
+
+    idx = np.unique(np.linspace(0, len(table.depth_m) - 1, n).round().astype(int))
+    fig, ax = plt.subplots(2, len(idx), figsize=(2.0 * len(idx), 4.2), squeeze=False)
+    x = np.arange(table.kernel_size) - table.kernel_size // 2
+    for j, i in enumerate(idx):
+        h = table.h3[i]
+        v = np.abs(h).max()
+        ax[0, j].imshow(h, cmap="RdBu_r", vmin=-v, vmax=v)
+        ax[0, j].set_title(f"{table.depth_m[i]:.4f} m\nres {table.residual[i]:.3f}", fontsize=8)
+        ax[0, j].axis("off")
+        ax[1, j].plot(x, table.h3_profile[i], lw=1)
+        ax[1, j].axhline(0, color="k", lw=0.5)
+        ax[1, j].tick_params(labelsize=6)
+    fig.suptitle(f"h3 kernels (k = {table.kernel_size}) and 1-D profiles", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(png_path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)

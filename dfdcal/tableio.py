@@ -46,7 +46,7 @@ class Table:
     regularization: dict
     provenance: dict
     source_sha256: str
-    h1: np.ndarray | None = None    # float32 [K, m, m]
+    h1: np.ndarray | None = None    # float32 [K, m, m], required when writing
     h2: np.ndarray | None = None
     depth_sigma_m: np.ndarray | None = None
     format_version: str = FORMAT_VERSION
@@ -64,8 +64,8 @@ class Table:
 
 
 def table_id(depth_m, h3, h1=None, h2=None) -> str:
-    """sha256 (hex) of the little-endian bytes of /depth_m (float64), /h3 (float32, C order)
-    and, when present, /h1 then /h2 (float32): equal kernels and depths give equal ids."""
+    """sha256 (hex) of the little-endian bytes of /depth_m (float64), then /h3, /h1, /h2
+    (float32, C order): equal kernels and depths give equal ids."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(depth_m, dtype="<f8").tobytes())
     for a in (h3, h1, h2):
@@ -95,8 +95,9 @@ def write_table(path, table: Table) -> Path:
         _dataset(f, "residual", table.residual, "<f4")
         _dataset(f, "residual_profile", table.residual_profile, "<f4")
         for name in ("h1", "h2"):
-            if getattr(table, name) is not None:
-                _dataset(f, name, getattr(table, name), "<f4")
+            if getattr(table, name) is None:
+                raise ValueError(f"table.{name} is required by format {FORMAT_VERSION}")
+            _dataset(f, name, getattr(table, name), "<f4")
         if table.depth_sigma_m is not None:
             _dataset(f, "depth_sigma_m", table.depth_sigma_m, "<f8")
         g = f.create_group("camera")
@@ -239,14 +240,10 @@ def _validate_open(f) -> list[str]:
             _check_kernels(name, d.get(name), "<f4", 1, problems)
             if name in d and d[name].size and np.any(d[name] < 0):
                 problems.append(f"/{name}: residuals MUST be >= 0")
-    present = [n for n in ("h1", "h2") if n in f]
-    if len(present) == 1:
-        problems.append(f"/{present[0]} is present without its partner: /h1 and /h2 come together")
-    for n in present:
-        if n in d and _check_kernels(n, d[n], "<f4", 3, problems) and "h1" in d and "h2" in d \
-                and d["h1"].shape != d["h2"].shape:
-            problems.append("/h1 and /h2 MUST have the same shape")
-            break
+    ok = [n in f and (n not in d or _check_kernels(n, d[n], "<f4", 3, problems)) for n in ("h1", "h2")]
+    problems += [f"/{n}: required dataset is missing" for n in ("h1", "h2") if n not in f]
+    if all(ok) and "h1" in d and "h2" in d and d["h1"].shape != d["h2"].shape:
+        problems.append("/h1 and /h2 MUST have the same shape")
     if "depth_sigma_m" in d:
         s = d["depth_sigma_m"]
         if s.dtype != np.float64 or s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(s < 0):
