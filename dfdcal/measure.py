@@ -144,8 +144,8 @@ def _row_centroids(strip: Strip, line, half_cols):
     u = (x - c0) / half_cols
     w = np.where(np.abs(u) <= 1, 0.54 + 0.46 * np.cos(np.pi * u), 0.0)
     wd = np.where(np.isfinite(d), w * d, 0.0)
-    s = wd.sum(axis=1)
-    cen = (wd * x).sum(axis=1) / np.where(s > 0, s, np.nan)
+    s = np.where(wd.sum(axis=1) > 0, wd.sum(axis=1), np.nan)   # NaN: no edge in this row
+    cen = (wd * x).sum(axis=1) / s
     if strip.var is None:
         return cen, np.full(cen.shape, np.nan)
     # d_j = v_{j+1} - v_j: centroid = sum(g_j d_j) / S with g_j = w_j (x_j - cen)
@@ -255,7 +255,7 @@ def _support(x, e, noise):
     return max(xl, xr, BIN_PX)
 
 
-def analyse_strip(strip: Strip, line0, half_width_px, *, white_clipped_note="") -> EdgeAnalysis:
+def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
     """Steps 1-7 of the module docstring on one strip; quality flags set ``used``/reason."""
     fit = fit_edge(strip, line0)
     rows = strip.rows[:, None].astype(float)
@@ -331,7 +331,7 @@ def analyse_strip(strip: Strip, line0, half_width_px, *, white_clipped_note="") 
     reasons = []
     n_clip = int(np.sum(strip.clipped))
     if n_clip:
-        reasons.append(f"clipped: {n_clip} pixels at or above the white level{white_clipped_note}")
+        reasons.append(f"clipped: {n_clip} pixels at or above the white level")
     if cnr < MIN_CNR:
         reasons.append(f"contrast too low for the noise: step/sigma = {cnr:.1f} < {MIN_CNR:g}")
     if fit.n_rows < MIN_ROWS:
@@ -490,8 +490,9 @@ class CaptureReport:
     notes: list[str] = field(default_factory=list)
 
 
-def measure_capture(cap, image: CaptureImage, chart=None, white_note=""):
+def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
     """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
+    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
     Returns (CaptureMeasurement, CaptureReport, detection or None)."""
     from .measfile import CaptureMeasurement
 
@@ -504,7 +505,9 @@ def measure_capture(cap, image: CaptureImage, chart=None, white_note=""):
         from .targets import ChartNotFound, detect_chart
 
         try:
-            det = detect_chart(image.mean, chart)
+            scale = None if camera is None else float(
+                camera.magnification(cap.distance_m) / camera.pixel_pitch_m * 1e-3)
+            det = detect_chart(image.mean, chart, scale)
         except ChartNotFound as e:
             raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
         located = (f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
@@ -577,7 +580,7 @@ def measure_manifest(manifest_path, channel="luma", plots_dir=None, skip_bad=Fal
         try:
             image = load_capture(cap.images, man.response, man.black_level, man.white_level,
                                  channel)
-            cm, rep, det = measure_capture(cap, image, chart)
+            cm, rep, det = measure_capture(cap, image, chart, man.camera)
         except InputError as e:
             if not skip_bad:
                 raise

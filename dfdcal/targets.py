@@ -502,10 +502,26 @@ def _match(H, spec_rects, quads):
     return pairs, rms
 
 
-def detect_chart(img, spec) -> Detection:
+def _scale_px_per_mm(H, spec):
+    """Mean image scale at the chart centre: sqrt of the Jacobian determinant of H."""
+    c = np.array([spec["width_mm"], spec["height_mm"]]) / 2
+    p = cv2.perspectiveTransform(np.array([[c, c + (1, 0), c + (0, 1)]], np.float64), H)[0]
+    a, b = p[1] - p[0], p[2] - p[0]
+    return float(np.sqrt(abs(a[0] * b[1] - a[1] * b[0])))
+
+
+def _in_view(H, P, shape):
+    q = cv2.perspectiveTransform(P.reshape(-1, 1, 2), H).reshape(-1, 2)
+    return bool(np.all((q >= 0) & (q <= (shape[1] - 1, shape[0] - 1))))
+
+
+def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
     """Locate the chart in a linear image: ArUco for identity and orientation when the
     markers decode, the rectangles (blur-robust) for the homography chart-mm -> image px.
-    Raises ChartNotFound with the reason."""
+    ``expected_px_per_mm`` (from the capture's distance and the camera, eq. 15 with the
+    magnification D_i/D_o) checks that the spec's physical size matches the image within
+    20 %. Every rectangle the homography puts fully in view must be found. Raises
+    ChartNotFound with the reason."""
     spec_rects = [np.asarray(r["corners_mm"], np.float64) for r in spec["rectangles"]]
     spec_ids = {m["id"]: np.asarray(m["corners_mm"], np.float64) for m in spec["markers"]}
     found = _decode_markers(img, spec)
@@ -559,6 +575,17 @@ def detect_chart(img, spec) -> Detection:
     if score < 0.5:
         raise ChartNotFound(f"the image does not look like chart {spec['chart_id']} "
                             f"(template correlation {score:.2f} < 0.5): wrong target spec?")
+    in_view = sum(_in_view(H, P, img.shape) for P in spec_rects)
+    if n < in_view:
+        raise ChartNotFound(f"only {n} of the {in_view} rectangles of chart {spec['chart_id']} "
+                            "that should be in view were found: wrong target spec?")
+    if expected_px_per_mm:
+        scale = _scale_px_per_mm(H, spec)
+        if not 0.8 < scale / expected_px_per_mm < 1.25:
+            raise ChartNotFound(
+                f"chart {spec['chart_id']} appears at {scale:.2f} px/mm but the capture's distance "
+                f"and the camera give {expected_px_per_mm:.2f} px/mm: wrong target spec (chart "
+                "size) or wrong distance_m?")
     if rms > max(2.0, 0.03 * size):
         raise ChartNotFound(f"rectangle corners deviate {rms:.1f} px rms from a homography of "
                             f"chart {spec['chart_id']}: wrong target spec or strong distortion?")
