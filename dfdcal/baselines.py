@@ -97,7 +97,7 @@ def inverse_filter_depth(table: Table, image1, image2, window: int = 64, stride:
     Returns a ``runtime.DepthResult`` at the input resolution: depth (NaN where the fit is
     not a downturned quadratic or outside the windows' reach), confidence 1 for a valid fit
     and 0 otherwise, cost = relative misfit of the quadratic to the regularized H3, index =
-    the depth's fractional position in the table (for comparison), at_end = depth outside
+    the depth's fractional position in the table (for comparison; entry = nearest), at_end = depth outside
     the table's range. The table supplies only the camera and the starting valid circle.
     """
     i1 = np.asarray(image1, float)
@@ -162,6 +162,7 @@ def _to_pixels(table, grid, misfit, cy, cx, s, shape, n) -> DepthResult:
     lo, hi = table.depth_m.min(), table.depth_m.max()
     at_end = np.isfinite(depth) & ((depth < lo) | (depth > hi))
     conf = np.isfinite(depth).astype(float)
-    return DepthResult(depth=depth, confidence=conf, cost=cost, index=index,
+    entry = np.where(np.isfinite(index), np.rint(np.nan_to_num(index)), -1).astype(np.intp)
+    return DepthResult(depth=depth, confidence=conf, cost=cost, index=index, entry=entry,
                        gain=np.full(shape, np.nan), at_end=at_end, method="inverse-filter",
                        window=n, threshold=0.5)

@@ -261,8 +261,9 @@ def validate(table):
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
               help="Depth map in metres: float32 TIFF (.tif/.tiff) or .npy; NaN = no estimate.")
 @click.option("--method", type=click.Choice(["ratio", "equalize", "inverse-filter"]),
-              default="ratio", show_default=True,
-              help="ratio: eq. (72) with the table's h3; equalize: i1*h2 vs i2*h1; "
+              default=None,
+              help="equalize: i1*h2 vs i2*h1 (default: the most accurate, "
+                   "docs/runtime-methods.md); ratio: eq. (72) with the table's h3; "
                    "inverse-filter: the paper's baseline, eq. (41)-(62).")
 @click.option("--confidence", type=click.Path(dir_okay=False), default=None,
               help="Also write the confidence map in [0, 1] (float32 TIFF or .npy).")
@@ -308,10 +309,10 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
     if confidence:
         write_float_map(confidence, r.confidence)
     if preview:
-        write_preview(preview, r.depth, f"{Path(image1).name}: {method}, window {r.window}")
+        write_preview(preview, r.depth, f"{Path(image1).name}: {r.method}, window {r.window}")
     ok = np.isfinite(r.depth)
     rng = f", {np.nanmin(r.depth):.3f}-{np.nanmax(r.depth):.3f} m" if ok.any() else ""
-    click.echo(f"wrote {output}: {r.depth.shape[1]}x{r.depth.shape[0]}, method {method}, "
+    click.echo(f"wrote {output}: {r.depth.shape[1]}x{r.depth.shape[0]}, method {r.method}, "
                f"window {r.window}, {100 * ok.mean():.1f} % of pixels with depth{rng}, "
                f"{int(r.at_end[ok].sum())} at a table end")
 

@@ -30,7 +30,7 @@ def white_level(*images) -> float:
     return 255.0 if max(float(np.max(i)) for i in images) <= 255 else 65535.0
 
 
-def run_depth(table_path, image1_path, image2_path, method: str = "ratio", window=None,
+def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
               response: str = "linear", black_level: float = 0.0, white=None,
               progress=None) -> DepthRun:
     """Depth map from two frames. Errors (bad table, sizes, window) raise InputError."""
@@ -38,6 +38,7 @@ def run_depth(table_path, image1_path, image2_path, method: str = "ratio", windo
     from .imageio import read_frame
     from .radiometry import linearize
 
+    method = method or runtime.DEFAULT_METHOD
     if method not in METHODS:
         raise InputError(f"--method {method!r} is not one of {', '.join(METHODS)}")
     try:

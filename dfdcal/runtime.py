@@ -71,6 +71,9 @@ FORMAT_MAJOR = 1
 #: Tolerance on the unit sum of stored kernels (float32 storage rounds at ~1e-7 per value).
 SUM_TOL = 1e-4
 METHODS = ("ratio", "equalize")
+#: Blur equalization was the more accurate criterion on every simulated scene, at every
+#: window size (benchmarks/runtime_methods.py, docs/runtime-methods.md).
+DEFAULT_METHOD = "equalize"
 
 #: Confidence parameters (see ``estimate_depth``).
 DEFAULT_THRESHOLD = 0.1
@@ -113,8 +116,8 @@ class Table:
     camera: TableCamera
     depth_m: np.ndarray          # [K], strictly monotonic
     h3: np.ndarray               # [K, k, k]
-    h1: np.ndarray | None        # [K, m, m] (optional in the format, needed by "equalize")
-    h2: np.ndarray | None        # [K, m, m]
+    h1: np.ndarray               # [K, m, m]
+    h2: np.ndarray               # [K, m, m]
     residual: np.ndarray         # [K], eq. (82)
     depth_sigma_m: np.ndarray | None
     attrs: dict
@@ -128,9 +131,6 @@ class Table:
         if method == "ratio":
             return self.h3, None
         if method == "equalize":
-            if self.h1 is None:
-                raise ValueError(f"{self.path}: method 'equalize' needs /h1 and /h2, which this "
-                                 "table does not store; use method 'ratio'")
             return self.h2, self.h1
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
 
@@ -144,14 +144,13 @@ _HEX64 = re.compile(r"^[0-9a-f]{64}$")
 _UTC = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d+)?Z$")
 
 
-def table_id(depth_m, h3, h1=None, h2=None) -> str:
-    """sha256 (hex) over the little-endian bytes of /depth_m (float64) then /h3 and, when
-    present, /h1 and /h2 (float32, C order): identical tables have the same id."""
+def table_id(depth_m, h3, h1, h2) -> str:
+    """sha256 (hex) over the little-endian bytes of /depth_m (float64) then /h3, /h1, /h2
+    (float32, C order): identical tables have the same id (docs/table-format.md sec. 5)."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(depth_m, "<f8").tobytes())
     for k in (h3, h1, h2):
-        if k is not None:
-            h.update(np.ascontiguousarray(k, "<f4").tobytes())
+        h.update(np.ascontiguousarray(k, "<f4").tobytes())
     return h.hexdigest()
 
 
@@ -168,9 +167,10 @@ def _version_problem(attrs) -> str | None:
     m = re.fullmatch(r"(\d+)\.(\d+)", v)
     if not m:
         return f"root attribute format_version {v!r} is not 'MAJOR.MINOR'"
-    if int(m.group(1)) != FORMAT_MAJOR:
-        return (f"format_version {v} cannot be read by this runtime (it reads "
-                f"{FORMAT_MAJOR}.x); use a runtime for version {m.group(1)}.x")
+    if int(m.group(1)) > FORMAT_MAJOR:
+        return f"format_version {v} is newer than this reader ({FORMAT_MAJOR}.x): upgrade the runtime"
+    if int(m.group(1)) < FORMAT_MAJOR:
+        return f"format_version {v} is older than any version this reader knows ({FORMAT_MAJOR}.x)"
     return None
 
 
@@ -180,8 +180,8 @@ def _read_datasets(f, problems) -> dict:
     for name, obj in f.items():
         if not isinstance(obj, h5py.Dataset):
             continue
-        if not (obj.compression == "gzip" and obj.shuffle and obj.fletcher32):
-            problems.append(f"/{name} is not stored with gzip + shuffle + fletcher32")
+        if not (obj.chunks and obj.compression == "gzip" and obj.shuffle and obj.fletcher32):
+            problems.append(f"/{name} is not stored chunked with gzip + shuffle + fletcher32")
         try:
             data[name] = obj[()]
         except OSError as e:
@@ -239,13 +239,10 @@ def _table_problems(f, attrs: dict, d: dict) -> list[str]:
         _check_array(name, d.get(name), "<f4", (K,), problems)
         if name in d and np.any(d[name] < 0):
             problems.append(f"/{name} must be >= 0")
-    if ("h1" in d) != ("h2" in d):
-        problems.append("/h1 and /h2 must be present together")
-    elif "h1" in d:
-        for name in ("h1", "h2"):
-            _check_array(name, d[name], "<f4", (K, "odd", "odd"), problems, unit_sum=True)
-        if d["h1"].shape != d["h2"].shape:
-            problems.append("/h1 and /h2 must have the same shape")
+    for name in ("h1", "h2"):
+        _check_array(name, d.get(name), "<f4", (K, "odd", "odd"), problems, unit_sum=True)
+    if "h1" in d and "h2" in d and d["h1"].shape != d["h2"].shape:
+        problems.append("/h1 and /h2 must have the same shape")
     if "depth_sigma_m" in d:
         s = d["depth_sigma_m"]
         _check_array("depth_sigma_m", s, "<f8", (K,), problems)
@@ -270,7 +267,7 @@ def _table_problems(f, attrs: dict, d: dict) -> list[str]:
         problems.append(f"/regularization kernel_size {int(reg['kernel_size'])} != /h3 size {k}")
     problems += [f"/regularization {n} must be >= 0" for n in ("lambda_smooth", "lambda_tail")
                  if n in reg and not float(reg[n]) >= 0]
-    if not problems and _text(attrs["table_id"]) != table_id(depth, h3, d.get("h1"), d.get("h2")):
+    if not problems and _text(attrs["table_id"]) != table_id(depth, h3, d["h1"], d["h2"]):
         problems.append("table_id does not match the sha256 of /depth_m, /h3, /h1, /h2 "
                         "(data changed after writing)")
     return problems
@@ -311,8 +308,8 @@ def load_table(path) -> Table:
 
     return Table(path=path, format_version=attrs["format_version"],
                  table_id=attrs["table_id"], camera=TableCamera(**cam),
-                 depth_m=frozen(d["depth_m"]), h3=frozen(d["h3"]), h1=frozen(d.get("h1")),
-                 h2=frozen(d.get("h2")), residual=frozen(d["residual"]),
+                 depth_m=frozen(d["depth_m"]), h3=frozen(d["h3"]), h1=frozen(d["h1"]),
+                 h2=frozen(d["h2"]), residual=frozen(d["residual"]),
                  depth_sigma_m=frozen(d.get("depth_sigma_m")), attrs=attrs)
 
 
@@ -401,12 +398,14 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 8):
     return cost, gain
 
 
-def _texture(b1: np.ndarray, n: int) -> np.ndarray:
-    """Squared contrast var / mean^2 of image 1 in every n x n window."""
-    s1, s2 = _box(b1, n), _box(b1 * b1, n)
-    mean = s1 / n**2
+def _texture(b2: np.ndarray, n: int, k: int) -> np.ndarray:
+    """Squared contrast var / mean^2 of image 2 in the compared region of every window:
+    the centre (n - k + 1)^2 pixels, where the cost of eq. (72) is summed."""
+    m = n - k + 1
+    c = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
+    mean = _box(c, m) / m**2
     with np.errstate(divide="ignore", invalid="ignore"):
-        c2 = np.maximum(s2 / n**2 - mean**2, 0.0) / mean**2
+        c2 = np.maximum(_box(c * c, m) / m**2 - mean**2, 0.0) / mean**2
     return np.where(np.isfinite(c2), c2, 0.0)
 
 
@@ -414,6 +413,7 @@ def _texture(b1: np.ndarray, n: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Minimum:
+    entry: np.ndarray       # integer argmin
     index: np.ndarray       # fractional entry index
     cost: np.ndarray
     gain: np.ndarray
@@ -445,7 +445,7 @@ def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
         np.put_along_axis(others, np.clip(j + d, 0, K - 1)[None], np.inf, axis=0)
     other = others.min(axis=0)
     runner = np.where(np.isfinite(other), other, cost.max(axis=0))
-    return _Minimum(j + np.clip(delta, -0.5, 0.5), c0, take(gain, j), curv, runner,
+    return _Minimum(j, j + np.clip(delta, -0.5, 0.5), c0, take(gain, j), curv, runner,
                     ~interior)
 
 
@@ -453,8 +453,8 @@ def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
                 sharpness: float) -> np.ndarray:
     """Product of three factors in [0, 1]:
 
-    texture     c^2 / (c^2 + contrast^2), c the contrast (std / mean) of image 1 in the
-                window: flat windows carry no depth;
+    texture     c^2 / (c^2 + contrast^2), c the contrast (std / mean) of image 2 in the
+                compared region of the window: flat regions carry no depth;
     curvature   1 / (1 + (w / sharpness)^2), w = sqrt(cost_min / curvature) / (K - 1) the
                 half-width (as a fraction of the table) at which the parabola doubles the
                 minimum cost: a flat minimum is imprecise;
@@ -481,6 +481,7 @@ class DepthResult:
     cost        minimum normalized cost 1 - S_ab^2 / (S_aa S_bb) (residual of eq. 72 over
                 the energy of the compared image); NaN outside the valid region
     index       fractional table index of the minimum (NaN outside the valid region)
+    entry       integer argmin of the cost over entries (-1 outside the valid region)
     gain        least-squares brightness gain at the minimum (~ (f_1/f_2)^2 for ratio)
     at_end      the minimum is at the first or last entry: the true depth may lie
                 outside the table's range (depth is then the end entry's)
@@ -490,6 +491,7 @@ class DepthResult:
     confidence: np.ndarray
     cost: np.ndarray
     index: np.ndarray
+    entry: np.ndarray
     gain: np.ndarray
     at_end: np.ndarray
     method: str
@@ -500,8 +502,7 @@ class DepthResult:
 def default_window(table: Table, method: str = "ratio") -> int:
     """2 k + 1 for the largest kernel the method convolves with: the compared region
     (N - k + 1)^2 then has k + 2 pixels a side, comparable to the kernel's support."""
-    k = max(h.shape[-1] for h in table.kernels(method) if h is not None)
-    return 2 * k + 1
+    return 2 * table.kernels(method)[0].shape[-1] + 1
 
 
 def _check_images(table: Table, image1, image2, window: int, method: str):
@@ -514,7 +515,7 @@ def _check_images(table: Table, image1, image2, window: int, method: str):
                          f"{i2.shape[1]}x{i2.shape[0]} pixels; both must have the same size")
     if not (np.all(np.isfinite(i1)) and np.all(np.isfinite(i2))):
         raise ValueError("images contain non-finite values")
-    k = max(h.shape[-1] for h in table.kernels(method) if h is not None)
+    k = table.kernels(method)[0].shape[-1]
     if not int(window) == window or window <= k:
         raise ValueError(f"window {window} must be an integer larger than the table's "
                          f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
@@ -542,7 +543,7 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 
 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
-                   method: str = "ratio", *, threshold: float = DEFAULT_THRESHOLD,
+                   method: str = DEFAULT_METHOD, *, threshold: float = DEFAULT_THRESHOLD,
                    contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
                    tile: int = 128, threads: int | None = None,
                    progress=None) -> DepthResult:
@@ -559,7 +560,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         N, the side of the image-1 window centred on each output pixel (N > k). Default
         ``default_window``. Even N centres the window half a pixel up-left.
     method : "ratio" | "equalize"
-        Cost criterion (module docstring).
+        Cost criterion (module docstring); ``DEFAULT_METHOD`` = "equalize".
     threshold : float
         Depth is NaN where confidence < threshold.
     contrast, sharpness : float
@@ -588,6 +589,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
 
     out = {name: np.full((H, W), np.nan) for name in ("cost", "index", "gain", "confidence")}
     at_end = np.zeros((H, W), bool)
+    entry = np.full((H, W), -1, np.intp)
 
     def run(tile_origin):
         y, x = tile_origin
@@ -596,8 +598,9 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         m = _minimum(*_cost_block(i1[sl], i2[sl], conv1, conv2, n))
         dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
         out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
-        out["confidence"][dst] = _confidence(m, _texture(i1[sl], n), K, contrast, sharpness)
-        at_end[dst] = m.at_end
+        out["confidence"][dst] = _confidence(m, _texture(i2[sl], n, conv1.k), K, contrast,
+                                         sharpness)
+        at_end[dst], entry[dst] = m.at_end, m.entry
 
     # Tiles are independent and numpy/FFT release the GIL: threads use both cores.
     with ThreadPoolExecutor(threads) as pool:
@@ -611,7 +614,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     ok = np.isfinite(out["index"]) & (conf >= threshold)
     # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
     depth[ok] = 1.0 / np.interp(out["index"][ok], np.arange(K), inv)
-    return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"],
+    return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"], entry=entry,
                        gain=out["gain"], at_end=at_end, method=method, window=n,
                        threshold=float(threshold))
 

@@ -99,6 +99,7 @@ CORRUPTIONS = {
     "newer major version": (lambda f: f.attrs.__setitem__("format_version", "2.0"), "2.0"),
     "not a table": (lambda f: f.attrs.__setitem__("format", "something-else"), "format"),
     "missing h3": (lambda f: f.__delitem__("h3"), "/h3"),
+    "missing h1": (lambda f: f.__delitem__("h1"), "/h1"),
     "swapped f-numbers": (lambda f: f["camera"].attrs.__setitem__("f_number_1", 1.0), "f_number_1"),
     "decreasing depth": (lambda f: f["depth_m"].__setitem__(slice(0, 2), [0.95, 0.90]), "depth_m"),
 }
@@ -144,6 +145,7 @@ def test_fast_cost_equals_literal_eq72(table, slanted, method):
                                                  rng.integers(h0, 70 - h0, 10))]
     ref = runtime.reference_cost(table, i1, i2, T.WINDOW, pixels, method)
     for (y, x), c in zip(pixels, ref):
+        assert fast.entry[y, x] == np.argmin(c)
         assert abs(fast.index[y, x] - np.argmin(c)) <= 0.5
         assert fast.cost[y, x] == pytest.approx(c.min(), rel=1e-8, abs=1e-14)
 
@@ -176,7 +178,7 @@ def test_tiled_equals_untiled(table, slanted, method):
         a, b = getattr(whole, name), getattr(tiled, name)
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9, equal_nan=True, err_msg=name)
-    np.testing.assert_array_equal(np.floor(whole.index + 0.5), np.floor(tiled.index + 0.5))
+    np.testing.assert_array_equal(whole.entry, tiled.entry)
     np.testing.assert_array_equal(whole.at_end, tiled.at_end)
 
 
@@ -352,3 +354,4 @@ def test_cli_depth_warns_on_swapped_images(table_path, frames, tmp_path, capsys)
     code, _, stderr = _cli(["depth", table_path, frames["i2"], frames["i1"], "-o",
                             tmp_path / "d.tiff", "--window", T.WINDOW], capsys)
     assert code == 0 and "warning" in stderr and "swapped" in stderr
+
