@@ -374,6 +374,52 @@ def measure(manifest, output, plots_dir, skip_bad, channel):
     click.echo(f"wrote {output}")
 
 
+@cli.command()
+@click.argument("measurements", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="psf.h5 to write (atomically).")
+@click.option("--model", type=click.Choice(["auto", "pillbox", "gauss", "pillbox-gauss",
+                                            "diffraction", "measured"]),
+              default="auto", show_default=True,
+              help="PSF family; auto fits every parametric family and keeps the lowest BIC; "
+                   "measured keeps the measured LSFs (interpolated in blur radius).")
+@click.option("--walkers", type=int, default=16, show_default=True, help="emcee walkers.")
+@click.option("--steps", type=int, default=2500, show_default=True,
+              help="emcee steps per walker (0: MAP only). Converged needs >= 50 tau after burn-in.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed (reproducible runs).")
+@click.option("--global-opt", default="GN_CRS2_LM", show_default=True,
+              type=click.Choice(["GN_CRS2_LM", "GN_DIRECT_L", "GN_ISRES", "GN_ESCH", "none"]),
+              help="nlopt global algorithm over the prior box.")
+@click.option("--local-opt", default="LN_BOBYQA", show_default=True,
+              type=click.Choice(["LN_BOBYQA", "LN_SBPLX", "LN_NELDERMEAD", "LN_COBYLA"]),
+              help="nlopt local algorithm polishing the MAP.")
+@click.option("--wavelength-nm", type=float, default=550.0, show_default=True,
+              help="Wavelength of the diffraction family.")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
+              help="Write LSF, blur-vs-distance and corner plots into this folder.")
+def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt, wavelength_nm,
+        plots_dir):
+    """Fit PSF models to measurements.h5 (from `dfdcal measure`) and write psf.h5.
+
+    One parameter set (focal length, focus distance, both effective f-numbers, shape) per
+    family is fitted to every used edge at once: MAP by nlopt, posterior by emcee, families
+    compared by BIC. Priors come from the nominal camera in the measurements file.
+    """
+    from .fit import fit_file
+
+    out = fit_file(measurements, output, model, walkers, steps, seed, global_opt, local_opt,
+                   wavelength_nm * 1e-9, plots_dir, "dfdcal " + " ".join(sys.argv[1:]))
+    for line in out.report:
+        click.echo(line)
+    rec = out.record
+    for name, value in zip(rec.param_names, rec.map_theta):
+        click.echo(f"  {name:>18} = {value:.6g}")
+    click.echo(f"  {'noise_scale':>18} = {rec.noise_scale:.4g}")
+    for w in rec.warnings:
+        click.echo(f"warning: {w}", err=True)
+    click.echo(f"wrote {output}")
+
+
 def main(argv=None):
     """Console entry point: InputError / OpticsError -> one line on stderr, exit 2."""
     try:

@@ -374,38 +374,53 @@ def _lsf(psf, x) -> np.ndarray:
     return y / y.sum()
 
 
-def depth_sigma(lens_samples, depths_m, profiles, m: int) -> np.ndarray:
+def depth_sigma(lens, lens_samples, depths_m, profiles, m: int) -> np.ndarray:
     """Depth uncertainty per entry propagated from PSF posterior samples.
 
-    For each posterior lens j and entry depth D_e, the table is searched as the runtime
-    would for a point scene: the entry minimizing the 1-D cost ||h1y_j (x) h3y_e' - h2y_j||^2
-    (eq. 72 for an impulse), refined by a parabola through the minimum and its neighbours
-    and converted to depth by interpolation in 1/D. sigma_e is the rms of (D_j - D_e)."""
+    For a lens and each entry depth D_e, the table is searched as the runtime would for a
+    point scene: the entry minimizing the 1-D cost ||h1y (x) h3y_e' - h2y||^2 (eq. 72 for an
+    impulse), refined by a parabola through the minimum and its neighbours and converted to
+    depth by interpolation in 1/D. sigma_e is the rms over the posterior lenses of
+    (D_j - D_MAP), D_MAP the depth the same search gives for the MAP ``lens`` (this removes
+    the small bias of the parabola refinement, which is not posterior uncertainty). At the
+    two end entries the search can extrapolate by at most one entry, so sigma is a lower
+    bound there when the posterior is wider than that."""
     depths_m = np.asarray(depths_m, float)
-    K, k = profiles.shape
     x = np.arange(m) - m // 2
-    f1, f2 = lens_samples[0].camera.f_numbers
-    err = np.zeros((len(lens_samples), K))
-    for j, ln in enumerate(lens_samples):
+
+    def found(ln):
+        """Depth the table reports for a point at each entry depth, imaged by lens ``ln``
+        (at its own f-numbers: posterior samples carry their own effective f-numbers)."""
+        f1, f2 = ln.camera.f_numbers
+        out = np.zeros(len(depths_m))
         for e, d in enumerate(depths_m):
             h1y, h2y = _lsf(ln.psf(d, f1), x), _lsf(ln.psf(d, f2), x)
-            pred = convolution_matrix(h1y, k) @ profiles.T          # [m + k - 1, K]
-            cost = ((pred - np.pad(h2y, k // 2)[:, None]) ** 2).sum(axis=0)
-            err[j, e] = _index_to_depth(_subentry(cost), depths_m) - d
+            pred = convolution_matrix(h1y, profiles.shape[1]) @ profiles.T      # [m+k-1, K]
+            cost = ((pred - np.pad(h2y, profiles.shape[1] // 2)[:, None]) ** 2).sum(axis=0)
+            out[e] = _index_to_depth(_subentry(cost), depths_m)
+        return out
+
+    ref = found(lens)
+    err = np.stack([found(ln) - ref for ln in lens_samples])
     return np.sqrt((err**2).mean(axis=0))
 
 
 def _subentry(cost: np.ndarray) -> float:
-    """Fractional index of the minimum of ``cost`` (parabola through the three nearest)."""
+    """Fractional index of the minimum of ``cost``: a parabola through the three nearest
+    entries, allowed to extrapolate up to one entry beyond the ends of the table (so that
+    a depth just outside the range is not clipped onto the last entry)."""
     i = int(np.clip(np.argmin(cost), 1, len(cost) - 2))
     a, b, c = cost[i - 1], cost[i], cost[i + 1]
     den = a - 2 * b + c
-    return float(np.clip(i + (0.5 * (a - c) / den if den > 0 else 0.0), 0, len(cost) - 1))
+    t = i + (0.5 * (a - c) / den if den > 0 else 0.0)
+    return float(np.clip(t, -1.0, len(cost)))
 
 
 def _index_to_depth(t: float, depths_m: np.ndarray) -> float:
-    inv = np.interp(t, np.arange(len(depths_m)), 1.0 / depths_m)
-    return float(1.0 / inv)
+    """Depth at fractional index t, linear in 1/D (extrapolated beyond the ends)."""
+    inv = 1.0 / depths_m
+    i = int(np.clip(np.floor(t), 0, len(inv) - 2))
+    return float(1.0 / (inv[i] + (t - i) * (inv[i + 1] - inv[i])))
 
 
 def build_table(lens, near_m: float, far_m: float, entries: int = 64, spacing: str = "inverse",
@@ -451,7 +466,8 @@ def build_table(lens, near_m: float, far_m: float, entries: int = 64, spacing: s
     ents = [ratio_entry(lens, d, k, reg, m) for d in it]
     sigma = None
     if posterior_lenses:
-        sigma = depth_sigma(list(posterior_lenses), depths, np.stack([e.profile for e in ents]), m)
+        sigma = depth_sigma(lens, list(posterior_lenses), depths,
+                            np.stack([e.profile for e in ents]), m)
     reg_attrs = reg.attrs() | {"kernel_size": int(k),
                                "auto": auto.explain() if auto else "no (explicit lambdas)"}
     prov = {"family": str(getattr(lens, "family", type(lens).__name__)),

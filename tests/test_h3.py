@@ -113,10 +113,24 @@ def test_default_residuals_over_the_reference_range_stay_at_the_measured_level(s
     assert np.allclose(t.h3.sum(axis=1), t.h3_profile, atol=1e-6)
 
 
-def test_rim_lens_outside_the_family_still_gives_valid_kernels():
-    t = h3.build_table(RimLens(REFERENCE_CAMERA), 0.88, 0.95, entries=3, kernel_size=21)
-    assert np.all(np.abs(t.h3.astype(np.float64).sum(axis=(1, 2)) - 1) < 1e-5)
-    assert np.all(np.isfinite(t.residual)) and np.all(t.residual < 0.5)
+@pytest.mark.parametrize("method", h3.METHODS)
+def test_rim_lens_outside_the_family_still_gives_valid_kernels(method):
+    """A bright-rim PSF (not a pillbox) at every method: unit sum, symmetric; a solution
+    fits better than not dividing at all (h3 = delta) in the space it was solved in."""
+    lens, k = RimLens(REFERENCE_CAMERA), 21
+    depths = [0.88, 0.95]
+    m = h3.psf_size(lens, depths)
+    for d in depths:
+        e = h3.ratio_entry(lens, d, k, h3.Regularization(method=method), m)
+        assert abs(e.h3.sum() - 1) < 1e-12 and np.allclose(e.h3, e.h3[::-1, ::-1])
+        delta = np.linalg.norm(e.h1 - e.h2) / np.linalg.norm(e.h2)
+        p1, p2 = h3.project(e.h1), h3.project(e.h2)
+        delta_1d = np.linalg.norm(p1 - p2) / np.linalg.norm(p2)
+        if method == "2d":                       # the delta kernel is in its search space
+            assert e.residual < delta
+        if method == "lift":                     # likewise for the 1-D problem
+            assert e.residual_profile < delta_1d
+        assert np.isfinite(e.residual)
 
 
 def test_range_across_focus_is_refused():
@@ -141,7 +155,7 @@ def test_depth_sigma_follows_a_focus_distance_posterior():
     expected = t.depth_m**2 * 0.01 / 1.0**2
     assert np.allclose(t.depth_sigma_m[inner], expected[inner], rtol=0.25)
     same = h3.build_table(LENS, 0.86, 0.92, entries=13, kernel_size=15, posterior_lenses=[LENS])
-    assert np.all(same.depth_sigma_m[inner] < 0.05 * expected[inner])
+    assert np.all(same.depth_sigma_m == 0)
 
 
 def test_auto_lambda_picks_an_interior_lcurve_corner_and_says_why():

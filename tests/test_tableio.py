@@ -241,3 +241,26 @@ def test_reference_table_is_valid_and_rebuilds_to_the_same_id(tmp_path):
     assert tableio.read_table(tmp_path / "rebuilt.h5").table_id == ref.table_id
     params = json.loads(ref.provenance["parameters"])
     assert params["entries"] == len(ref.depth_m)
+
+
+def test_cli_builds_from_a_fitted_psf_file_with_posterior(tmp_path, capsys):
+    """SOURCE = psf.h5 (dfdcal.psffile): camera from the MAP, source_sha256 = the file's
+    sha256, /depth_sigma_m from --posterior-samples."""
+    from dfdcal.models import get_family, param_names
+    from dfdcal.psffile import PSFRecord, sha256_file, write_psf_file
+
+    fam = get_family("pillbox-gauss")
+    theta = [0.05, 1.0, 2.0, 1.3, 0.5, 0.0]
+    rng = np.random.default_rng(1)
+    samples = np.array(theta) + np.array([0, 2e-3, 0.01, 0.01, 0.05, 0]) * rng.standard_normal((20, 6))
+    psf = tmp_path / "psf.h5"
+    write_psf_file(psf, PSFRecord("pillbox-gauss", param_names(fam), np.array(theta), 1.0,
+                                  REFERENCE_CAMERA, samples=samples))
+    out = tmp_path / "fit.h5"
+    main(["build-table", str(psf), "-o", str(out), "--near", "0.9", "--far", "0.95",
+          "--entries", "5", "--kernel-size", "13", "--posterior-samples", "4"])
+    t = tableio.read_table(out)
+    assert t.source_sha256 == sha256_file(psf)
+    assert t.provenance["family"] == "pillbox-gauss"
+    assert t.depth_sigma_m is not None and np.all(t.depth_sigma_m > 0)
+    assert "depth sigma (posterior)" in __import__("dfdcal.h3", fromlist=["x"]).summarize(t)
