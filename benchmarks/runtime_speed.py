@@ -50,13 +50,17 @@ def scene(shape=(480, 640), seed=0):
 
 
 def timed(fn, repeat=3):
-    """(best wall time, first-call wall time, result)."""
-    times, out = [], None
+    """(best wall time, first-call wall time, result, CPU time of the best call). On a
+    machine shared with other jobs the wall time is inflated; CPU time / cores is what an
+    idle machine with that many cores would take at perfect parallel efficiency."""
+    times, cpus, out = [], [], None
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t)
-    return min(times), times[0], out
+        cpus.append(time.process_time() - c)
+    best = int(np.argmin(times))
+    return times[best], times[0], out, cpus[best]
 
 
 def peak_memory(fn):
@@ -87,7 +91,8 @@ def main(argv=None):
     configs = [("ratio", 65), ("ratio", runtime.default_window(table, "ratio")),
                ("equalize", 87), ("equalize", runtime.default_window(table, "equalize"))]
     for method, n in configs:
-        best, first, res = timed(lambda: runtime.estimate_depth(table, i1, i2, window=n, method=method))
+        best, first, res, cpu = timed(lambda: runtime.estimate_depth(table, i1, i2, window=n,
+                                                                      method=method))
         valid = int((res.entry >= 0).sum())
         # literal eq. (72) on a crop x crop block of output pixels at the image centre
         c = args.crop
@@ -101,7 +106,7 @@ def main(argv=None):
         peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=n, method=method))
         ok = np.isfinite(res.depth)
         rms = float(np.sqrt(np.mean(((res.depth[ok] - truth[ok]) / truth[ok]) ** 2)))
-        rows.append(dict(method=method, window=n, first=first, best=best, valid=valid,
+        rows.append(dict(method=method, window=n, first=first, best=best, cpu=cpu, valid=valid,
                          mpxe=valid * K / best / 1e6, lit_px=t_lit, ratio=t_lit / t_fast,
                          same=same, npix=len(pix), cost_err=cost_err, peak=peak,
                          rms=rms, kept=ok.sum() / valid))
@@ -110,17 +115,17 @@ def main(argv=None):
     # scaling: tile size, threads (ratio, window 65)
     scal = []
     for tile, threads in ((64, 2), (128, 1), (128, 2), (256, 2), (10_000, 1)):
-        best, _, _ = timed(lambda: runtime.estimate_depth(table, i1, i2, window=65, tile=tile,
-                                                          threads=threads))
+        best, _, _, cpu = timed(lambda: runtime.estimate_depth(table, i1, i2, window=65,
+                                                               tile=tile, threads=threads))
         peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=65, tile=tile,
                                                           threads=threads))
-        scal.append((tile, threads, best, peak))
+        scal.append((tile, threads, best, cpu, peak))
         print(scal[-1], file=sys.stderr)
     # memory with image size: bounded by the tiles, the rest is the H x W outputs
     big = []
     for f in (1, 2):
         b1, b2 = np.tile(i1, (f, f)), np.tile(i2, (f, f))
-        best, _, _ = timed(lambda: runtime.estimate_depth(table, b1, b2, window=65), repeat=1)
+        best, _, _, _ = timed(lambda: runtime.estimate_depth(table, b1, b2, window=65), repeat=1)
         peak = peak_memory(lambda: runtime.estimate_depth(table, b1, b2, window=65))
         big.append((b1.shape, best, peak))
         print(big[-1], file=sys.stderr)
@@ -153,29 +158,33 @@ def write_report(path, table, shape, rows, scal, big):
         "valid convolution (sum over k x k for each of the (N-k+1)^2 pixels), the least-squares",
         "gain and the normalized residual of eq. (72). It runs on a crop at the image centre.",
         "",
-        "| method | window N | fast: first call [s] | fast: best of 3 [s] | valid px | Mpx-entries/s "
+        "| method | window N | fast: first call [s] | fast: best of 3 [s] | CPU time of it [s] "
+        "| valid px | Mpx-entries/s "
         "| literal [s/px] | speed ratio per px | argmin identical | max rel. cost diff "
         "| peak traced memory [MiB] | rms depth error [% of distance] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['method']} | {r['window']} | {r['first']:.2f} | {r['best']:.2f} | {r['valid']} "
+            f"| {r['method']} | {r['window']} | {r['first']:.2f} | {r['best']:.2f} | {r['cpu']:.2f} "
+            f"| {r['valid']} "
             f"| {r['mpxe']:.1f} | {r['lit_px']:.3f} | {r['ratio']:.0f}x "
             f"| {'yes' if r['same'] else 'NO'} ({r['npix']} px) | {r['cost_err']:.1e} "
             f"| {r['peak'] / mib:.0f} | {100 * r['rms']:.2f} ({100 * r['kept']:.0f} % kept) |")
     lines += [
         "",
         "Targets (issue 6): literal >= 100x slower per pixel; a 640x480 map in < 1 s on 2 cores.",
+        "Mpx-entries/s = valid pixels x K / best wall time. The speed ratio compares the literal",
+        "time per pixel with the fast wall time per valid pixel.",
         "",
         "## Tiles and threads (ratio, N = 65)",
         "",
-        "| tile [output px] | threads | best of 3 [s] | peak traced memory [MiB] |",
-        "|---|---|---|---|",
+        "| tile [output px] | threads | best of 3 [s] | CPU time [s] | peak traced memory [MiB] |",
+        "|---|---|---|---|---|",
     ]
-    for tile, threads, best, peak in scal:
+    for tile, threads, best, cpu, peak in scal:
         lines.append(f"| {'untiled' if tile >= 10_000 else tile} | {threads} | {best:.2f} "
-                     f"| {peak / mib:.0f} |")
+                     f"| {cpu:.2f} | {peak / mib:.0f} |")
     lines += [
         "",
         "## Image size (ratio, N = 65, tile 128)",
