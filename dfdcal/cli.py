@@ -178,8 +178,9 @@ def _command_line(ctx) -> str:
               help="Smoothness weight lambda_1 of eq. (81), relative [default: see docs/h3-regularization.md].")
 @click.option("--lambda-tail", type=float, default=None, help="Tail weight lambda_2 of eq. (81), relative.")
 @click.option("--tail-power", type=float, default=None, help="Tail weighting w(r) = (r/c)^p.")
-@click.option("--method", type=click.Choice(["lift", "2d"]), default=None,
-              help="Solve in 1-D and lift to 2-D (default), or solve the 2-D problem directly.")
+@click.option("--method", type=click.Choice(["lift", "radial", "2d"]), default=None,
+              help="lift: solve in 1-D, lift to a circular 2-D kernel; radial: solve in 2-D over "
+              "circular kernels; 2d: solve over all k x k pixels [default: see docs].")
 @click.option("--auto-lambda", is_flag=True, help="Choose lambda_1 by the L-curve (printed).")
 @click.option("--posterior-samples", type=int, default=0, show_default=True,
               help="Propagate M posterior PSF samples to /depth_sigma_m.")
@@ -197,16 +198,15 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
         raise InputError("--auto-lambda chooses lambda_smooth: do not give --lambda-smooth too")
     src = h3.open_source(source)
     d = h3.Regularization()
-    reg = "auto" if auto_lambda else h3.Regularization(
-        d.lambda_smooth if lambda_smooth is None else lambda_smooth,
-        d.lambda_tail if lambda_tail is None else lambda_tail,
-        d.tail_power if tail_power is None else tail_power, method or d.method)
+    reg = h3.Regularization(d.lambda_smooth if lambda_smooth is None else lambda_smooth,
+                            d.lambda_tail if lambda_tail is None else lambda_tail,
+                            d.tail_power if tail_power is None else tail_power, method or d.method)
     try:
         post = src.posterior(posterior_samples, seed) if posterior_samples > 0 and src.posterior else None
         if posterior_samples > 0 and post is None:
             raise InputError(f"{source}: has no posterior samples; omit --posterior-samples")
         table = h3.build_table(src.lens, near, far, entries, spacing, kernel_size, reg,
-                               posterior_lenses=post, source_sha256=src.source_sha256,
+                               auto_lambda=auto_lambda, posterior_lenses=post, source_sha256=src.source_sha256,
                                provenance={"family": src.family,
                                            "command_line": _command_line(click.get_current_context())},
                                progress=True)

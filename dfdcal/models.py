@@ -63,12 +63,30 @@ def blur_radius_px(F, Df, f_number, distance_m, pixel_pitch_m):
     return slope * (Df / np.asarray(distance_m, float) - 1.0)
 
 
-def _jinc(z):
+def _jinc_exact(z):
     """2 J1(z) / z with the limit 1 at z = 0 (the pillbox OTF of eq. 13 with z = 2 pi R rho)."""
     z = np.asarray(z, float)
     small = np.abs(z) < 1e-6
     zs = np.where(small, 1.0, z)
     return np.where(small, 1.0 - z * z / 8.0, 2.0 * j1(zs) / zs)
+
+
+_JINC_STEP = 0.005    # linear-interpolation error < step^2 / 8 * max|jinc''| = 1e-6
+_JINC_MAX = 4096.0
+_JINC_TABLE = _jinc_exact(np.arange(0.0, _JINC_MAX + 2 * _JINC_STEP, _JINC_STEP))
+
+
+def _jinc(z):
+    """2 J1(z) / z by table lookup (the likelihood evaluates it ~1e8 times); exact beyond the table."""
+    z = np.abs(np.asarray(z, float))
+    f = z / _JINC_STEP
+    i = np.minimum(f.astype(np.int64), _JINC_TABLE.size - 2)
+    t = f - i
+    out = (1.0 - t) * _JINC_TABLE[i] + t * _JINC_TABLE[i + 1]
+    far = z > _JINC_MAX
+    if np.any(far):
+        out[far] = _jinc_exact(z[far])
+    return out
 
 
 class Family:
