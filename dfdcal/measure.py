@@ -15,7 +15,10 @@ rather than for sharp lenses:
 3. **LSF.** Forward difference of adjacent bins (a second 1/4-px box; the LSF samples sit
    at the bin midpoints, where the ESF is stored too), then the 3-tap correction
    ``[-1/12, 7/6, -1/12]``, which cancels the second moment of the two boxes exactly
-   (so the LSF's rms width is unbiased) and their transfer to O(f^4).
+   (so the LSF's rms width is unbiased) and their transfer to O(f^4). The ESF is first
+   normalized by its dark and light plateaus beyond the window, each a line when it spans
+   4 px or more: I = D(x) + (L(x) - D(x)) ESF(x), so a brightness
+   gradient across the edge (vignetting, uneven light) does not leak into the LSF.
 4. **Window.** A Tukey window, flat over the LSF's support and cosine-tapered just beyond
    it: the support is where the ESF has risen from ``ESF_TAIL`` to ``1 - ESF_TAIL``
    (or the noise level), times 1.15, plus 1.5 px. A defocused LSF has hard edges at +-R; a
@@ -66,6 +69,8 @@ MIN_SLANT_DEG, MAX_SLANT_DEG = 1.0, 44.0
 BAD_SLANTS_DEG = (0.0, np.degrees(np.arctan(0.25)), np.degrees(np.arctan(0.5)), 45.0)
 SLANT_WARN_DEG = 1.5
 MAX_EMPTY_BINS = 0.05
+#: Plateaus at least this long (px) are fitted with a line (illumination gradient).
+PLATEAU_SLOPE_PX = 4.0
 STRAIGHTNESS_CHI = 3.0
 STRAIGHTNESS_FLOOR_PX = 0.2
 
@@ -255,6 +260,16 @@ def _support(x, e, noise):
     return max(xl, xr, BIN_PX)
 
 
+def _plateau(x, esf, sel):
+    """A flat ESF side as a line over x when it spans PLATEAU_SLOPE_PX or more (so
+    vignetting or uneven light across the edge does not tilt the LSF), else a constant.
+    (A parabola would follow vignetting better but extrapolates the tails of a wide
+    Gaussian LSF into the window: +6 % rms at sigma = 7 px.)"""
+    xs = x[sel]
+    deg = 1 if xs.max() - xs.min() >= PLATEAU_SLOPE_PX else 0
+    return np.polyval(np.polyfit(xs, esf[sel], deg), x)
+
+
 def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
     """Steps 1-7 of the module docstring on one strip; quality flags set ``used``/reason."""
     fit = fit_edge(strip, line0)
@@ -268,8 +283,8 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
                                                None if strip.var is None else strip.var.ravel(),
                                                half_width_px)
     outer = np.abs(x) > 0.75 * half_width_px
-    lo0, hi0 = np.mean(esf_raw[outer & (x < 0)]), np.mean(esf_raw[outer & (x > 0)])
-    contrast0 = hi0 - lo0
+    D0, L0 = _plateau(x, esf_raw, outer & (x < 0)), _plateau(x, esf_raw, outer & (x > 0))
+    lo0, contrast0 = float(np.mean(D0)), float(np.mean(L0 - D0))
     # noise model: measured per pixel, else from the flat ESF parts (linear in signal)
     if evar is None:
         resid = vals - np.interp(dk, x, esf_raw)
@@ -286,17 +301,21 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
         pixel_sigma = float(np.sqrt(max(np.mean(pix_var), 1e-30)))
     else:
         pixel_sigma = float(np.sqrt(np.nanmedian(strip.var)))
-    e = (esf_raw - lo0) / contrast0
     noise_bin = float(np.sqrt(np.median(evar))) / abs(contrast0)
-    a = WINDOW_SCALE * _support(x, e, noise_bin * 2.0 / OVERSAMPLE) + WINDOW_PAD_PX
+    # window support and plateaus, alternately: plateaus start where the ESF has settled
+    dark, light = outer & (x < 0), outer & (x > 0)
+    for _ in range(3):
+        D, L = _plateau(x, esf_raw, dark), _plateau(x, esf_raw, light)
+        e = (esf_raw - D) / (L - D)
+        a = WINDOW_SCALE * _support(x, e, noise_bin * 2.0 / OVERSAMPLE) + WINDOW_PAD_PX
+        dark = x < -a if (x < -a).sum() >= 4 else (outer & (x < 0))
+        light = x > a if (x > a).sum() >= 4 else (outer & (x > 0))
     b = min(a + max(WINDOW_PAD_PX, 0.25 * a), x[-1])
-    # final plateau levels beyond the window (fall back to the outer quarter)
-    dark = x < -a if (x < -a).sum() >= 4 else (outer & (x < 0))
-    light = x > a if (x > a).sum() >= 4 else (outer & (x > 0))
-    lo, hi = np.mean(esf_raw[dark]), np.mean(esf_raw[light])
+    D, L = _plateau(x, esf_raw, dark), _plateau(x, esf_raw, light)
+    lo, hi = float(D[np.argmin(np.abs(x))]), float(L[np.argmin(np.abs(x))])
     contrast = hi - lo
-    e = (esf_raw - lo) / contrast
-    ev = evar / contrast**2
+    e = (esf_raw - D) / (L - D)
+    ev = evar / (L - D) ** 2
     # LSF at bin midpoints: forward difference, then the correction filter (steps 3)
     xm = 0.5 * (x[1:] + x[:-1])
     lsf = np.diff(e) / BIN_PX
