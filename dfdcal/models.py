@@ -41,6 +41,7 @@ from functools import lru_cache
 
 import numpy as np
 from scipy import fft as sfft
+from scipy.interpolate import CubicSpline
 from scipy.special import j1
 
 from .optics import Camera
@@ -350,6 +351,14 @@ def width_ratio(radius_px, radius_cal_px):
                    / (np.square(radius_cal_px) / 4.0 + 1.0 / 12.0))
 
 
+def _spline(grid, values, at):
+    """Cubic interpolation of a tabulated OTF, 0 beyond the table. Linear interpolation is not
+    enough: near rho = 0 an OTF bends like 1 - 2 pi^2 var rho^2, and its chord error on a
+    1/256 cy/px grid is ~1e-3, which widens the LSF tails visibly."""
+    out = CubicSpline(grid, values, bc_type=((1, 0.0), "not-a-knot"))(np.minimum(at, grid[-1]))
+    return np.where(at <= grid[-1], out, 0.0)
+
+
 @dataclass(frozen=True)
 class MeasuredPSF(RadialPSF):
     """A measured operator: tabulated OTF (already containing the pixel aperture)."""
@@ -360,8 +369,7 @@ class MeasuredPSF(RadialPSF):
     pixel_aperture = False
 
     def otf(self, rho):
-        rho = np.abs(np.asarray(rho, float))
-        return np.interp(rho, self.rho, self.values, right=0.0)
+        return _spline(self.rho, self.values, np.abs(np.asarray(rho, float)))
 
     def support_px(self):
         return self.support
@@ -400,12 +408,16 @@ class MeasuredLens:
         t = 0.0 if pair[0] == pair[1] else float(np.clip(
             (target - inv[k - 1]) / (inv[k] - inv[k - 1]), 0.0, 1.0))
         R = float(self.camera.blur_radius_px(distance_m, f))
+        # raised-cosine taper over the top quarter of the measured band: a widened OTF would
+        # otherwise end in a step at the band edge and ring in the LSF tails
+        edge = self.rho[-1]
+        taper = np.cos(0.5 * np.pi * np.clip((self.rho - 0.75 * edge) / (0.25 * edge), 0, 1)) ** 2
         values = np.zeros_like(self.rho)
         support = 0.0
         for j, wgt in zip(pair, (1.0 - t, t)):
             if wgt == 0.0:
                 continue
             ratio = float(width_ratio(R, self.camera.blur_radius_px(self.distances_m[j], f)))
-            values += wgt * np.interp(self.rho * ratio, self.rho, self.otfs[j], right=0.0)
+            values += wgt * _spline(self.rho, self.otfs[j], self.rho * ratio)
             support = max(support, self.supports_px[j] * ratio)
-        return MeasuredPSF(self.rho, values, support)
+        return MeasuredPSF(self.rho, values * taper, support)
