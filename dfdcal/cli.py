@@ -288,6 +288,11 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
     from .depth import run_depth, write_preview
     from .imageio import write_float_map
 
+    for opt, path, exts in (("-o", output, (".tif", ".tiff", ".npy")),
+                            ("--confidence", confidence, (".tif", ".tiff", ".npy")),
+                            ("--preview", preview, (".png",))):
+        if path and Path(path).suffix.lower() not in exts:
+            raise InputError(f"{opt} {path}: the file name must end in {' or '.join(exts)}")
     bars = []
 
     def progress(done, total):      # the bar appears once the inputs are validated

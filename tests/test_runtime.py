@@ -125,6 +125,14 @@ def test_load_rejects_flipped_byte(table_path, tmp_path):
         runtime.load_table(bad)
 
 
+def test_loads_the_shipped_reference_table():
+    path = Path(__file__).parents[1] / "tables" / "reference.h5"
+    if not path.exists():
+        pytest.skip("tables/reference.h5 not built yet")
+    t = runtime.load_table(path)
+    assert t.table_id == tableio.read_table(path).table_id and t.entries >= 2
+
+
 def test_load_rejects_non_hdf5(tmp_path):
     p = tmp_path / "x.h5"
     p.write_text("hello")
@@ -339,11 +347,12 @@ def test_cli_depth_npy_and_inverse_filter(table_path, frames, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case,word", [("sizes", "same size"), ("window", "--window"),
-                                        ("table", "HDF5")])
+                                        ("table", "HDF5"), ("preview", ".png")])
 def test_cli_depth_errors_exit_2_with_one_line(case, word, table_path, frames, tmp_path, capsys):
     args = {"sizes": [table_path, frames["i1"], frames["narrow"]],
             "window": [table_path, frames["i1"], frames["i2"], "--window", 9],
-            "table": [frames["i1"], frames["i1"], frames["i2"]]}[case]
+            "table": [frames["i1"], frames["i1"], frames["i2"]],
+            "preview": [table_path, frames["i1"], frames["i2"], "--preview", tmp_path / "p.jpg"]}[case]
     code, _, stderr = _cli(["depth", *args, "-o", tmp_path / "d.tiff"], capsys)
     line = [ln for ln in stderr.splitlines() if "error" in ln]
     assert code == 2 and len(line) == 1 and word in line[0]
