@@ -15,7 +15,8 @@ Cost (``method``), for the window of N x N pixels centred on every output pixel:
                 the window ("valid" convolution, an (N-k+1)^2 result), compared with the
                 same centre region of i2.
 ``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2), both
-                valid inside the window. Well posed (no division), exact when the PSFs are.
+                valid inside the window. Well posed (no division), exact when the PSFs are;
+                the default (``DEFAULT_METHOD``), being the more accurate on simulated scenes.
 
 Brightness: the larger aperture is brighter and vignetting differs between the apertures, so
 each window gets its own least-squares gain g between the two sides of the comparison,
@@ -393,8 +394,10 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 8):
             s_aa *= s_bb
             c /= s_aa
         np.subtract(1.0, c, out=c)
-        np.clip(c, 0.0, 1.0, out=c)     # NaN (0/0) passes through clip
-        c[s_aa == 0] = 1.0
+        np.clip(c, 0.0, 1.0, out=c)
+        black = s_aa == 0               # S_aa S_bb = 0 (NaN above passed through clip)
+        c[black] = 1.0
+        gain[sel][black] = np.nan
     return cost, gain
 
 

@@ -67,6 +67,26 @@ def test_runtime_works_vendored_alone(tmp_path, table_path):
     assert int(out.stdout) == T.ENTRIES
 
 
+def test_runtime_without_scipy_gives_the_same_depth(tmp_path, table_path, slanted):
+    """scipy is optional: with numpy's FFT the result is the same to rounding."""
+    i1, i2, _ = slanted
+    np.save(tmp_path / "i1.npy", i1[:60, :80])
+    np.save(tmp_path / "i2.npy", i2[:60, :80])
+    shutil.copy(RUNTIME_PY, tmp_path / "dfd_runtime.py")
+    code = ("import sys; sys.modules['scipy'] = None; sys.path.insert(0, sys.argv[1]); "
+            "import numpy as np, dfd_runtime as r; assert r._fft is np.fft; "
+            "t = r.load_table(sys.argv[2]); d = sys.argv[1]; "
+            "res = r.estimate_depth(t, np.load(d + '/i1.npy'), np.load(d + '/i2.npy'), window=41); "
+            "np.save(d + '/index.npy', res.index)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path), str(table_path)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    ref = runtime.estimate_depth(runtime.load_table(table_path), i1[:60, :80], i2[:60, :80],
+                                 window=41)
+    np.testing.assert_allclose(np.load(tmp_path / "index.npy"), ref.index, atol=1e-6,
+                               equal_nan=True)
+
+
 # --------------------------------------------------------------------------- loading
 
 def test_load_table_matches_the_writer(table, table_path):
@@ -251,6 +271,13 @@ def test_beyond_the_table_is_flagged(table):
     valid = np.isfinite(r.index)
     assert r.at_end[valid].mean() > 0.9
     assert np.nanmedian(r.depth) == pytest.approx(table.depth_m[-1], rel=1e-9)
+
+
+def test_black_images_give_no_depth(table):
+    z = np.zeros((50, 50))
+    r = runtime.estimate_depth(table, z, z, window=T.WINDOW)
+    assert np.all(np.isnan(r.depth)) and np.all(r.confidence == 0)
+    assert np.all(np.isnan(r.gain)) and np.all(r.cost[np.isfinite(r.cost)] == 1.0)
 
 
 def test_flat_region_has_no_confidence(table):
