@@ -57,6 +57,8 @@ def quadratic_fit(I1: np.ndarray, I2: np.ndarray, rho2: np.ndarray, mask: np.nda
     m = mask.astype(float)
     D = np.abs(I1) ** 2 * m                                        # diag [I1DS]' [I1DS]
     y = np.conj(I1) * I2 * m                                       # [I1DS]' I2S
+    flat = D.sum(axis=(1, 2)) == 0          # a flat window: nothing to divide (result NaN)
+    D[flat] = m[flat]                       # any non-singular stand-in
     lam_p = lam * D.sum(axis=(1, 2)) / np.maximum(m.sum(axis=(1, 2)), 1)
     QtQ = np.einsum("pij,ijk,ijl->pkl", m, Q, Q)                   # G^-1 on the used points
     Einv = m / (D + lam_p[:, None, None])                          # E = D + lambda I
@@ -69,6 +71,7 @@ def quadratic_fit(I1: np.ndarray, I2: np.ndarray, rho2: np.ndarray, mask: np.nda
     x = Ey + Einv * np.einsum("ijk,pk->pij", Q, corr)
     # eq. (52): A = (Q'Q)^-1 Q' H3S, on the used points
     A = np.linalg.solve(QtQ, np.einsum("pij,ijk->pk", x * m, Q)[..., None])[..., 0]
+    A[flat] = np.nan
     return A[:, 0].real, A[:, 1].real
 
 

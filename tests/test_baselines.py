@@ -84,6 +84,13 @@ def test_table_method_beats_the_baseline(table):
     assert rms(ours) < 0.5 * rms(base)
 
 
+def test_flat_images_give_no_depth(table):
+    z = np.zeros((80, 80))
+    with np.errstate(all="raise"):
+        r = baselines.inverse_filter_depth(table, z, z, window=48)
+    assert np.all(np.isnan(r.depth)) and np.all(r.confidence == 0)
+
+
 def test_bad_inputs(table):
     i1, i2 = T.plane_pair(0.92, shape=(40, 40))
     with pytest.raises(ValueError, match="same size"):
