@@ -17,11 +17,11 @@ rather than for sharp lenses:
    ``[-1/12, 7/6, -1/12]``, which cancels the second moment of the two boxes exactly
    (so the LSF's rms width is unbiased) and their transfer to O(f^4). The ESF is first
    normalized by its dark and light plateaus beyond the window, each a line when it spans
-   4 px or more: I = D(x) + (L(x) - D(x)) ESF(x), so a brightness
+   8 px or more: I = D(x) + (L(x) - D(x)) ESF(x), so a brightness
    gradient across the edge (vignetting, uneven light) does not leak into the LSF.
 4. **Window.** A Tukey window, flat over the LSF's support and cosine-tapered just beyond
    it: the support is where the ESF has risen from ``ESF_TAIL`` to ``1 - ESF_TAIL``
-   (or the noise level), times 1.15, plus 1.5 px. A defocused LSF has hard edges at +-R; a
+   (or the noise level), times 1.1, plus 1 px. A defocused LSF has hard edges at +-R; a
    window that is flat over them leaves the MTF lobes intact (a Hamming window over the
    whole region would smear the 0.03-cy/px lobes of a 20-px blur).
 5. **MTF.** |FFT| of the windowed LSF, zero-padded to a 1/128-cy/px grid (finer than the
@@ -56,7 +56,7 @@ CORRECTION = np.array([-1.0 / 12.0, 7.0 / 6.0, -1.0 / 12.0])
 #: Fraction of the edge step below/above which the ESF counts as settled (window support).
 ESF_TAIL = 0.002
 #: Window: flat to WINDOW_SCALE x support + WINDOW_PAD_PX, taper over max(pad, 25 %).
-WINDOW_SCALE, WINDOW_PAD_PX = 1.15, 1.5
+WINDOW_SCALE, WINDOW_PAD_PX = 1.1, 1.0
 #: MTF grid: zero-padding gives this frequency step or finer (cycles/pixel).
 MTF_STEP = 1.0 / 128.0
 MTF_MAX = 1.0
@@ -70,7 +70,7 @@ BAD_SLANTS_DEG = (0.0, np.degrees(np.arctan(0.25)), np.degrees(np.arctan(0.5)), 
 SLANT_WARN_DEG = 1.5
 MAX_EMPTY_BINS = 0.05
 #: Plateaus at least this long (px) are fitted with a line (illumination gradient).
-PLATEAU_SLOPE_PX = 4.0
+PLATEAU_SLOPE_PX = 8.0
 STRAIGHTNESS_CHI = 3.0
 STRAIGHTNESS_FLOOR_PX = 0.2
 

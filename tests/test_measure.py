@@ -166,10 +166,12 @@ def test_curved_edge_gets_a_quadratic_fit_and_a_wavy_one_is_rejected():
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory):
     """The shipped chart at both ends of the reference range, both f-numbers (the most
-    defocused capture: 0.80 m at f/1.3, R = 21 px)."""
+    defocused capture: 0.80 m at f/1.3, R = 21 px), with vignetting (23 % corner fall-off
+    at f/1.3): the plateau lines keep the brightness gradient out of the LSF."""
     out = tmp_path_factory.mktemp("sim")
     lens = ThinLens(CAM, sigma_px=0.5)
-    man = simulate_calibration(out, CHART, lens, [0.80, 0.95], n_frames=4, seed=2)
+    man = simulate_calibration(out, CHART, lens, [0.80, 0.95], n_frames=4, seed=2,
+                               vignetting=0.1)
     return man, lens, measure_manifest(man, progress=False)
 
 
