@@ -116,6 +116,14 @@ def sweep(seeds):
     return out
 
 
+def raster_variance_px2(distance_m, dpi=300):
+    """Edge variance the chart raster adds in the simulator: the antialiased dot (box,
+    d^2/12) resampled bilinearly (triangle, d^2/6), d = dot size in sensor pixels."""
+    cam = REFERENCE_CAMERA
+    dot_px = 25.4 / dpi / (cam.pixel_pitch_m * 1e3 / float(cam.magnification(distance_m)))
+    return dot_px**2 / 4
+
+
 def pipeline():
     """The shipped chart through the simulator at the plan's calibration distances."""
     t0 = time.time()
@@ -124,6 +132,8 @@ def pipeline():
     chart = ROOT / "targets" / "reference-100x75" / "chart.yaml"
     out = ["\n### Whole pipeline: shipped chart, simulator, 11 calibration distances x 2 "
            "f-numbers (ThinLens sigma 0.5 px, 4 frames, vignetting 0.1)\n",
+           "The true rms width includes the 300-dpi chart raster as the simulator renders it "
+           "(dot^2/4, 0.03-0.04 px^2).\n",
            "| capture | R [px] | located by | edges used | rms error [%] median / max | "
            "max MTF error | MTF50 error [%] median |", "|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -134,7 +144,8 @@ def pipeline():
         psf = lens.psf(cm.distance_m, cm.f_number)
         R = abs(REFERENCE_CAMERA.blur_radius_px(cm.distance_m, cm.f_number))
         used = [e for e in cm.edges if e.used]
-        rms = [100 * (e.extra["rms_width_px"] / np.sqrt(psf.lsf_variance_px2()) - 1) for e in used]
+        truth = np.sqrt(psf.lsf_variance_px2() + raster_variance_px2(cm.distance_m))
+        rms = [100 * (e.extra["rms_width_px"] / truth - 1) for e in used]
         mtf = [np.max(np.abs(e.mtf[e.freq_cy_per_px <= 0.5] - psf.mtf(
             e.freq_cy_per_px[e.freq_cy_per_px <= 0.5], np.radians(e.angle_deg)))) for e in used]
         m50 = [100 * (e.extra["mtf50_cy_per_px"] / true_mtf50(psf, np.radians(e.angle_deg)) - 1)

@@ -24,7 +24,7 @@ rather than for sharp lenses:
    (or the noise level), times 1.1, plus 1 px. A defocused LSF has hard edges at +-R; a
    window that is flat over them leaves the MTF lobes intact (a Hamming window over the
    whole region would smear the 0.03-cy/px lobes of a 20-px blur).
-5. **MTF.** |FFT| of the windowed LSF, zero-padded to a 1/128-cy/px grid (finer than the
+5. **MTF.** |FFT| of the windowed LSF, zero-padded to a 1/256-cy/px grid (finer than the
    1/64 needed to resolve a 20-px blur's lobes), normalized at zero frequency and divided by
    the residual transfer of step 2-3, ``sinc(f/4)^2 (7/6 - cos(pi f / 2) / 6)``;
    frequencies in cycles/pixel, 0..1.
@@ -58,7 +58,7 @@ ESF_TAIL = 0.002
 #: Window: flat to WINDOW_SCALE x support + WINDOW_PAD_PX, taper over max(pad, 25 %).
 WINDOW_SCALE, WINDOW_PAD_PX = 1.1, 1.0
 #: MTF grid: zero-padding gives this frequency step or finer (cycles/pixel).
-MTF_STEP = 1.0 / 128.0
+MTF_STEP = 1.0 / 256.0
 MTF_MAX = 1.0
 #: Quality limits.
 MIN_ROWS = 20
@@ -382,7 +382,7 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
 
 
 def lsf_mtf(windowed_lsf):
-    """MTF (normalized at 0, corrected for the filters of step 3) on a <= 1/128 cy/px grid."""
+    """MTF (normalized at 0, corrected for the filters of step 3) on a MTF_STEP grid."""
     n = max(int(2 ** np.ceil(np.log2(windowed_lsf.size))), int(np.ceil(1.0 / (MTF_STEP * BIN_PX))))
     spec = np.abs(np.fft.rfft(windowed_lsf, n))
     freq = np.fft.rfftfreq(n, BIN_PX)
