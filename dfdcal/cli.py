@@ -425,6 +425,17 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
     click.echo(f"wrote {output}")
 
 
+@cli.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="dfdcal-demo",
+              show_default=True, help="Folder for every artifact (captures, h5 files, previews).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noisy frame.")
+def demo(out_dir, seed):
+    """Run the whole pipeline on a simulated camera and score it against the paper."""
+    from .demo import run_demo
+
+    run_demo(out_dir, seed=seed, log=lambda m: click.echo(m, err=False))
+
+
 def main(argv=None):
     """Console entry point: InputError / OpticsError -> one line on stderr, exit 2."""
     try:

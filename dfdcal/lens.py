@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .optics import Camera
-from .psf import Gaussian, Mixture, Pillbox, RadialPSF, Ring, pillbox_gauss
+from .psf import Convolved, Gaussian, Mixture, Pillbox, RadialPSF, Ring, pillbox_gauss
 
 
 @runtime_checkable
@@ -71,12 +71,30 @@ class RimLens:
         return Mixture((Pillbox(R), Ring(R)), (1.0 - self.rim_weight, self.rim_weight))
 
 
+@dataclass(frozen=True)
+class AberratedLens:
+    """Outside every fitted family: a pillbox with a bright rim (spherical aberration),
+    blurred by a Gaussian that grows with defocus, sigma = hypot(sigma_px, sigma_per_px R)."""
+
+    camera: Camera
+    rim_weight: float = 0.25
+    sigma_px: float = 0.5
+    sigma_per_px: float = 0.03
+    family: str = "aberrated"
+
+    def psf(self, distance_m, f_number):
+        R = blur_size_px(self.camera, distance_m, f_number)
+        rim = Mixture((Pillbox(R), Ring(R)), (1.0 - self.rim_weight, self.rim_weight))
+        return Convolved((rim, Gaussian(float(np.hypot(self.sigma_px, self.sigma_per_px * R)))))
+
+
 #: Simulated lens kinds selectable from the CLI (`dfdcal simulate --psf`).
-LENS_KINDS = ("pillbox", "pillbox-gauss", "gauss", "rim")
+LENS_KINDS = ("pillbox", "pillbox-gauss", "gauss", "rim", "aberrated")
 
 
 def make_lens(camera: Camera, kind: str = "pillbox-gauss", sigma_px: float = 0.5) -> Lens:
-    """A simulated lens by name: geometric pillbox, pillbox + Gaussian, Gaussian, bright rim."""
+    """A simulated lens by name: geometric pillbox, pillbox + Gaussian, Gaussian, bright rim,
+    or an aberrated lens (rim + growing Gaussian)."""
     if kind == "pillbox":
         return ThinLens(camera, family="pillbox")
     if kind == "pillbox-gauss":
@@ -85,4 +103,6 @@ def make_lens(camera: Camera, kind: str = "pillbox-gauss", sigma_px: float = 0.5
         return GaussianLens(camera)
     if kind == "rim":
         return RimLens(camera)
+    if kind == "aberrated":
+        return AberratedLens(camera, sigma_px=sigma_px)
     raise ValueError(f"unknown lens kind {kind!r}; choose one of {', '.join(LENS_KINDS)}")
