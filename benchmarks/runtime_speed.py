@@ -88,11 +88,14 @@ def main(argv=None):
     rows = []
     print(f"table {table.path}: K={K}, h3 {k}x{k}, h1/h2 {m}x{m}; image {W}x{H}", file=sys.stderr)
 
-    configs = [("ratio", 65), ("ratio", runtime.default_window(table, "ratio")),
-               ("equalize", 87), ("equalize", runtime.default_window(table, "equalize"))]
-    for method, n in configs:
-        best, first, res, cpu = timed(lambda: runtime.estimate_depth(table, i1, i2, window=n,
-                                                                      method=method))
+    configs = [("ratio", 65, None), ("ratio", 65, 1e-6),
+               ("ratio", runtime.default_window(table, "ratio"), None),
+               ("equalize", 87, None),
+               ("equalize", runtime.default_window(table, "equalize"), None),
+               ("equalize", runtime.default_window(table, "equalize"), 1e-6)]
+    for method, n, tol in configs:
+        best, first, res, cpu = timed(lambda: runtime.estimate_depth(
+            table, i1, i2, window=n, method=method, rank_tol=tol))
         valid = int((res.entry >= 0).sum())
         # literal eq. (72) on a crop x crop block of output pixels at the image centre
         c = args.crop
@@ -103,10 +106,14 @@ def main(argv=None):
         same = all(res.entry[y, x] == a for (y, x), a in zip(pix, ref.argmin(axis=1)))
         cost_err = max(abs(res.cost[y, x] - r.min()) / r.min() for (y, x), r in zip(pix, ref))
         t_fast = best / valid
-        peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=n, method=method))
+        peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=n, method=method,
+                                                          rank_tol=tol))
+        ranks = [runtime._Convolver(h, (8, 8), 1, tol).rank
+                 for h in table.kernels(method) if h is not None]
         ok = np.isfinite(res.depth)
         rms = float(np.sqrt(np.mean(((res.depth[ok] - truth[ok]) / truth[ok]) ** 2)))
-        rows.append(dict(method=method, window=n, first=first, best=best, cpu=cpu, valid=valid,
+        rows.append(dict(method=method, window=n, basis="/".join(map(str, ranks)) if tol else "exact",
+                         first=first, best=best, cpu=cpu, valid=valid,
                          mpxe=valid * K / best / 1e6, lit_px=t_lit, ratio=t_lit / t_fast,
                          same=same, npix=len(pix), cost_err=cost_err, peak=peak,
                          rms=rms, kept=ok.sum() / valid))
@@ -158,15 +165,15 @@ def write_report(path, table, shape, rows, scal, big):
         "valid convolution (sum over k x k for each of the (N-k+1)^2 pixels), the least-squares",
         "gain and the normalized residual of eq. (72). It runs on a crop at the image centre.",
         "",
-        "| method | window N | fast: first call [s] | fast: best of 3 [s] | CPU time of it [s] "
+        "| method | window N | kernels (SVD rank) | fast: first call [s] | fast: best of 3 [s] | CPU time of it [s] "
         "| valid px | Mpx-entries/s "
         "| literal [s/px] | speed ratio per px | argmin identical | max rel. cost diff "
         "| peak traced memory [MiB] | rms depth error [% of distance] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['method']} | {r['window']} | {r['first']:.2f} | {r['best']:.2f} | {r['cpu']:.2f} "
+            f"| {r['method']} | {r['window']} | {r['basis']} | {r['first']:.2f} | {r['best']:.2f} | {r['cpu']:.2f} "
             f"| {r['valid']} "
             f"| {r['mpxe']:.1f} | {r['lit_px']:.3f} | {r['ratio']:.0f}x "
             f"| {'yes' if r['same'] else 'NO'} ({r['npix']} px) | {r['cost_err']:.1e} "
@@ -204,12 +211,18 @@ def write_report(path, table, shape, rows, scal, big):
         "",
         "Per tile and per chunk of 8 entries: one inverse FFT per entry (the forward FFT of the",
         "tile is shared), two products and two box filters (integral images in float64) for",
-        "S_ab and S_aa (S_bb once per tile for `ratio`), then the argmin, parabola and",
-        "confidence over the cost volume. Profiling shows the cumulative sums of the box",
-        "filters as the largest item and the inverse FFTs at about 15-20 % of the total, so a",
-        "low-rank (SVD) basis of the kernels, which only reduces the number of FFTs, would save",
-        "little and was not used; it would also make the result differ from eq. (72) by the",
-        "truncation error.",
+        "S_ab and S_aa (S_bb once per tile for `ratio`; per entry for `equalize`), then the",
+        "argmin, parabola and confidence over the cost volume. Profiling a 128 x 128 tile",
+        "(ratio, N = 65) shows the cumulative sums of the box filters as the largest item",
+        "(~30 %), the inverse FFTs next (~20-25 %), then the element-wise arithmetic.",
+        "",
+        "`rank_tol` (off by default) replaces the kernels by a truncated SVD basis: the",
+        "reference table's h3 are exactly rank 15 (the 'lift' builds them from 15 annuli), so",
+        "15 FFTs replace 64 and each entry is a matrix product of the 15 basis images. On one",
+        "tile this saved ~24 % CPU for `ratio` with single-threaded BLAS, but OpenBLAS's own",
+        "threads compete with the tile threads (CPU time doubled with its default threading),",
+        "and the saving is small for `equalize` (h1/h2 need ranks 44/31 for 1e-6). The exact",
+        "kernels stay the default; the argmin was identical in both cases.",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")

@@ -338,25 +338,46 @@ class _Convolver:
     The circular convolution of a block (zero-padded to a fast length) with a kernel
     placed at the origin equals the linear one wherever the kernel lies inside the block,
     which is exactly the valid region.
+
+    With ``rank_tol`` the stack is replaced by its truncated SVD, kernels[e] =
+    sum_r coef[e, r] basis[r], keeping the fewest terms whose relative Frobenius error is
+    <= rank_tol: a block is then convolved with the r basis kernels only, and each entry's
+    result is a linear combination of those r images.
     """
 
-    def __init__(self, kernels: np.ndarray, block_shape: tuple[int, int], workers: int):
-        self.kernels = kernels
-        self.k = kernels.shape[-1]
+    def __init__(self, kernels: np.ndarray, block_shape: tuple[int, int], workers: int,
+                 rank_tol: float | None = None):
+        K, k = kernels.shape[0], kernels.shape[-1]
+        self.k, self.entries = k, K
         # One FFT size for every tile (edge tiles are smaller): kernel spectra computed once.
         self.shape = (_fast_len(block_shape[0]), _fast_len(block_shape[1]))
         self.kw = {"workers": workers} if _FFT_KW else {}
-        self.spectra = _fft.rfft2(kernels, self.shape, axes=(-2, -1), **self.kw)
+        self.coef = None
+        basis = kernels
+        if rank_tol is not None:
+            u, sv, vt = np.linalg.svd(kernels.reshape(K, -1), full_matrices=False)
+            tail = np.sqrt(np.cumsum(sv[::-1] ** 2)[::-1]) / np.linalg.norm(sv)  # error at rank r
+            r = int(np.argmax(np.append(tail, 0.0) <= rank_tol))
+            if r < K:
+                self.coef, basis = u[:, :r] * sv[:r], vt[:r].reshape(r, k, k)
+        self.rank = basis.shape[0]
+        self.spectra = _fft.rfft2(basis, self.shape, axes=(-2, -1), **self.kw)
 
-    def spectrum(self, block: np.ndarray) -> np.ndarray:
-        return _fft.rfft2(block, self.shape, **self.kw)
+    def bind(self, block: np.ndarray):
+        """A function sel -> valid convolutions of ``block`` with kernels[sel]
+        ([entries, H - k + 1, W - k + 1]); the block's FFT is computed once."""
+        H, W = block.shape
+        k = self.k
+        spec = _fft.rfft2(block, self.shape, **self.kw)
 
-    def __call__(self, spec: np.ndarray, block_shape, sel: slice) -> np.ndarray:
-        """Valid convolutions of the block (spectrum ``spec``) with kernels[sel]:
-        [entries, H - k + 1, W - k + 1]."""
-        H, W = block_shape
-        out = _fft.irfft2(self.spectra[sel] * spec, self.shape, axes=(-2, -1), **self.kw)
-        return out[:, self.k - 1:H, self.k - 1:W]
+        def conv(spectra):
+            out = _fft.irfft2(spectra * spec, self.shape, axes=(-2, -1), **self.kw)
+            return out[:, k - 1:H, k - 1:W]
+
+        if self.coef is None:
+            return lambda sel: conv(self.spectra[sel])
+        images = np.ascontiguousarray(conv(self.spectra)).reshape(self.rank, -1)
+        return lambda sel: (self.coef[sel] @ images).reshape(-1, H - k + 1, W - k + 1)
 
 
 def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 8):
@@ -369,21 +390,21 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 8):
     """
     k = conv1.k
     m = n - k + 1
-    K = conv1.kernels.shape[0]
+    K = conv1.entries
     h, w = b1.shape[0] - n + 1, b1.shape[1] - n + 1
     cost = np.empty((K, h, w))
     gain = np.empty((K, h, w), np.float32)
-    spec1 = conv1.spectrum(b1)
+    conv_a = conv1.bind(b1)
     if conv2 is None:
         b = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
         s_bb = _box(b * b, m)
     else:
-        spec2 = conv2.spectrum(b2)
+        conv_b = conv2.bind(b2)
     for e in range(0, K, chunk):
         sel = slice(e, min(e + chunk, K))
-        a = conv1(spec1, b1.shape, sel)
+        a = conv_a(sel)
         if conv2 is not None:
-            b = conv2(spec2, b2.shape, sel)
+            b = conv_b(sel)
             s_bb = _box(b * b, m)
         s_ab = _box(a * b, m)
         s_aa = _box(a * a, m)
@@ -549,7 +570,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
                    method: str = DEFAULT_METHOD, *, threshold: float = DEFAULT_THRESHOLD,
                    contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
                    tile: int = 128, threads: int | None = None,
-                   progress=None) -> DepthResult:
+                   rank_tol: float | None = None, progress=None) -> DepthResult:
     """Depth from two linear images by searching the table for the minimum of eq. (72).
 
     Parameters
@@ -573,6 +594,9 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         plus ~ 40 chunk (tile + N)^2 bytes of temporaries.
     threads : int, optional
         Tiles processed in parallel (default: CPU count); results do not depend on it.
+    rank_tol : float, optional
+        Convolve with a truncated-SVD basis of the kernels (relative Frobenius error
+        <= rank_tol) instead of every kernel; None (default) = the exact kernels.
     progress : callable(done, total), optional
         Called after each tile.
     """
@@ -587,8 +611,8 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     threads = max(1, min(threads or os.cpu_count() or 1, len(tiles)))
     block = (min(tile + n - 1, H), min(tile + n - 1, W))
     fft_workers = -1 if threads == 1 else 1
-    conv1 = _Convolver(kern1, block, fft_workers)
-    conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers)
+    conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
+    conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
 
     out = {name: np.full((H, W), np.nan) for name in ("cost", "index", "gain", "confidence")}
     at_end = np.zeros((H, W), bool)

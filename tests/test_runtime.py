@@ -210,6 +210,18 @@ def test_tiled_equals_untiled(table, slanted, method):
     np.testing.assert_array_equal(whole.at_end, tiled.at_end)
 
 
+@pytest.mark.parametrize("method", runtime.METHODS)
+def test_low_rank_basis_keeps_the_argmin(table, slanted, method):
+    """A truncated SVD basis of the kernels (error <= 1e-6) changes the cost by ~1e-6
+    relative and leaves the argmin unchanged."""
+    i1, i2, _ = slanted
+    exact = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method)
+    low = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method, rank_tol=1e-6)
+    assert runtime._Convolver(table.kernels(method)[0], (8, 8), 1, 1e-6).rank < table.entries
+    np.testing.assert_array_equal(exact.entry, low.entry)
+    np.testing.assert_allclose(low.cost, exact.cost, rtol=1e-4, equal_nan=True)
+
+
 def test_threads_do_not_change_the_result(table, slanted):
     i1, i2, _ = slanted
     a = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, tile=32, threads=1)
