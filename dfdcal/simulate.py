@@ -251,14 +251,13 @@ def text_texture(shape, seed: int = 0, letter_px: int = 40) -> np.ndarray:
 
 
 def render_scene(radiance: np.ndarray, depth_m: np.ndarray, lens: Lens, f_number: float, *,
-                 occluder: tuple[np.ndarray, np.ndarray, float] | None = None,
-                 vignetting: float = 0.0) -> np.ndarray:
-    """Irradiance of a textured surface with a per-pixel depth map (scatter model), and an
-    optional occluder ``(radiance, coverage alpha in [0,1], depth_m)`` in front of it,
-    composited with its blurred coverage: I = I_back (1 - alpha conv h) + (alpha L) conv h."""
+                 occluders=(), vignetting: float = 0.0) -> np.ndarray:
+    """Irradiance of a textured surface with a per-pixel depth map (scatter model), and
+    fronto-parallel occluders ``(radiance, coverage alpha in [0,1], depth_m)`` in front of
+    it, composited far to near with their blurred coverage:
+    I = I_behind (1 - alpha conv h) + (alpha L) conv h."""
     img = render_depth(radiance, depth_m, lens, f_number)
-    if occluder is not None:
-        occ_rad, alpha, occ_depth = occluder
+    for occ_rad, alpha, occ_depth in sorted(occluders, key=lambda o: -o[2]):
         k = psf_kernel(lens.psf(float(occ_depth), f_number))
         img = img * (1.0 - _blur(alpha, k)) + _blur(alpha * occ_rad, k)
     return img * vignetting_gain(img.shape, f_number, vignetting)
@@ -266,26 +265,28 @@ def render_scene(radiance: np.ndarray, depth_m: np.ndarray, lens: Lens, f_number
 
 def step_scene(shape, near_m: float = 0.82, far_m: float = 0.93, seed: int = 0):
     """Two textured planes: the right half at ``near_m`` occludes the left at ``far_m``.
-    Returns (far radiance, far depth map, occluder tuple, true depth map)."""
+    Returns (far radiance, far depth map, occluders, true depth map)."""
     h, w = shape
     far_tex = text_texture(shape, seed)
     near_tex = text_texture(shape, seed + 1, letter_px=30)
     alpha = np.zeros(shape)
     alpha[:, w // 2:] = 1.0
     truth = np.where(alpha > 0.5, near_m, far_m)
-    return far_tex, np.full(shape, far_m), (near_tex, alpha, near_m), truth
+    return far_tex, np.full(shape, far_m), ((near_tex, alpha, near_m),), truth
 
 
 def edges_scene(shape, near_m: float = 0.80, far_m: float = 0.95, seed: int = 0):
     """The paper's scene with various edges (sec. III-B, Figs. 9-11), one band each:
 
     - top: a soft shadow edge (penumbra, erf profile 6 px wide) on a white plane;
-    - middle: an occlusion edge, a dark near card in front of a white far plane;
+    - middle: an occlusion edge, a dark card in front of a white far plane;
     - bottom: a printed grey ramp edge (linear, 24 px) on a plane.
 
-    The edges are vertical and at the image centre. Returns (far radiance, depth map,
-    occluder, true depth map, bands) where bands maps an edge name to (row slice, depth
-    of the edge's blur: the shadowed plane, the occluding card, the printed plane).
+    The edges are vertical, at the image centre. Each band is its own plane, composited
+    as an occluder over the far plane, so band borders are physical occlusions rather
+    than seams. Returns (far radiance, far depth map, occluders, true depth map, bands)
+    where bands maps an edge name to (row slice, depth that blurs the edge: the shadowed
+    plane, the occluding card, the printed plane). ``seed`` is unused (no texture).
     """
     from scipy.special import erf
 
@@ -293,25 +294,26 @@ def edges_scene(shape, near_m: float = 0.80, far_m: float = 0.95, seed: int = 0)
     span = far_m - near_m
     x = np.arange(w) - w / 2.0
     third = h // 3
-    bands = {"shadow edge": slice(0, third), "occlusion edge": slice(third, 2 * third),
-             "printed grey edge": slice(2 * third, h)}
-    depth_plane = {"shadow edge": near_m + 0.6 * span, "occlusion edge": far_m - 0.1 * span,
-                   "printed grey edge": near_m + 0.3 * span}
-    card_depth = near_m + 0.15 * span
-    rad = np.full(shape, 0.85)
-    depth = np.empty(shape)
-    for name, rows in bands.items():
-        depth[rows] = depth_plane[name]
-    rad[bands["shadow edge"]] = (0.25 + 0.6 * 0.5 * (1 + erf(x / 6.0)))[None, :]
-    rad[bands["printed grey edge"]] = np.clip(0.5 + x / 24.0 * 0.6, 0.2, 0.8)[None, :]
-    alpha = np.zeros(shape)
-    alpha[bands["occlusion edge"], : w // 2] = 1.0
-    occluder = (np.full(shape, 0.12), alpha, card_depth)
-    truth = depth.copy()
-    truth[alpha > 0.5] = card_depth
-    edge_depth = {"shadow edge": depth_plane["shadow edge"], "occlusion edge": card_depth,
-                  "printed grey edge": depth_plane["printed grey edge"]}
-    return rad, depth, occluder, truth, {k: (bands[k], edge_depth[k]) for k in bands}
+    rows = {"shadow edge": slice(0, third), "occlusion edge": slice(third, 2 * third),
+            "printed grey edge": slice(2 * third, h)}
+    back_depth = far_m - 0.1 * span
+    profile = {"shadow edge": 0.25 + 0.6 * 0.5 * (1 + erf(x / 6.0)),
+               "printed grey edge": np.clip(0.5 + x / 24.0 * 0.6, 0.2, 0.8)}
+    plane_depth = {"shadow edge": near_m + 0.6 * span, "printed grey edge": near_m + 0.3 * span,
+                   "occlusion edge": near_m + 0.15 * span}
+    occluders, truth = [], np.full(shape, back_depth)
+    for name, r in rows.items():
+        alpha = np.zeros(shape)
+        if name == "occlusion edge":
+            alpha[r, : w // 2] = 1.0  # the card covers the left half of the band
+            rad = np.full(shape, 0.12)
+        else:
+            alpha[r] = 1.0
+            rad = np.broadcast_to(profile[name][None, :], shape).copy()
+        occluders.append((rad, alpha, plane_depth[name]))
+        truth[alpha > 0.5] = plane_depth[name]
+    bands = {k: (rows[k], plane_depth[k]) for k in rows}
+    return np.full(shape, 0.85), np.full(shape, back_depth), tuple(occluders), truth, bands
 
 
 # --------------------------------------------------------------------------- sensor
@@ -421,14 +423,14 @@ SCENES = ("slanted", "step", "edges")
 
 
 def scene_truth(kind: str, shape, seed: int = 0, near_m: float = 0.80, far_m: float = 0.95):
-    """(radiance, depth map to render, occluder or None, true depth map) of a named scene:
+    """(radiance, depth map to render, occluders, true depth map) of a named scene:
     'slanted' = the paper's alphabet sheet, far_m at the left to near_m at the right
     (sec. III-A); 'step' = a near plane occluding a far one, 15 % inside the range
     (an occlusion edge, sec. III-B); 'edges' = shadow, occlusion and grey ramp edges
     (sec. III-B, see ``edges_scene``)."""
     if kind == "slanted":
         depth = slanted_plane_depth(shape, far_m, near_m)
-        return text_texture(shape, seed), depth, None, depth
+        return text_texture(shape, seed), depth, (), depth
     if kind == "step":
         inset = 0.15 * (far_m - near_m)
         return step_scene(shape, near_m + inset, far_m - inset, seed)
@@ -438,12 +440,12 @@ def scene_truth(kind: str, shape, seed: int = 0, near_m: float = 0.80, far_m: fl
 
 
 def simulate_pair(radiance, depth, lens: Lens, sensor: Sensor, rng, n_frames: int = 4,
-                  occluder=None, vignetting: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                  occluders=(), vignetting: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The two images (f_1 then f_2) of a scene, each the mean of ``n_frames`` noisy frames
     in DN (float), as the paper averaged 16 frames (sec. III)."""
     out = []
     for f in lens.camera.f_numbers:
-        irr = render_scene(radiance, depth, lens, f, occluder=occluder, vignetting=vignetting)
+        irr = render_scene(radiance, depth, lens, f, occluders=occluders, vignetting=vignetting)
         out.append(np.mean([fr.astype(float) for fr in expose(irr, f, sensor, rng, n_frames)], axis=0))
     return out[0], out[1]
 

@@ -9,7 +9,7 @@ from dfdcal.lens import GaussianLens, ThinLens
 from dfdcal.manifest import load_manifest
 from dfdcal.optics import REFERENCE_CAMERA as CAM
 from dfdcal.simulate import (Sensor, expose, layer_weight, render_chart, render_depth, render_scene,
-                             simulate_calibration, slanted_plane_depth, step_scene)
+                             simulate_calibration, slanted_plane_depth, step_scene, edges_scene)
 
 LENS = ThinLens(CAM, sigma_px=0.6)
 
@@ -76,8 +76,8 @@ def test_8bit_clips_at_white_level():
 def test_occluder_hides_the_far_plane():
     shape = (120, 200)
     far_rad, far_depth, occ, truth = step_scene(shape, 0.82, 0.93)
-    img = render_scene(far_rad, far_depth, LENS, 1.3, occluder=occ)
-    alone = render_scene(occ[0], np.full(shape, 0.82), LENS, 1.3)
+    img = render_scene(far_rad, far_depth, LENS, 1.3, occluders=occ)
+    alone = render_scene(occ[0][0], np.full(shape, 0.82), LENS, 1.3)
     R = abs(CAM.blur_radius_px(0.82, 1.3))
     right = slice(100 + int(R) + 4, None)
     np.testing.assert_allclose(img[:, right], alone[:, right], atol=1e-9)
@@ -126,3 +126,18 @@ def test_calibration_manifest_parses_back(tmp_path):
     assert man.white_level == 65535 and man.target.name == "chart.yaml"
     frame = cv2.imread(str(man.captures[0].images[0]), cv2.IMREAD_UNCHANGED)
     assert frame.shape == (96, 128) and frame.dtype == np.uint16
+
+
+def test_edges_scene_bands_have_no_seams():
+    """Bands composited as occluders: away from the vertical edge and the band borders
+    every band is flat at its own right-hand radiance (abutting planes rendered without
+    occlusion would add a spurious ridge there)."""
+    shape = (240, 200)
+    rad, depth, occ, truth, bands = edges_scene(shape)
+    img = render_scene(rad, depth, LENS, 1.3, occluders=occ)
+    m = int(abs(CAM.blur_radius_px(min(o[2] for o in occ), 1.3))) + 2
+    right = {"shadow edge": 0.85, "occlusion edge": 0.85, "printed grey edge": 0.8}
+    for name, (rows, _) in bands.items():
+        inner = img[rows.start + m:rows.stop - m, 100 + 12 + m:-m]
+        np.testing.assert_allclose(inner, right[name], atol=1e-9, err_msg=name)
+    assert {d for _, d in bands.values()} <= set(np.unique(truth))
