@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +42,8 @@ class DemoReport:
     scores: dict = field(default_factory=dict)   # (scene, row, table, method) -> DepthError
     timings: dict = field(default_factory=dict)  # stage -> seconds
     artifacts: dict = field(default_factory=dict)
+    maps: dict = field(default_factory=dict)     # (scene, table, method) -> depth map
+    truth: dict = field(default_factory=dict)    # scene -> true depth map
 
     def table(self) -> str:
         """The results beside the paper's figures (Table II, Table III, 1.3 % / 7.4 %)."""
@@ -155,9 +158,11 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
         import tifffile
 
         truth = tifffile.imread(paths["depth_true"])
+        report.truth[scene] = truth
         for tab, method in METHODS:
             run = run_depth(tables[tab], paths["image1"], paths["image2"], method=method)
             res = run.result
+            report.maps[(scene, tab, method)] = res.depth
             stem = out / "scenes" / scene / f"depth_{tab}_{method}"
             write_float_map(stem.with_suffix(".tiff"), res.depth)
             write_preview(stem.with_suffix(".png"), res.depth, f"{scene}: {_label(tab, method, report.family)}")
@@ -176,7 +181,9 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
         t = _stage(report, f"depth on the {scene} scene", log, t)
 
     (out / "results.txt").write_text(report.table() + "\n")
-    report.artifacts = {"tables": tables, "psf": fits, "results": out / "results.txt"}
+    plot_depth_vs_expected(report, out / "plots" / "depth_vs_expected.png")
+    report.artifacts = {"tables": tables, "psf": fits, "results": out / "results.txt",
+                        "plot": out / "plots" / "depth_vs_expected.png"}
     log(report.table())
     log(f"total {sum(report.timings.values()):.1f} s; artifacts in {out}")
     return report
@@ -192,3 +199,38 @@ def _pool(errs: list[DepthError]) -> DepthError:
     rd = np.sqrt(sum(e.rms_distance_pct**2 * e.n_points for e in ok) / n)
     cover = n / (EDGE_POINTS * len(errs))
     return DepthError(float(rr), float(rd), n, cover)
+
+
+def plot_depth_vs_expected(report: DemoReport, path) -> None:
+    """Depth across the slanted sheet vs the expected depth (the paper's Figs. 6-8): per
+    image column the median estimate and its 10-90 % band, the expected depth dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .atomic import atomic_path
+
+    truth = report.truth["slanted"][0]
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=100)
+    cols = np.arange(truth.size)
+    for (scene, tab, method), depth in report.maps.items():
+        if scene != "slanted":
+            continue
+        with warnings.catch_warnings():  # all-NaN columns (outside the windows) are expected
+            warnings.simplefilter("ignore", RuntimeWarning)
+            q10, q50, q90 = np.nanpercentile(depth, [10, 50, 90], axis=0)
+        line, = ax.plot(cols, q50, lw=1.2, label=_label(tab, method, report.family))
+        ax.fill_between(cols, q10, q90, color=line.get_color(), alpha=0.15, lw=0)
+    ax.plot(cols, truth, "k--", lw=1.5, label="expected depth")
+    ax.set_xlabel("image column [px] (sheet slants from far at the left to near at the right)")
+    ax.set_ylabel("depth [m]")
+    ax.set_title("slanted alphabet sheet: median depth per column, 10-90 % band")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
