@@ -182,7 +182,8 @@ def _aperture_class(angle_rad):
     return 5 * np.round(np.minimum(a, 90.0 - a) / 5.0).astype(int)
 
 
-_FFT_SIZES = np.array(sorted({2**i * m for i in range(5, 14) for m in (1, 3, 5)}))
+# a coarse ladder of fast FFT sizes: few distinct sizes = few batched FFTs per evaluation
+_FFT_SIZES = np.array(sorted({2**i * m for i in range(5, 14) for m in (2, 3)}))
 
 
 class Likelihood:
@@ -311,7 +312,7 @@ class Likelihood:
         log_s = np.clip(0.5 * np.log(np.maximum(c2, 1e-300) / self.n_points), *LOG_NOISE_BOUNDS)
         return self.log_like(theta, log_s, c2), log_s
 
-    def log_posterior(self, full, chunk=4):
+    def log_posterior(self, full, chunk=8):
         """emcee target: full = (W, d + 1) with ln s last; vectorized in chunks of a few walkers
         (larger batches fall out of cache and are slower per walker)."""
         full = np.atleast_2d(full)
@@ -556,7 +557,7 @@ def _laplace_start(target, centre, step, n_walkers, rng):
     return start[:n_walkers]
 
 
-def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=32, n_steps=3000, seed=0,
+def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500, seed=0,
                      progress=True) -> Posterior:
     """emcee ensemble from around the MAP; diagnostics and the 50-tau convergence rule.
 
@@ -640,7 +641,7 @@ def _bic(k: int, n: int, log_like: float) -> float:
     return k * math.log(n) - 2.0 * log_like
 
 
-def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 32,
+def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 16,
                      n_steps: int = 2500, seed: int = 0, global_algorithm: str = "GN_CRS2_LM",
                      local_algorithm: str = "LN_BOBYQA", wavelength_m: float | None = None,
                      progress: bool = True, source: str = "measurements") -> FitOutput:
