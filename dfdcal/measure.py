@@ -273,7 +273,6 @@ def _plateau(x, esf, sel):
 def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
     """Steps 1-7 of the module docstring on one strip; quality flags set ``used``/reason."""
     fit = fit_edge(strip, line0)
-    rows = strip.rows[:, None].astype(float)
     xe = fit.x(strip.rows)[:, None]
     slope = fit.slope(strip.rows)[:, None]
     v = strip.values

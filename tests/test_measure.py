@@ -11,10 +11,12 @@ from dfdcal.cli import main
 from dfdcal.lens import GaussianLens, RimLens, ThinLens
 from dfdcal.manifest import CaptureSpec, dump_manifest
 from dfdcal.measfile import read_measurements
-from dfdcal.measure import BIN_PX, MTF_STEP, edge_image, measure_edge, measure_manifest, tukey
+from dfdcal.measure import (BIN_PX, MTF_STEP, CaptureImage, edge_image, measure_capture,
+                            measure_edge, measure_manifest, tukey)
 from dfdcal.optics import REFERENCE_CAMERA as CAM
 from dfdcal.psf import Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
-from dfdcal.simulate import Sensor, expose, simulate_calibration
+from dfdcal.simulate import Sensor, chart_pose, expose, render_chart, simulate_calibration
+from dfdcal.targets import load_spec
 
 CHART = Path(__file__).resolve().parents[1] / "targets" / "reference-100x75" / "chart.yaml"
 SENSOR = Sensor()
@@ -183,7 +185,7 @@ def raster_variance_px2(distance_m, dpi=300):
 
 
 def test_simulated_captures_all_edges_measured_to_2pc(simulated):
-    man, lens, res = simulated
+    _, lens, res = simulated
     assert [r.n_used for r in res.reports] == [8] * 4
     for cm in res.measurements.captures:
         psf = lens.psf(cm.distance_m, cm.f_number)
@@ -198,9 +200,9 @@ def test_simulated_captures_all_edges_measured_to_2pc(simulated):
 
 
 def test_measurements_file_round_trip(simulated, tmp_path):
-    man, lens, res = simulated
+    man = simulated[0]
     out = tmp_path / "m.h5"
-    assert main([ "measure", str(man), "-o", str(out), "--plots", str(tmp_path / "plots")]) is None
+    assert main(["measure", str(man), "-o", str(out), "--plots", str(tmp_path / "plots")]) is None
     ms = read_measurements(out)
     assert ms.chart_id.startswith("dfdcal-100x75mm") and len(ms.captures) == 4
     cap = ms.captures[0]
@@ -214,34 +216,42 @@ def test_measurements_file_round_trip(simulated, tmp_path):
 
 @pytest.mark.parametrize("lens,kw", [
     (GaussianLens(CAM), {}),
-    (RimLens(CAM), {"rotation_deg": 2.0, "tilt_deg": (3.0, -4.0)}),
-], ids=["gaussian-lens", "rim-lens-rotated-tilted"])
-def test_other_lenses_and_a_rotated_tilted_chart(tmp_path, lens, kw):
+    (RimLens(CAM), {}),
+    (ThinLens(CAM, sigma_px=0.5), {"rotation_deg": 2.0, "tilt_deg": (3.0, -4.0)}),
+], ids=["gaussian-lens", "rim-lens", "rotated-tilted"])
+def test_other_lenses_and_a_rotated_tilted_chart(lens, kw):
+    """One capture (0.86 m, f/1.3) of the shipped chart, detected and measured. On the tilted
+    chart the depth, hence the blur, changes along each edge (by ~1.5 px at R = 13): the
+    truth is the mean of the row PSFs (variances and transfer functions average). (The
+    tilted chart is not combined with the rim PSF: the simulator blends blur layers 0.25 px
+    apart, which for a thin ring lowers the MTF above 0.3 cy/px by up to 0.03.)"""
     d, f = 0.86, 1.3
-    man = simulate_calibration(tmp_path, CHART, lens, [d], f_numbers=(2.0, 1.3), n_frames=4,
-                               seed=4, **kw)
-    res = measure_manifest(man, progress=False)
-    cm = res.measurements.captures[1]
-    used = [e for e in cm.edges if e.used]
-    assert len(used) == 8
-    # a tilted chart has a (slightly) different distance, hence blur, at every edge:
-    # compare with the truth at each edge's own depth
-    tol = 0.02
-    for e in used:
-        dist = d if not kw else _edge_depth(res, cm, e, lens, d, kw)
-        psf = lens.psf(dist, f)
-        truth = np.sqrt(psf.lsf_variance_px2() + raster_variance_px2(dist))
-        assert e.extra["rms_width_px"] == pytest.approx(truth, rel=tol)
+    irr, H = render_chart(CHART.parent / "chart.png", (100.0, 75.0), lens, d, f, **kw)
+    frames = np.array(expose(irr, f, SENSOR, np.random.default_rng(4), 4), float)
+    lin = frames / SENSOR.white_level_dn
+    image = CaptureImage(lin.mean(0), lin.var(0, ddof=1) / 4, frames.max(0) >= SENSOR.white_level_dn, 4)
+    spec = load_spec(CHART)
+    cm, report, _ = measure_capture(CaptureSpec("c", (Path("c.png"),), d, f), image, spec, CAM)
+    assert report.n_used == 8, report.notes
+    for e, edge in zip(cm.edges, spec["edges"]):
+        ends = cv2.perspectiveTransform(np.array([[edge["roi_p0_mm"], edge["roi_p1_mm"]]]), H)[0]
+        pts = ends[0] + np.linspace(0, 1, 9)[:, None] * (ends[1] - ends[0])
+        psfs = [lens.psf(_depth(p, lens.camera, d, kw) if kw else d, f) for p in pts]
+        dist = _depth(pts[4], lens.camera, d, kw) if kw else d
+        var = np.mean([p.lsf_variance_px2() for p in psfs]) + raster_variance_px2(dist)
+        assert e.extra["rms_width_px"] == pytest.approx(np.sqrt(var), rel=0.02)
         k = e.freq_cy_per_px <= 0.5
-        assert np.max(np.abs(e.mtf[k] - psf.mtf(e.freq_cy_per_px[k], np.radians(e.angle_deg)))) < 0.02
+        fx, fy = (e.freq_cy_per_px[k] * t(np.radians(e.angle_deg)) for t in (np.cos, np.sin))
+        true_mtf = np.abs(np.mean([p.transfer(fx, fy) for p in psfs], axis=0))
+        assert np.max(np.abs(e.mtf[k] - true_mtf)) < 0.02
 
 
-def _edge_depth(res, cm, e, lens, d, kw):
-    from dfdcal.simulate import chart_pose
-    H, normal, centre = chart_pose(lens.camera, (100.0, 75.0), d, (480, 640), kw["rotation_deg"],
+def _depth(xy, camera, d, kw):
+    """Depth of the tilted chart plane along the ray through image point ``xy``."""
+    _, normal, centre = chart_pose(camera, (100.0, 75.0), d, (480, 640), kw["rotation_deg"],
                                    kw["tilt_deg"])
-    k = lens.camera.sensor_distance_m / lens.camera.pixel_pitch_m
-    ray = np.array([(e.center_xy_px[0] - 319.5) / k, (e.center_xy_px[1] - 239.5) / k, 1.0])
+    k = camera.sensor_distance_m / camera.pixel_pitch_m
+    ray = np.array([(xy[0] - 319.5) / k, (xy[1] - 239.5) / k, 1.0])
     return float(normal @ centre / (normal @ ray))
 
 
@@ -249,27 +259,26 @@ def _edge_depth(res, cm, e, lens, d, kw):
 
 
 def _write_capture(folder, name, frames):
-    paths = []
     for i, fr in enumerate(frames):
-        p = folder / f"{name}_{i}.png"
-        cv2.imwrite(str(p), fr)
-        paths.append(p.name)
-    return paths
+        cv2.imwrite(str(folder / f"{name}_{i}.png"), fr)
 
 
-def test_roi_mode_knife_edge_without_a_chart(tmp_path):
+@pytest.mark.parametrize("normal_deg,roi,orientation", [
+    (95.0, (80, 90, 240, 120), "horizontal"), (-174.0, (150, 30, 100, 240), "vertical")])
+def test_roi_mode_knife_edge_without_a_chart(tmp_path, normal_deg, roi, orientation):
+    """A capture with `roi` and no chart: one edge (e.g. a razor blade) measured in the box."""
     psf = pillbox_gauss(5.0, 0.5)
-    irr = np.clip(edge_image(SHAPE, psf, 95.0, CENTRE, 0.05, 0.85), 0, None)
+    irr = np.clip(edge_image(SHAPE, psf, normal_deg, CENTRE, 0.05, 0.85), 0, None)
     caps = []
     for f, name in ((2.0, "a"), (1.3, "b")):
         frames = expose(irr, f, SENSOR, np.random.default_rng(1), 3)
-        files = _write_capture(tmp_path, name, frames)
-        caps.append(CaptureSpec(name, (f"{name}_*.png",), 0.9, f, (80, 90, 240, 120)))
+        _write_capture(tmp_path, name, frames)
+        caps.append(CaptureSpec(name, (f"{name}_*.png",), 0.9, f, roi))
     dump_manifest(tmp_path / "m.yaml", CAM, caps)
     res = measure_manifest(tmp_path / "m.yaml", progress=False)
     for cm in res.measurements.captures:
         (e,) = cm.edges
-        assert e.used and e.orientation == "horizontal"
+        assert e.used and e.orientation == orientation, e.reject_reason
         assert e.extra["rms_width_px"] == pytest.approx(np.sqrt(psf.lsf_variance_px2()), rel=0.02)
 
 

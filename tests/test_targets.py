@@ -105,6 +105,7 @@ def test_target_command_writes_pdf_png_yaml(tmp_path):
     assert all(len(m["corners_mm"]) == 4 for m in spec["markers"])
     assert all({"p0_mm", "p1_mm", "dark_side", "orientation"} <= set(e) for e in spec["edges"])
     png, size, _ = read_chart_spec(tmp_path / "chart.yaml")      # what the simulator reads
+    assert size == (120.0, 90.0)
     assert cv2.imread(str(png)).shape[:2] == (round(90 / 25.4 * 150), round(120 / 25.4 * 150))
     pdf = (tmp_path / "chart.pdf").read_bytes()
     box = [float(v) for v in re.search(rb"/MediaBox \[([^\]]+)\]", pdf).group(1).split()]
