@@ -322,7 +322,7 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
                f"{int(r.at_end[ok].sum())} at a table end")
 
 
-@cli.command()
+@cli.command(short_help="Printable edge chart for a max blur: PDF, PNG, spec.")
 @click.argument("out_dir", type=click.Path(file_okay=False))
 @click.option("--width-mm", type=float, required=True, help="Chart width (printed size).")
 @click.option("--height-mm", type=float, required=True, help="Chart height (printed size).")
@@ -357,7 +357,7 @@ def target(out_dir, width_mm, height_mm, dpi, slant_deg, max_blur_px, focal_leng
                f"({spec['mm_per_px']:.3f} mm/px); print chart.pdf at 100 % and check its scale bar")
 
 
-@cli.command()
+@cli.command(short_help="Edge ESF/LSF/MTF of every capture -> measurements.h5.")
 @click.argument("manifest", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default="measurements.h5",
               show_default=True, help="Measurements file (docs/measurements-format.md).")
