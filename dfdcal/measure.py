@@ -458,7 +458,12 @@ def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
         frames.append(linearize(raw, response, black_level, white_level))
     stack = np.asarray(frames)
     n = len(frames)
-    var = stack.var(axis=0, ddof=1) / n if n > 1 else None
+    var = None
+    if n > 1:
+        # floor: quantization noise of one DN (1/12 DN^2), so that pixels that never change
+        # (a dark level clipped at 0 DN) still carry an honest, non-zero uncertainty
+        q2 = 1.0 / 12.0 / (white_level - black_level) ** 2
+        var = np.maximum(stack.var(axis=0, ddof=1), q2) / n
     return CaptureImage(stack.mean(axis=0), var, clipped, n)
 
 
