@@ -9,8 +9,9 @@ Likelihood
     the family's radial OTF times the pixel aperture along the edge normal (projection-slice,
     eq. 74-77) on a grid of 1/8 px, linearly interpolated, exactly as RadialPSF.lsf does.
     Because the interpolation is linear, chi2 is a quadratic form in the gridded model with a
-    tridiagonal matrix accumulated once from the data: one evaluation costs one FFT per
-    capture, whatever the number of edges and samples.
+    tridiagonal matrix accumulated once from the data: one evaluation costs one OTF and one
+    inverse FFT per (distance, f-number, pixel-aperture class), whatever the number of edges
+    and samples.
 
     delta_e is the optical centre offset of each edge (the measured edge position vs the
     PSF centre): profiled at the MAP by Gauss-Newton and then held fixed. For a symmetric PSF
@@ -24,14 +25,17 @@ Priors (from the nominal camera of the measurements file, i.e. the manifest)
     Blur against distance identifies D_focus and the two slopes P F^2 / (2 f_i (D_f - F)),
     eq. (7); the prior splits F from the f-numbers (see dfdcal.models).
 
-MAP by nlopt in box-normalized coordinates: a global search (default GN_CRS2_LM,
-controlled random search with local mutation: robust on a smooth, bounded, low-dimensional
-problem with few evaluations, and seedable), then a local polish (default LN_BOBYQA:
-derivative-free quadratic trust-region with bounds, converges in a few hundred
-evaluations). The noise scale is profiled (s^2 = chi2 / N) during the MAP.
+MAP by nlopt in box-normalized identified coordinates (ln F, D_f, ln A_1, ln A_2, shape):
+a global search (default GN_CRS2_LM, controlled random search with local mutation: robust on
+a smooth, bounded, low-dimensional problem within ~1000 evaluations, and seedable), then a
+local polish (default LN_BOBYQA: derivative-free quadratic trust region with bounds, fast on
+smooth objectives), repeated after refining the edge offsets, and a last BOBYQA run in
+coordinates whitened by the Hessian. The noise scale is profiled (s^2 = chi2 / N).
 
-Posterior by emcee (affine-invariant ensemble, so the linear F/f degeneracy does not slow
-it), walkers started from the Laplace approximation at the MAP, seeded.
+Posterior by emcee (DEMove 0.8 + DESnookerMove 0.2) in the same identified coordinates plus
+ln s, walkers started from the Laplace approximation at the MAP, seeded (emcee's own
+RandomState), burn-in the first fifth; the chain counts as converged only if the kept part
+is at least MIN_CHAIN_TAU integrated autocorrelation times long.
 """
 
 from __future__ import annotations
@@ -46,8 +50,7 @@ from scipy import fft as sfft
 
 from .errors import InputError
 from .measfile import MeasurementSet
-from .models import (FAMILY_NAMES, Family, MeasuredLens, blur_radius_px, get_family, lsf_to_otf,
-                     make_lens, param_names)
+from .models import FAMILY_NAMES, Family, blur_radius_px, get_family, lsf_to_otf, param_names
 from .optics import Camera
 from .psffile import MeasuredTable, PSFRecord
 
@@ -148,11 +151,11 @@ def collect_edges(ms: MeasurementSet, source: str = "measurements") -> EdgeSet:
     es = EdgeSet(ms.camera, cols["capture"], cols["edge_index"], np.array(cols["distance_m"], float),
                  np.array(cols["f_index"], int), np.array(cols["angle_rad"], float),
                  cols["x"], cols["y"], cols["sigma"])
-    _check_coverage(es, source)
+    _check_coverage(es, source, n_params=0)     # the edge count is checked per family
     return es
 
 
-def _check_coverage(es: EdgeSet, source: str, n_params: int = 7) -> None:
+def _check_coverage(es: EdgeSet, source: str, n_params: int) -> None:
     if es.n_edges == 0:
         raise InputError(f"{source}: no used edges (all rejected or none measured); see the "
                          "reject reasons of `dfdcal measure` and capture the chart again")
@@ -166,10 +169,14 @@ def _check_coverage(es: EdgeSet, source: str, n_params: int = 7) -> None:
         if d.size < 2:
             raise InputError(f"{source}: f/{f:g} has used edges at {d.size} distance(s); capture "
                              f"f/{f:g} at 2 or more distances (better: every calibration distance)")
-    if dists.size < 3 or es.n_edges < 2 * n_params:
-        raise InputError(f"{source}: {es.n_edges} used edges at {dists.size} distances cannot "
-                         f"constrain the {n_params}-parameter model; capture at 3 or more distances "
-                         f"with at least {2 * n_params} usable edges in total")
+    if dists.size < 3:
+        raise InputError(f"{source}: used edges at only {dists.size} distances cannot test the "
+                         "thin-lens blur law; capture at 3 or more distances across the working "
+                         "range (`dfdcal plan` recommends 11)")
+    if es.n_edges < 2 * n_params:
+        raise InputError(f"{source}: {es.n_edges} used edges cannot constrain the "
+                         f"{n_params}-parameter model; capture at least {2 * n_params} usable "
+                         "edges in total (more distances or more edges per capture)")
 
 
 # --- fast likelihood ---------------------------------------------------------------------------

@@ -15,15 +15,17 @@ import numpy as np  # noqa: E402
 from .fit import FitOutput  # noqa: E402
 from .models import blur_radius_px  # noqa: E402
 
-_BAND_DRAWS = 60
+_BAND_DRAWS = 200
 
 
 def _setting_data(lik, s):
-    """Mean of a setting's edges (each centred by its fitted offset) on the first edge's grid."""
+    """Mean of a setting's edges (each centred by its fitted offset) on the first edge's grid,
+    and the standard deviation of that mean from the measured lsf_sigma."""
     edges = np.flatnonzero(lik.setting_of_edge == s)
     x = lik.edges.x[edges[0]]
     ys = [np.interp(x, lik.edges.x[e] - lik.shifts[e], lik.edges.y[e]) for e in edges]
-    return x, np.mean(ys, axis=0), edges
+    var = [np.interp(x, lik.edges.x[e] - lik.shifts[e], lik.edges.sigma[e] ** 2) for e in edges]
+    return x, np.mean(ys, axis=0), edges, np.sqrt(np.sum(var, axis=0)) / len(edges)
 
 
 def _grid_row(lik, L, s):
@@ -52,14 +54,22 @@ def plot_lsfs(out: FitOutput, path):
     draws = _draws(out)
     L_post = lik.model_grid(draws) if draws is not None else None
     R = lik.radii(out.map.theta[None])[0]
+    noise = out.record.noise_scale
     for s, ax in zip(range(n_s), axes.ravel()):
-        x, y, edges = _setting_data(lik, s)
+        x, y, edges, sd = _setting_data(lik, s)
         ax.plot(x, y, ".", ms=2, color="0.3", label=f"data (mean of {len(edges)})")
         xm, m = _grid_row(lik, L_map, s)
         if L_post is not None:
+            # posterior predictive of the plotted mean: model draws plus its noise (s x sd)
             _, band = _grid_row(lik, L_post, s)
+            rng = np.random.default_rng(s)
+            sd_m = noise * np.interp(xm, x, sd)
+            pred = band + sd_m * rng.normal(size=band.shape)
+            lo, hi = np.percentile(pred, [2.5, 97.5], axis=0)
+            ax.fill_between(xm, lo, hi, color="tab:orange", alpha=0.35, lw=0,
+                            label="95 % posterior predictive")
             lo, hi = np.percentile(band, [2.5, 97.5], axis=0)
-            ax.fill_between(xm, lo, hi, color="tab:orange", alpha=0.4, lw=0, label="95 % posterior")
+            ax.fill_between(xm, lo, hi, color="tab:red", alpha=0.5, lw=0, label="95 % model band")
         ax.plot(xm, m, color="tab:red", lw=1, label=f"{lik.family.name} MAP")
         f = lik.edges.camera.f_numbers[lik.s_f_index[s]]
         ax.set_title(f"{lik.s_distance[s]:.3f} m, f/{f:g}, R={abs(R[s]):.1f} px", fontsize=8)
@@ -94,7 +104,7 @@ def plot_blur(out: FitOutput, path):
                 lo, hi = np.percentile(r, q, axis=0)
                 ax.fill_between(d, lo, hi, color=color, alpha=alpha, lw=0)
         for s in np.flatnonzero(lik.s_f_index == i):
-            x, y, _ = _setting_data(lik, s)
+            x, y, _, _ = _setting_data(lik, s)
             dx = np.gradient(x)
             mean = np.sum(x * y * dx) / np.sum(y * dx)
             var = np.sum((x - mean) ** 2 * y * dx) / np.sum(y * dx)

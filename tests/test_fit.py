@@ -196,7 +196,7 @@ def _with(ms, keep):
     (lambda: _recamera(small_set(ThinLens(TRUE_CAM)), Camera(0.05, 1.0, PITCH, (2.8, 1.3))),
      "f_number 2 matches neither camera f-number"),
     (lambda: small_set(ThinLens(TRUE_CAM), distances=DISTANCES[:3], edges=1),
-     "cannot constrain"),
+     "6 used edges cannot constrain the 5-parameter model"),
 ])
 def test_bad_input_says_what_to_capture(make, message):
     with pytest.raises(InputError, match=message):
