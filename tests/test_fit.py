@@ -222,3 +222,12 @@ def test_prior_bound_is_reported_by_name():
     out = fit_measurements(ms, model="pillbox", n_steps=0, progress=False)
     assert any("prior bound of focal_length_m" in w or "prior bound of f_number" in w
                for w in out.record.warnings), out.record.warnings
+
+
+def test_a_lens_outside_the_family_is_flagged_by_the_noise_scale():
+    # a bright rim (spherical aberration) is no pillbox-gauss: the residuals exceed the
+    # measured lsf_sigma and the fit says so instead of reporting a clean result
+    out = fit_measurements(small_set(RimLens(TRUE_CAM, rim_weight=0.4)), model="pillbox-gauss",
+                           n_steps=0, progress=False)
+    assert out.record.noise_scale > 2
+    assert any("noise scale" in w and "misfit" in w for w in out.record.warnings)
