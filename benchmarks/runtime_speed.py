@@ -31,6 +31,9 @@ from dfdcal.lens import ThinLens  # noqa: E402
 from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
 
 LENS = ThinLens(REFERENCE_CAMERA, sigma_px=0.5)
+#: Where the table comes from when tables/reference.h5 is absent.
+TABLE_ORIGIN = ("tables/reference.h5 if present, else h3.build_table(ThinLens(REFERENCE_CAMERA, "
+                "sigma_px=0.5), 0.80, 0.95, entries=64) with the default regularization")
 
 
 def reference_table(path: Path | None, entries: int = 64) -> runtime.Table:
@@ -153,7 +156,7 @@ def write_report(path, table, shape, rows, scal, big):
         f"(shared with other jobs), Python {platform.python_version()}, numpy {np.__version__}. "
         f"Load average at the end: {os.getloadavg()[0]:.2f}.",
         "",
-        f"Table: `{Path(table.path).name}`, reference camera, {K} entries over "
+        f"Table: `{Path(table.path).name}` ({TABLE_ORIGIN}), reference camera, {K} entries over "
         f"{table.depth_m.min():.2f}-{table.depth_m.max():.2f} m, h3 {k}x{k}"
         + f", h1/h2 {table.h1.shape[-1]}x{table.h1.shape[-1]}"
         + f". Image: {shape[1]}x{shape[0]} simulated slanted alphabet sheet "
