@@ -339,13 +339,13 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
         nx, ny, centre = ny, nx, centre[::-1]
     angle = float(np.degrees(np.arctan2(ny, nx)))
     slant = abs(float(np.degrees(np.arctan(sl))))
-    # quality flags (first failing reason wins; warnings are kept separately)
+    # quality flags: every failed check is a reason (warnings are kept separately)
     warnings = [f"edge slant {slant:.1f} deg is near {bad:.1f} deg: pixel phases repeat "
                 "(ISO 12233 binning problem)"
                 for bad in BAD_SLANTS_DEG if abs(slant - bad) < SLANT_WARN_DEG]
     core = np.abs(x) <= a
     empty = float(np.mean(counts[core] == 0))
-    cnr = abs(contrast) / pixel_sigma
+    cnr = abs(contrast) / max(pixel_sigma, 1e-12)
     reasons = []
     n_clip = int(np.sum(strip.clipped))
     if n_clip:

@@ -246,6 +246,22 @@ def test_other_lenses_and_a_rotated_tilted_chart(lens, kw):
         assert np.max(np.abs(e.mtf[k] - true_mtf)) < 0.02
 
 
+def test_overexposed_capture_is_flagged_not_measured():
+    """A chart capture whose white saturates: every edge rejected as clipped, with the reason."""
+    d, f = 0.9, 1.3
+    sensor = Sensor(white_fraction=1.3)
+    irr, _ = render_chart(CHART.parent / "chart.png", (100.0, 75.0), ThinLens(CAM, sigma_px=0.5),
+                          d, f)
+    frames = np.array(expose(irr, f, sensor, np.random.default_rng(0), 2), float)
+    top = sensor.white_level_dn
+    image = CaptureImage(frames.mean(0) / top, frames.var(0, ddof=1) / 2 / top**2,
+                         frames.max(0) >= top, 2)
+    cm, report, _ = measure_capture(CaptureSpec("c", (Path("c.png"),), d, f), image,
+                                    load_spec(CHART), CAM)
+    assert report.n_used == 0 and report.n_rejected == 8
+    assert all("clipped" in e.reject_reason for e in cm.edges)
+
+
 def _depth(xy, camera, d, kw):
     """Depth of the tilted chart plane along the ray through image point ``xy``."""
     _, normal, centre = chart_pose(camera, (100.0, 75.0), d, (480, 640), kw["rotation_deg"],
