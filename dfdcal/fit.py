@@ -605,7 +605,8 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
         message = (f"converged: {kept} steps after burn-in = {kept / tau_max:.0f} x the largest "
                    f"autocorrelation time ({tau_max:.1f} steps)")
     else:
-        need = int(math.ceil(MIN_CHAIN_TAU * tau_max * 1.25 / 10.0) * 10) + 1
+        # total steps whose kept 4/5 are 50 tau, +10 % because tau estimates grow with length
+        need = int(math.ceil(MIN_CHAIN_TAU * tau_max * 1.1 / 0.8 / 100.0) * 100)
         message = (f"NOT converged: {kept} steps after burn-in is only {kept / tau_max:.1f} "
                    f"autocorrelation times (tau = {tau_max:.1f} steps, need {MIN_CHAIN_TAU}); "
                    f"re-run with --steps {need} or more")
@@ -665,6 +666,9 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
                                  ("local algorithm", local_algorithm, LOCAL_ALGORITHMS)):
         if value not in allowed:
             raise InputError(f"{name} {value!r}: choose one of {', '.join(allowed)}")
+    if n_steps != 0 and n_steps < 100:
+        raise InputError(f"--steps {n_steps}: use 0 (MAP only) or at least 100 (more than "
+                         f"{MIN_CHAIN_TAU} autocorrelation times are needed for a converged chain)")
     t0 = time.perf_counter()
     edges = collect_edges(ms, source)
     kw = {} if wavelength_m is None else {"wavelength_m": wavelength_m}
@@ -705,7 +709,8 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
                     log_likelihood=mp.log_like, log_posterior=mp.log_post, comparison=comparison,
                     residuals=_residuals(lik, mp), warnings=warns)
     diag = {"global_algorithm": global_algorithm, "local_algorithm": local_algorithm,
-            "map_evaluations": int(sum(m.evaluations for _, m in fits.values())), "seed": int(seed)}
+            "map_evaluations": int(sum(m.evaluations for _, m in fits.values())), "seed": int(seed),
+            "priors": "; ".join(lik.prior.describe() + ["noise_scale: log-uniform on [0.1, 10]"])}
     post = None
     if model == "measured":
         rec.param_names, rec.map_theta = param_names(lik.family)[:4], mp.theta[:4]

@@ -167,6 +167,7 @@ def test_cli_writes_a_psf_file_with_the_reader_api(tmp_path, capsys):
     assert psf.source_sha256 == hashlib.sha256((tmp_path / "psf.h5").read_bytes()).hexdigest()
     assert psf.measurements_sha256 == hashlib.sha256((tmp_path / "m.h5").read_bytes()).hexdigest()
     assert "fit" in psf.command_line and psf.param_names[-2:] == ("sigma0_px", "sigma_per_px")
+    assert "focal_length_m: normal" in psf.diagnostics["priors"]
     assert psf.camera.f_numbers[0] == pytest.approx(TRUE_CAM.f_numbers[0], rel=0.05)
     assert psf.lens.psf(0.85, 2.0).lsf(np.zeros(1))[0] > 0
     one = [lens.camera.focal_length_m for lens in psf.posterior_lenses(4, seed=7)]
