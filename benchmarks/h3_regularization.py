@@ -187,6 +187,7 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
     held = {}
     for c in tqdm(cands, desc="hold-out", file=sys.stderr):
         held[c] = depth_error(*holdout.evaluate(*c)[1:])
+        tqdm.write(f"hold-out k={c[0]} {c[1]}: depth err {held[c][0]:.3f} % dist", file=sys.stderr)
     best_k, best = min(held, key=lambda c: held[c][0])
     for method in h3.METHODS:
         run(best_k, replace(best, method=method), cases[1])
@@ -203,7 +204,7 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
     by_window = []
     for N in (49, 65, 81, 97):
         errs = {k: depth_error(*main_case.evaluate(k, best, N)[1:])
-                for k in space["k"] + [51, 61] if k < N - 8}
+                for k in space["k"] + [51] if k < N - 8}
         kb = min(errs, key=lambda k: errs[k][0])
         by_window.append((N, kb, errs[kb]))
     ents, _, est, truth = cache[(main_case.name, best_k, best)]
@@ -229,6 +230,19 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
          "with a per-window least-squares gain. Depth error: rms in % of distance and in % of "
          "the expected range (0.15 m). Residual: eq. (82), median over entries. "
          "Neg. mass: largest sum of |negative values| of an h3 kernel.",
+         "",
+         "## What is being chosen",
+         "",
+         "eq. (81) with the k x k support as a hard constraint and sum(h3) = 1: "
+         "|| A h3 - h2 ||^2 + l1 || C h3 ||^2 + l2 || T h3 ||^2, with C the circulant second "
+         "difference (1-D) or 5-point Laplacian (2-D), T the diagonal tail weight "
+         "w(r) = (r / c)^p, c = k // 2 (0 at the centre, 1 at the kernel border), and "
+         "relative weights l = lambda tr(A'A) / tr(B'B). Methods: `lift` solves the 1-D "
+         "problem of the projections (eq. 74-77) and lifts the profile to a circularly "
+         "symmetric kernel by inverse-Abel onion peeling (exact projection, no cropping); "
+         "`radial` solves the 2-D problem over circularly symmetric kernels (1-px annuli); "
+         "`2d` solves over all k^2 pixels. Search: one parameter at a time, twice, on the "
+         "search scenes; then hold-out validation on new scenes.",
          "",
          f"**Chosen defaults: k = {k}, lambda_smooth = {best.lambda_smooth:g}, lambda_tail = "
          f"{best.lambda_tail:g}, tail weight w(r) = (r/c)^{best.tail_power:g}, method = "

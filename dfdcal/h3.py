@@ -36,6 +36,7 @@ gives the best *depth* (docs/h3-regularization.md) leaves residuals of several p
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from dataclasses import dataclass
 
@@ -173,6 +174,7 @@ def solve_profile(h1y: np.ndarray, h2y: np.ndarray, k: int, reg: Regularization)
     return 0.5 * (p + p[::-1])  # exact mirror symmetry (the problem is symmetric)
 
 
+@functools.lru_cache(maxsize=8)
 def _annulus_basis(k: int, supersample: int = 8) -> np.ndarray:
     """Pixel-integrated unit-density annuli [c+1, k, k]: annulus i covers i-1/2 <= r < i+1/2."""
     c = k // 2
@@ -217,9 +219,17 @@ def _normal_2d(h1, h2, k: int, reg: Regularization):
     yy, xx = np.divmod(np.arange(k * k), k)
     AtA = R[off + yy[:, None] - yy[None, :], off + xx[:, None] - xx[None, :]]
     Atb = signal.correlate(np.pad(h2, k // 2), h1, mode="valid").ravel()
-    r = np.hypot(yy - k // 2, xx - k // 2)
-    L, T = laplacian_2d(k), tail_weight(r, k, reg.tail_power)
-    return _penalized(AtA, [(reg.lambda_smooth, L.T @ L), (reg.lambda_tail, np.diag(T**2))]), Atb
+    LtL, TtT = _penalties_2d(k, reg.tail_power)
+    return _penalized(AtA, [(reg.lambda_smooth, LtL), (reg.lambda_tail, TtT)]), Atb
+
+
+@functools.lru_cache(maxsize=8)
+def _penalties_2d(k: int, tail_power: float):
+    """(L'L, T'T) on the k x k grid: the same for every entry of a table, so computed once."""
+    yy, xx = np.divmod(np.arange(k * k), k)
+    L = laplacian_2d(k)
+    T = tail_weight(np.hypot(yy - k // 2, xx - k // 2), k, tail_power)
+    return L.T @ L, np.diag(T**2)
 
 
 def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
@@ -424,8 +434,8 @@ def _index_to_depth(t: float, depths_m: np.ndarray) -> float:
 
 
 def build_table(lens, near_m: float, far_m: float, entries: int = 64, spacing: str = "inverse",
-                kernel_size: int | None = None, reg: Regularization | str = Regularization(),
-                posterior_lenses=None, source_sha256: str | None = None,
+                kernel_size: int | None = None, reg: Regularization = Regularization(),
+                auto_lambda: bool = False, posterior_lenses=None, source_sha256: str | None = None,
                 provenance: dict | None = None, progress: bool = False) -> Table:
     """The h3 table of section II-B-3 for ``lens`` over [near, far].
 
@@ -439,9 +449,11 @@ def build_table(lens, near_m: float, far_m: float, entries: int = 64, spacing: s
         Number of depths and their spacing (uniform in 1/D by default).
     kernel_size : odd int or None
         k; None -> ``default_kernel_size``.
-    reg : Regularization or "auto"
-        Explicit lambdas, or "auto" for the L-curve choice of lambda_smooth
-        (``choose_lambda_lcurve``; its explanation is stored in /regularization).
+    reg : Regularization
+        The explicit trade-offs of eq. (81) (defaults: docs/h3-regularization.md).
+    auto_lambda : bool
+        Replace ``reg.lambda_smooth`` by the L-curve choice (``choose_lambda_lcurve``, with
+        ``reg``'s tail settings); its explanation is stored in /regularization ``auto``.
     posterior_lenses : sequence of Lens, optional
         PSF posterior samples; adds /depth_sigma_m (``depth_sigma``).
     source_sha256 : str, optional
@@ -452,12 +464,9 @@ def build_table(lens, near_m: float, far_m: float, entries: int = 64, spacing: s
     k = kernel_size if kernel_size is not None else default_kernel_size(lens, near_m, far_m)
     if k < 3 or k % 2 == 0:
         raise ValueError(f"kernel size must be odd and >= 3, got {k}")
-    auto = None
-    if isinstance(reg, str):
-        if reg != "auto":
-            raise ValueError(f"reg must be a Regularization or 'auto', got {reg!r}")
-        auto = choose_lambda_lcurve(lens, depths, k)
-        reg = Regularization(auto.lambda_smooth, auto.lambda_tail)
+    auto = choose_lambda_lcurve(lens, depths, k, reg.lambda_tail, reg.tail_power) if auto_lambda else None
+    if auto:
+        reg = dataclasses.replace(reg, lambda_smooth=auto.lambda_smooth)
     m = psf_size(lens, depths)
     it = depths
     if progress:

@@ -264,3 +264,15 @@ def test_cli_builds_from_a_fitted_psf_file_with_posterior(tmp_path, capsys):
     assert t.provenance["family"] == "pillbox-gauss"
     assert t.depth_sigma_m is not None and np.all(t.depth_sigma_m > 0)
     assert "depth sigma (posterior)" in __import__("dfdcal.h3", fromlist=["x"]).summarize(t)
+
+
+def test_cli_auto_lambda_prints_its_choice_and_stores_it(tmp_path, capsys):
+    out = tmp_path / "auto.h5"
+    main(["build-table", "reference", "-o", str(out), "--near", "0.9", "--far", "0.95",
+          "--entries", "4", "--kernel-size", "13", "--auto-lambda", "--lambda-tail", "0.02"])
+    printed = capsys.readouterr().out
+    t = tableio.read_table(out)
+    lam = t.regularization["lambda_smooth"]
+    assert "L-curve" in printed and f"lambda_smooth={lam:.3g}" in printed
+    assert t.regularization["lambda_tail"] == 0.02 and "L-curve" in t.regularization["auto"]
+    assert "--auto-lambda" in t.provenance["command_line"]
