@@ -380,7 +380,7 @@ class _Convolver:
         return lambda sel: (self.coef[sel] @ images).reshape(-1, H - k + 1, W - k + 1)
 
 
-def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 8):
+def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
     """Normalized cost and gain for every window of an image block pair.
 
     Returns (cost float64 [K, h, w], gain float32 [K, h, w]) for the h x w windows of size
@@ -569,7 +569,7 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
                    method: str = DEFAULT_METHOD, *, threshold: float = DEFAULT_THRESHOLD,
                    contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
-                   tile: int = 128, threads: int | None = None,
+                   tile: int | None = None, threads: int | None = None,
                    rank_tol: float | None = None, progress=None) -> DepthResult:
     """Depth from two linear images by searching the table for the minimum of eq. (72).
 
@@ -589,9 +589,10 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         Depth is NaN where confidence < threshold.
     contrast, sharpness : float
         Scales of the texture and curvature factors of the confidence (``_confidence``).
-    tile : int
-        Output pixels per tile side; memory ~ 12 K tile^2 bytes for the cost volume
-        plus ~ 40 chunk (tile + N)^2 bytes of temporaries.
+    tile : int, optional
+        Largest tile side in output pixels (tiles are made equal), default max(128, 2 N) (larger windows need larger
+        tiles to keep the N - 1 overlap affordable); memory per thread ~ 12 K tile^2 bytes
+        for the cost volume plus ~ 160 (tile + N)^2 bytes of temporaries.
     threads : int, optional
         Tiles processed in parallel (default: CPU count); results do not depend on it.
     rank_tol : float, optional
@@ -607,9 +608,12 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     K = table.entries
     h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
     ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
-    tiles = [(y, x) for y in range(0, ny, tile) for x in range(0, nx, tile)]
+    tile = int(tile or max(128, 2 * n))
+    # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
+    sy, sx = (-(-v // -(-v // tile)) for v in (ny, nx))
+    tiles = [(y, x) for y in range(0, ny, sy) for x in range(0, nx, sx)]
     threads = max(1, min(threads or os.cpu_count() or 1, len(tiles)))
-    block = (min(tile + n - 1, H), min(tile + n - 1, W))
+    block = (min(sy + n - 1, H), min(sx + n - 1, W))
     fft_workers = -1 if threads == 1 else 1
     conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
     conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
@@ -620,7 +624,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
 
     def run(tile_origin):
         y, x = tile_origin
-        ty, tx = min(tile, ny - y), min(tile, nx - x)
+        ty, tx = min(sy, ny - y), min(sx, nx - x)
         sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
         m = _minimum(*_cost_block(i1[sl], i2[sl], conv1, conv2, n))
         dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
