@@ -124,7 +124,7 @@ def main(argv=None):
 
     # scaling: tile size, threads (ratio, window 65)
     scal = []
-    for tile, threads in ((64, 2), (128, 1), (128, 2), (256, 2), (10_000, 1)):
+    for tile, threads in ((64, 2), (130, 1), (130, 2), (256, 2), (10_000, 1)):
         best, _, _, cpu = timed(lambda: runtime.estimate_depth(table, i1, i2, window=65,
                                                                tile=tile, threads=threads))
         peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=65, tile=tile,
@@ -197,7 +197,7 @@ def write_report(path, table, shape, rows, scal, big):
                      f"| {cpu:.2f} | {peak / mib:.0f} |")
     lines += [
         "",
-        "## Image size (ratio, N = 65, tile 128)",
+        "## Image size (ratio, N = 65, default tiles: at most 2 N = 130 a side)",
         "",
         "| image | time [s] | peak traced memory [MiB] | of which H x W outputs [MiB] |",
         "|---|---|---|---|",
@@ -212,12 +212,14 @@ def write_report(path, table, shape, rows, scal, big):
         "",
         "## Where the time goes",
         "",
-        "Per tile and per chunk of 8 entries: one inverse FFT per entry (the forward FFT of the",
+        "Per tile and per chunk of 4 entries: one inverse FFT per entry (the forward FFT of the",
         "tile is shared), two products and two box filters (integral images in float64) for",
         "S_ab and S_aa (S_bb once per tile for `ratio`; per entry for `equalize`), then the",
-        "argmin, parabola and confidence over the cost volume. Profiling a 128 x 128 tile",
+        "argmin, parabola and confidence over the cost volume. Profiling a 130 x 130 tile",
         "(ratio, N = 65) shows the cumulative sums of the box filters as the largest item",
-        "(~30 %), the inverse FFTs next (~20-25 %), then the element-wise arithmetic.",
+        "(~40 %), the inverse FFTs next (~25 %), then the element-wise arithmetic. Chunks of",
+        "4 entries (instead of 8 or 16) and tiles of 2 N (instead of 128 for every N) cut the",
+        "CPU time by ~25 % (cache reuse; less overlap for large windows).",
         "",
         "`rank_tol` (off by default) replaces the kernels by a truncated SVD basis: the",
         "reference table's h3 are exactly rank 15 (the 'lift' builds them from 15 annuli), so",
