@@ -543,7 +543,7 @@ def _check_images(table: Table, image1, image2, window: int, method: str):
     if not int(window) == window or window <= k:
         raise ValueError(f"window {window} must be an integer larger than the table's "
                          f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
-                         f"use --window {2 * k + 1}")
+                         f"the default is {2 * k + 1}")
     if window > min(i1.shape):
         raise ValueError(f"window {window} is larger than the images ({i1.shape[1]}x{i1.shape[0]})")
     return i1, i2

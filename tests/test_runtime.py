@@ -385,7 +385,7 @@ def test_cli_depth_npy_and_inverse_filter(table_path, frames, tmp_path, capsys):
     assert np.load(out).shape == (80, 200)
 
 
-@pytest.mark.parametrize("case,word", [("sizes", "same size"), ("window", "--window"),
+@pytest.mark.parametrize("case,word", [("sizes", "same size"), ("window", "larger than"),
                                         ("table", "HDF5"), ("preview", ".png")])
 def test_cli_depth_errors_exit_2_with_one_line(case, word, table_path, frames, tmp_path, capsys):
     args = {"sizes": [table_path, frames["i1"], frames["narrow"]],
