@@ -362,13 +362,16 @@ def _order_clockwise(q):
     return np.roll(q, -start, axis=0)
 
 
-def _subpixel(sm, pts, n, level):
-    """Move boundary pixels along the outward normal ``n`` to where the smoothed image
-    crosses ``level`` (the contour of a binary mask sits about 0.5 px inside it)."""
-    ss = np.arange(-3.0, 3.01, 0.25)
+def _subpixel(sm, pts, n, half):
+    """Move boundary pixels along the outward normal ``n`` to where the image crosses the
+    midpoint of its own dark and light plateaus on a profile of +-``half`` px (local, so
+    vignetting or uneven light does not shift the 50 % point of a blurred edge; for a
+    symmetric PSF that point is the edge itself)."""
+    ss = np.arange(-half, half + 1e-9, 0.25)
     xy = pts[:, None, :] + ss[None, :, None] * n
     v = cv2.remap(sm, xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32),
-                  cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) - level
+                  cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    v = v - 0.5 * (v.max(axis=1, keepdims=True) + v.min(axis=1, keepdims=True))
     out = []
     for p, row in zip(pts, v):
         k = np.nonzero((row[:-1] < 0) & (row[1:] >= 0))[0]
@@ -378,12 +381,13 @@ def _subpixel(sm, pts, n, level):
     return np.array(out)
 
 
-def _quad_from_contour(contour, sm, level):
+def _quad_from_contour(contour, sm):
     """Fit a line to each side of a blob's contour (away from its rounded corners, moved to
-    the sub-pixel ``level`` crossing) and intersect neighbouring sides: the corners of the
-    underlying quadrilateral."""
+    the sub-pixel midpoint crossing) and intersect neighbouring sides: the corners of the
+    underlying quadrilateral. Profiles reach a quarter of the shorter side either way."""
     pts = contour.reshape(-1, 2).astype(np.float64)
     box = _order_clockwise(cv2.boxPoints(cv2.minAreaRect(contour.astype(np.float32))))
+    half = max(3.0, 0.25 * min(np.linalg.norm(box - np.roll(box, 1, axis=0), axis=1)))
     lines = []
     for k in range(4):
         a, b = box[k], box[(k + 1) % 4]
@@ -393,7 +397,7 @@ def _quad_from_contour(contour, sm, level):
         t = (pts - a) @ u
         dist = np.abs((pts - a) @ n)
         sel = (t > 0.2 * L) & (t < 0.8 * L) & (dist < 0.15 * L)
-        side = _subpixel(sm, pts[sel], -n, level) if sel.sum() >= 5 else np.zeros((0, 2))
+        side = _subpixel(sm, pts[sel], -n, half) if sel.sum() >= 5 else np.zeros((0, 2))
         if len(side) < 5:
             return None
         vx, vy, x0, y0 = cv2.fitLine(side.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
@@ -409,13 +413,10 @@ def _quad_from_contour(contour, sm, level):
     return np.array(corners)
 
 
-def find_rectangles(img, n_expected):
-    """Dark quadrilaterals in a (possibly very blurred) image, largest first."""
-    sm = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.5)
-    lo, hi = np.percentile(sm, (2, 98))
-    mask = (sm < 0.5 * (lo + hi)).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    h, w = img.shape
+def _dark_quads(sm, dark, n_expected):
+    """Quadrilaterals of the blobs of the boolean mask ``dark`` in image ``sm``."""
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(dark.astype(np.uint8), connectivity=8)
+    h, w = sm.shape
     cands = []
     for i in range(1, n):
         x, y, bw, bh, area = stats[i]
@@ -429,17 +430,22 @@ def find_rectangles(img, n_expected):
             continue
         cands.append((area, c))
     cands.sort(key=lambda t: -t[0])
-    if not cands:
-        return []
-    top = cands[0][0]
     quads = []
     for area, c in cands[:n_expected * 2]:
-        if area < 0.3 * top:
+        if area < 0.3 * cands[0][0]:
             break
-        q = _quad_from_contour(c, sm, 0.5 * (lo + hi))
+        q = _quad_from_contour(c, sm)
         if q is not None:
             quads.append(_order_clockwise(q))
     return quads
+
+
+def find_rectangles(img, n_expected):
+    """Dark quadrilaterals in a (possibly very blurred) image, largest first: blobs below the
+    global midpoint of dark and light, their sides located at the local midpoint."""
+    sm = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.5)
+    lo, hi = np.percentile(sm, (2, 98))
+    return _dark_quads(sm, sm < 0.5 * (lo + hi), n_expected)
 
 
 def _template_correlation(img, spec, H, sigma):
