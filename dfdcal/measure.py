@@ -91,7 +91,8 @@ def tukey(x, flat, end):
 @dataclass
 class Strip:
     """Pixels across an edge, in the working frame where the edge is near-vertical:
-    ``values[i, j]`` is the pixel at row ``rows[i]``, column ``cols[i, j]`` (NaN outside)."""
+    ``values[i, j]`` is the pixel at row ``rows[i]``, column ``cols[i, j]``; only rows whose
+    whole strip lies inside the image (and the box) are kept."""
 
     rows: np.ndarray
     cols: np.ndarray
@@ -129,12 +130,9 @@ def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
     cols = centre[:, None] + np.arange(-half_cols, half_cols + 1)[None, :]
     complete = (cols[:, 0] >= x_lo) & (cols[:, -1] <= x_hi)   # rows crossing the whole strip
     rows, cols = rows[complete], cols[complete]
-    inside = np.ones(cols.shape, bool)
-    cc = np.clip(cols, 0, w - 1)
     rr = rows[:, None]
-    values = np.where(inside, img[rr, cc], np.nan)
-    v = None if var is None else np.where(inside, var[rr, cc], np.nan)
-    return Strip(rows, cols, values, v, inside & clipped[rr, cc], transposed)
+    return Strip(rows, cols, img[rr, cols], None if var is None else var[rr, cols],
+                 clipped[rr, cols], transposed)
 
 
 def _row_centroids(strip: Strip, line, half_cols):
@@ -179,10 +177,11 @@ class EdgeFit:
                           / self.row_half) / self.row_half
 
 
-def _robust_polyfit(t, y, deg, wts):
+def _robust_polyfit(t, y, deg):
+    """Polynomial fit, dropping points beyond 4 MAD (rows disturbed by dust or a defect)."""
     keep = np.isfinite(y)
     for _ in range(3):
-        c = np.polyfit(t[keep], y[keep], deg, w=wts[keep])
+        c = np.polyfit(t[keep], y[keep], deg)
         r = y - np.polyval(c, t)
         mad = 1.4826 * np.median(np.abs(r[keep]))
         new = np.isfinite(y) & (np.abs(r) <= max(4 * mad, 1e-6))
@@ -202,16 +201,15 @@ def fit_edge(strip: Strip, line0) -> EdgeFit:
     line = line0
     for _ in range(3):
         cen, cvar = _row_centroids(strip, line, half_cols)
-        wts = np.ones_like(t)
-        c, keep = _robust_polyfit(t, cen, 1, wts)
-        c2, keep2 = _robust_polyfit(t, cen, 2, wts)
+        c, keep = _robust_polyfit(t, cen, 1)
+        c2, keep2 = _robust_polyfit(t, cen, 2)
         r2 = cen[keep2] - np.polyval(c2, t[keep2])
         # sigma of the quadratic coefficient from the residual scatter
         A = np.vander(t[keep2], 3)
         cov = np.linalg.pinv(A.T @ A) * np.mean(r2**2)
         if abs(c2[0]) > 3.0 * np.sqrt(cov[0, 0]):
             c, keep = c2, keep2
-        line = (lambda cc: (lambda r: np.polyval(cc, (np.asarray(r, float) - row_mid) / row_half)))(c)
+        line = EdgeFit(np.asarray(c), row_mid, row_half, 0.0, 0.0, 0).x
     res = cen[keep] - np.polyval(c, t[keep])
     expected = float(np.sqrt(np.nanmean(cvar[keep]))) if np.isfinite(cvar).any() else np.nan
     return EdgeFit(np.asarray(c), row_mid, row_half, float(np.sqrt(np.mean(res**2))), expected,
