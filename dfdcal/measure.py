@@ -268,82 +268,83 @@ def _plateau(x, esf, sel):
     return np.polyval(np.polyfit(xs, esf[sel], deg), x)
 
 
-def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
-    """Steps 1-7 of the module docstring on one strip; quality flags set ``used``/reason."""
-    fit = fit_edge(strip, line0)
-    xe = fit.x(strip.rows)[:, None]
-    slope = fit.slope(strip.rows)[:, None]
+@dataclass
+class _Binned:
+    """The 1/4-px ESF of a strip: bin centres, means, variances of the means, counts."""
+
+    x: np.ndarray
+    esf: np.ndarray
+    var: np.ndarray
+    counts: np.ndarray
+    pixel_sigma: float
+
+
+def _bin_strip(strip: Strip, fit: EdgeFit, half_width_px) -> tuple[_Binned, float]:
+    """Steps 2 and 7: distances to the fitted curve (positive on the light side), bin means
+    and their variances; returns the bins and the polarity (+1 if light is at +columns)."""
     v = strip.values
-    pol = np.sign(np.nanmean(v[:, -3:]) - np.nanmean(v[:, :3])) or 1.0
-    d = pol * (strip.cols - xe) / np.sqrt(1.0 + slope**2)
-    x, esf_raw, evar, counts, idx, vals, dk = _bin(d.ravel(), v.ravel(),
+    pol = np.sign(np.mean(v[:, -3:]) - np.mean(v[:, :3])) or 1.0
+    d = pol * (strip.cols - fit.x(strip.rows)[:, None]) / np.sqrt(1.0 + fit.slope(strip.rows)[:, None] ** 2)
+    x, esf, evar, counts, idx, vals, dk = _bin(d.ravel(), v.ravel(),
                                                None if strip.var is None else strip.var.ravel(),
                                                half_width_px)
+    if evar is not None:
+        return _Binned(x, esf, evar, counts, float(np.sqrt(np.median(strip.var)))), pol
+    # one frame: the noise of the flat parts, linear in the signal between them (shot noise)
+    resid = vals - np.interp(dk, x, esf)
+    far = np.abs(dk) > 0.75 * half_width_px
+    s_lo, s_hi = (np.var(resid[far & side]) if (far & side).sum() > 5 else np.var(resid)
+                  for side in (dk < 0, dk > 0))
+    lo, hi = np.mean(vals[far & (dk < 0)]), np.mean(vals[far & (dk > 0)])
+    pix_var = s_lo + (s_hi - s_lo) * np.clip((vals - lo) / ((hi - lo) or 1.0), 0, 1)
+    filled = counts > 0
+    vs = np.bincount(idx, pix_var, minlength=x.size)
+    evar = np.interp(x, x[filled], vs[filled] / counts[filled] ** 2)
+    return _Binned(x, esf, evar, counts, float(np.sqrt(max(np.mean(pix_var), 1e-30)))), pol
+
+
+def _window_and_plateaus(bins: _Binned, half_width_px):
+    """Steps 3-4: the window (flat half-width a, end b) and the dark/light plateau lines
+    D(x), L(x), found alternately (plateaus start where the ESF has settled)."""
+    x, esf = bins.x, bins.esf
     outer = np.abs(x) > 0.75 * half_width_px
-    D0, L0 = _plateau(x, esf_raw, outer & (x < 0)), _plateau(x, esf_raw, outer & (x > 0))
-    lo0, contrast0 = float(np.mean(D0)), float(np.mean(L0 - D0))
-    # noise model: measured per pixel, else from the flat ESF parts (linear in signal)
-    if evar is None:
-        resid = vals - np.interp(dk, x, esf_raw)
-        far = np.abs(x[idx]) > 0.75 * half_width_px
-        dark, light = far & (x[idx] < 0), far & (x[idx] > 0)
-        s_lo = np.var(resid[dark]) if dark.sum() > 5 else np.var(resid)
-        s_hi = np.var(resid[light]) if light.sum() > 5 else np.var(resid)
-        frac = np.clip((vals - lo0) / (contrast0 or 1.0), 0, 1)
-        pix_var = s_lo + (s_hi - s_lo) * frac
-        nb = x.size
-        vs = np.bincount(idx, pix_var, minlength=nb)
-        filled = counts > 0
-        evar = np.interp(x, x[filled], vs[filled] / counts[filled] ** 2)
-        pixel_sigma = float(np.sqrt(max(np.mean(pix_var), 1e-30)))
-    else:
-        pixel_sigma = float(np.sqrt(np.nanmedian(strip.var)))
-    noise_bin = float(np.sqrt(np.median(evar))) / abs(contrast0)
-    # window support and plateaus, alternately: plateaus start where the ESF has settled
     dark, light = outer & (x < 0), outer & (x > 0)
+    D, L = _plateau(x, esf, dark), _plateau(x, esf, light)
+    noise = float(np.sqrt(np.median(bins.var))) / abs(float(np.mean(L - D))) * 2.0 / OVERSAMPLE
     for _ in range(3):
-        D, L = _plateau(x, esf_raw, dark), _plateau(x, esf_raw, light)
-        e = (esf_raw - D) / (L - D)
-        a = WINDOW_SCALE * _support(x, e, noise_bin * 2.0 / OVERSAMPLE) + WINDOW_PAD_PX
+        a = WINDOW_SCALE * _support(x, (esf - D) / (L - D), noise) + WINDOW_PAD_PX
         dark = x < -a if (x < -a).sum() >= 4 else (outer & (x < 0))
         light = x > a if (x > a).sum() >= 4 else (outer & (x > 0))
-    b = min(a + max(WINDOW_PAD_PX, 0.25 * a), x[-1])
-    D, L = _plateau(x, esf_raw, dark), _plateau(x, esf_raw, light)
-    lo, hi = float(D[np.argmin(np.abs(x))]), float(L[np.argmin(np.abs(x))])
-    contrast = hi - lo
-    e = (esf_raw - D) / (L - D)
-    ev = evar / (L - D) ** 2
-    # LSF at bin midpoints: forward difference, then the correction filter (steps 3)
-    xm = 0.5 * (x[1:] + x[:-1])
-    lsf = np.diff(e) / BIN_PX
-    lsf = np.convolve(np.pad(lsf, 1, mode="edge"), CORRECTION[::-1], mode="valid")
-    esf_mid = 0.5 * (e[1:] + e[:-1])
-    c = np.array([1 / 12, -5 / 4, 5 / 4, -1 / 12]) / BIN_PX   # on e[k-1..k+2]
+        D, L = _plateau(x, esf, dark), _plateau(x, esf, light)
+    return a, min(a + max(WINDOW_PAD_PX, 0.25 * a), x[-1]), D, L
+
+
+def _lsf(e, ev):
+    """Step 3: LSF at the bin midpoints (forward difference + CORRECTION) and its variance
+    propagated exactly from the independent bin variances ``ev`` (4 bins per sample)."""
+    lsf = np.convolve(np.pad(np.diff(e) / BIN_PX, 1, mode="edge"), CORRECTION[::-1], mode="valid")
+    c = np.array([1 / 12, -5 / 4, 5 / 4, -1 / 12]) / BIN_PX   # weights of e[k-1 .. k+2]
     evp = np.pad(ev, 1, mode="edge")
-    lsf_var = sum(c[i] ** 2 * evp[i:i + xm.size] for i in range(4))
-    w = tukey(xm, a, b)
-    area = float(np.sum(w * lsf) * BIN_PX)
-    lsf, lsf_sigma = lsf / area, np.sqrt(lsf_var) / abs(area)
-    mu = float(np.sum(w * lsf * xm) * BIN_PX)
-    rms = float(np.sqrt(max(np.sum(w * lsf * (xm - mu) ** 2) * BIN_PX, 0.0)))
-    freq, mtf = lsf_mtf(lsf * w)
-    mtf50 = _mtf50(freq, mtf)
-    # geometry of the fitted edge in image coordinates
+    return lsf, sum(c[i] ** 2 * evp[i:i + lsf.size] for i in range(4))
+
+
+def _geometry(strip: Strip, fit: EdgeFit, pol):
+    """Normal angle (dark -> light, degrees from the image x axis), a centre point on the
+    edge (image px) and the slant from the nearest pixel axis."""
     mid = strip.rows[len(strip.rows) // 2]
-    xm_img, sl = float(fit.x(mid)), float(fit.slope(mid))
+    sl = float(fit.slope(mid))
     nx, ny = pol / np.hypot(1, sl), -pol * sl / np.hypot(1, sl)
-    centre = (xm_img, float(mid))
+    centre = (float(fit.x(mid)), float(mid))
     if strip.transposed:
         nx, ny, centre = ny, nx, centre[::-1]
-    angle = float(np.degrees(np.arctan2(ny, nx)))
-    slant = abs(float(np.degrees(np.arctan(sl))))
-    # quality flags: every failed check is a reason (warnings are kept separately)
+    return float(np.degrees(np.arctan2(ny, nx))), centre, abs(float(np.degrees(np.arctan(sl))))
+
+
+def _quality(strip: Strip, fit: EdgeFit, bins: _Binned, a, cnr, slant, half_width_px):
+    """Reasons to reject the edge (all that apply) and warnings."""
     warnings = [f"edge slant {slant:.1f} deg is near {bad:.1f} deg: pixel phases repeat "
                 "(ISO 12233 binning problem)"
                 for bad in BAD_SLANTS_DEG if abs(slant - bad) < SLANT_WARN_DEG]
-    core = np.abs(x) <= a
-    empty = float(np.mean(counts[core] == 0))
-    cnr = abs(contrast) / max(pixel_sigma, 1e-12)
     reasons = []
     n_clip = int(np.sum(strip.clipped))
     if n_clip:
@@ -352,9 +353,10 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
         reasons.append(f"contrast too low for the noise: step/sigma = {cnr:.1f} < {MIN_CNR:g}")
     if fit.n_rows < MIN_ROWS:
         reasons.append(f"region too short: {fit.n_rows} rows < {MIN_ROWS}")
-    if a >= x[-1] - 1.0:
+    if a >= bins.x[-1] - 1.0:
         reasons.append(f"region too short for the blur width: the ESF has not settled within "
                        f"+-{half_width_px:.0f} px (needs about +-{a:.0f} px)")
+    empty = float(np.mean(bins.counts[np.abs(bins.x) <= a] == 0))
     if not (MIN_SLANT_DEG <= slant <= MAX_SLANT_DEG):
         reasons.append(f"edge angle outside the range the method handles: slant {slant:.2f} deg "
                        f"not in [{MIN_SLANT_DEG:g}, {MAX_SLANT_DEG:g}]")
@@ -365,13 +367,36 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
     if np.isfinite(fit.expected_rms_px) and fit.residual_rms_px > limit:
         reasons.append(f"poor straightness: rms deviation {fit.residual_rms_px:.2f} px from the "
                        f"fitted curve > {limit:.2f} px")
-    extra = {"rms_width_px": rms, "mtf50_cy_per_px": mtf50, "window_flat_px": a,
-             "window_end_px": b, "slant_deg": slant, "dark_level": float(lo),
-             "light_level": float(hi), "contrast_to_noise": float(cnr), "n_rows": fit.n_rows,
+    return reasons, warnings
+
+
+def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
+    """Steps 1-7 of the module docstring on one strip; quality flags set ``used``/reason."""
+    fit = fit_edge(strip, line0)
+    bins, pol = _bin_strip(strip, fit, half_width_px)
+    a, b, D, L = _window_and_plateaus(bins, half_width_px)
+    centre_bin = np.argmin(np.abs(bins.x))
+    lo, hi = float(D[centre_bin]), float(L[centre_bin])
+    e, ev = (bins.esf - D) / (L - D), bins.var / (L - D) ** 2
+    lsf, lsf_var = _lsf(e, ev)
+    xm = 0.5 * (bins.x[1:] + bins.x[:-1])
+    w = tukey(xm, a, b)
+    area = float(np.sum(w * lsf) * BIN_PX)
+    lsf, lsf_sigma = lsf / area, np.sqrt(lsf_var) / abs(area)
+    mu = float(np.sum(w * lsf * xm) * BIN_PX)
+    rms = float(np.sqrt(max(np.sum(w * lsf * (xm - mu) ** 2) * BIN_PX, 0.0)))
+    freq, mtf = lsf_mtf(lsf * w)
+    mtf50 = _mtf50(freq, mtf)
+    angle, centre, slant = _geometry(strip, fit, pol)
+    cnr = abs(hi - lo) / max(bins.pixel_sigma, 1e-12)
+    reasons, warnings = _quality(strip, fit, bins, a, cnr, slant, half_width_px)
+    extra = {"rms_width_px": rms, "mtf50_cy_per_px": mtf50, "window_flat_px": float(a),
+             "window_end_px": float(b), "slant_deg": slant, "dark_level": lo,
+             "light_level": hi, "contrast_to_noise": float(cnr), "n_rows": fit.n_rows,
              "edge_poly_degree": len(fit.coef) - 1, "straightness_rms_px": fit.residual_rms_px,
              "lsf_filter": "forward difference of 1/4-px bins, then [-1/12, 7/6, -1/12]",
              "warnings": json.dumps(warnings)}
-    m = EdgeMeasurement(x_px=xm, lsf=lsf, lsf_sigma=lsf_sigma, esf=esf_mid,
+    m = EdgeMeasurement(x_px=xm, lsf=lsf, lsf_sigma=lsf_sigma, esf=0.5 * (e[1:] + e[:-1]),
                         freq_cy_per_px=freq, mtf=mtf, angle_deg=angle, center_xy_px=centre,
                         orientation="horizontal" if strip.transposed else "vertical",
                         used=not reasons, reject_reason="; ".join(reasons), extra=extra)
