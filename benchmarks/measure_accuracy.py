@@ -67,8 +67,8 @@ def run_edge(psf, R, slant_deg, full_well, seed):
     # what a generic tool does: a Hamming window over the whole region
     ham = np.hamming(m.x_px.size)
     f, mtf_h = lsf_mtf(m.lsf * ham)
-    below = np.argmax(mtf_h < 0.5)
-    h50 = f[below - 1] + (mtf_h[below - 1] - 0.5) / (mtf_h[below - 1] - mtf_h[below]) * (f[below] - f[below - 1])
+    i = np.argmax(mtf_h < 0.5)
+    h50 = f[i - 1] + (mtf_h[i - 1] - 0.5) / (mtf_h[i - 1] - mtf_h[i]) * (f[i] - f[i - 1])
     return rms_err, mtf_err, mtf50_err, 100 * (h50 / t50 - 1)
 
 

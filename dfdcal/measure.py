@@ -284,7 +284,8 @@ def _bin_strip(strip: Strip, fit: EdgeFit, half_width_px) -> tuple[_Binned, floa
     and their variances; returns the bins and the polarity (+1 if light is at +columns)."""
     v = strip.values
     pol = np.sign(np.mean(v[:, -3:]) - np.mean(v[:, :3])) or 1.0
-    d = pol * (strip.cols - fit.x(strip.rows)[:, None]) / np.sqrt(1.0 + fit.slope(strip.rows)[:, None] ** 2)
+    slope = fit.slope(strip.rows)[:, None]
+    d = pol * (strip.cols - fit.x(strip.rows)[:, None]) / np.sqrt(1.0 + slope**2)
     x, esf, evar, counts, idx, vals, dk = _bin(d.ravel(), v.ravel(),
                                                None if strip.var is None else strip.var.ravel(),
                                                half_width_px)

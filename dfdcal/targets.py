@@ -139,7 +139,7 @@ def layout(design: ChartDesign) -> dict:
                     "roi_p0_mm": (p0 + T * u).round(6).tolist(),
                     "roi_p1_mm": (p1 - T * u).round(6).tolist(),
                     "normal_to_light": n_out.round(9).tolist(),
-                    "dark_side": "right",   # walking p0 -> p1 (y down), the rectangle is on the right
+                    "dark_side": "right",   # walking p0 -> p1 (y down): rectangle on the right
                     "orientation": "vertical" if vertical else "horizontal"})
     # markers in three corners, inside the border margin, one quiet cell around each
     cell = C / (MARKER_CELLS + 2)
@@ -260,7 +260,8 @@ def write_pdf(path, spec) -> None:
         foot.text(x0 + t, 2.2, f"{t}", fontsize=4, ha="center", va="bottom")
     foot.text(x0 + bar + 2, 4, "mm: check this bar measures exactly as labelled (print at 100 %)",
               fontsize=4, va="center")
-    foot.text(x0, 9, f"{spec['chart_id']}   {W:g} x {H:g} mm, max blur {spec['max_blur_radius_px']:g} px "
+    foot.text(x0, 9, f"{spec['chart_id']}   {W:g} x {H:g} mm, max blur "
+              f"{spec['max_blur_radius_px']:g} px "
               f"at {spec['intended_distance_m']:g} m, ArUco {spec['aruco_dictionary']} ids "
               f"{', '.join(str(m['id']) for m in spec['markers'])}", fontsize=4, va="center")
     with atomic_path(path) as tmp:
@@ -541,7 +542,8 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
         raise ChartNotFound(f"no dark rectangles of chart {spec['chart_id']} found")
     notes = []
     if ours:
-        H0 = _fit_h(np.concatenate([spec_ids[i] for i in ours]), np.concatenate(list(ours.values())))
+        H0 = _fit_h(np.concatenate([spec_ids[i] for i in ours]),
+                    np.concatenate(list(ours.values())))
         hyps = [H0]
         method = "markers+rectangles"
     else:
@@ -577,7 +579,8 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
     score, (n, rms, H, _) = max(corr, key=lambda t: t[0])
     if len(distinct) > 1:
         others = sorted(c for c, _ in corr)[-2]
-        notes.append(f"orientation from the chart template: correlation {score:.2f} vs {others:.2f}")
+        notes.append(f"orientation from the chart template: correlation {score:.2f} "
+                     f"vs {others:.2f}")
     if score < 0.5:
         raise ChartNotFound(f"the image does not look like chart {spec['chart_id']} "
                             f"(template correlation {score:.2f} < 0.5): wrong target spec?")

@@ -91,7 +91,8 @@ def test_lsf_sigma_matches_the_scatter_over_noise_realizations():
         sig = np.mean([r.measurement.lsf_sigma for r in runs], axis=0)
         x = runs[0].measurement.x_px
         for side in (x < -10, x > 10):  # flat dark / light tails, and through the edge
-            ratio = np.sqrt(np.mean(lsf[:, side].var(axis=0, ddof=1))) / np.sqrt(np.mean(sig[side] ** 2))
+            scatter = np.sqrt(np.mean(lsf[:, side].var(axis=0, ddof=1)))
+            ratio = scatter / np.sqrt(np.mean(sig[side] ** 2))
             assert ratio == pytest.approx(1.0, abs=0.25), (n_frames, ratio)
 
 
@@ -193,7 +194,8 @@ def test_simulated_captures_all_edges_measured_to_2pc(simulated):
         for e in cm.edges:
             assert e.extra["rms_width_px"] == pytest.approx(truth, rel=0.02), cm.name
             k = e.freq_cy_per_px <= 0.5
-            assert np.max(np.abs(e.mtf[k] - psf.mtf(e.freq_cy_per_px[k], np.radians(e.angle_deg)))) < 0.02
+            true_mtf = psf.mtf(e.freq_cy_per_px[k], np.radians(e.angle_deg))
+            assert np.max(np.abs(e.mtf[k] - true_mtf)) < 0.02
         assert {e.orientation for e in cm.edges} == {"vertical", "horizontal"}
     worst = max(res.reports, key=lambda r: r.rms_width_px)
     assert abs(CAM.blur_radius_px(worst.distance_m, worst.f_number)) > 20
@@ -229,7 +231,8 @@ def test_other_lenses_and_a_rotated_tilted_chart(lens, kw):
     irr, H = render_chart(CHART.parent / "chart.png", (100.0, 75.0), lens, d, f, **kw)
     frames = np.array(expose(irr, f, SENSOR, np.random.default_rng(4), 4), float)
     lin = frames / SENSOR.white_level_dn
-    image = CaptureImage(lin.mean(0), lin.var(0, ddof=1) / 4, frames.max(0) >= SENSOR.white_level_dn, 4)
+    clipped = frames.max(0) >= SENSOR.white_level_dn
+    image = CaptureImage(lin.mean(0), lin.var(0, ddof=1) / 4, clipped, 4)
     spec = load_spec(CHART)
     cm, report, _ = measure_capture(CaptureSpec("c", (Path("c.png"),), d, f), image, spec, CAM)
     assert report.n_used == 8, report.notes

@@ -183,7 +183,8 @@ def test_detection_locates_the_chart_to_a_fraction_of_a_pixel(spec, d, f, kw):
 
 def test_detection_rejects_a_blank_image_and_a_wrong_spec(spec, tmp_path):
     with pytest.raises(ChartNotFound):
-        detect_chart(np.full((480, 640), 0.6) + np.random.default_rng(0).normal(0, 0.01, (480, 640)), spec)
+        blank = np.full((480, 640), 0.6) + np.random.default_rng(0).normal(0, 0.01, (480, 640))
+        detect_chart(blank, spec)
     img, _ = _capture(0.85, 2.0)
     other = load_spec(Path(write_chart(tmp_path, design_for_camera(
         CAM, *REFERENCE_RANGE, 130, 90, dpi=100)) and tmp_path / "chart.yaml"))
