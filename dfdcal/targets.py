@@ -22,7 +22,10 @@ straight edge is the edge itself for a symmetric PSF): threshold, fit lines to t
 intersect them into corners and fit the homography chart-mm -> image px. The markers, when
 they decode, give identity and orientation directly; when they do not, the grid's symmetric
 alternatives are told apart by correlating the blurred, warped chart image (in which the
-markers are still dark blobs in three of the four corners) with the capture.
+markers are still dark blobs in three of the four corners) with the capture. A spec that
+does not match the chart in the image is caught by marker ids not on the chart, a low
+template correlation, rectangles missing from where the homography puts them, or an image
+scale more than 20 % off what the capture's distance and the camera predict.
 """
 
 from __future__ import annotations
