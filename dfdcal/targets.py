@@ -98,6 +98,13 @@ def _rect_sides(cell_w, cell_h, slant):
 def layout(design: ChartDesign) -> dict:
     """Rectangles, edges and markers of a chart (the content of chart.yaml)."""
     d = design
+    if not (d.width_mm > 0 and d.height_mm > 0):
+        raise InputError(f"--width-mm/--height-mm must be positive, got "
+                         f"{d.width_mm:g} x {d.height_mm:g}")
+    if not 50 <= d.dpi <= 2400:
+        raise InputError(f"--dpi {d.dpi}: use 50-2400 (300-600 for printing)")
+    if not d.max_blur_radius_px > 0:
+        raise InputError(f"--max-blur-px {d.max_blur_radius_px:g}: must be positive")
     if not 2.0 <= d.slant_deg <= 10.0:
         raise InputError(f"--slant-deg {d.slant_deg}: use 2-10 deg (ISO 12233 uses about 5; "
                          "near 0 the pixel phases do not spread)")

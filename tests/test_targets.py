@@ -85,6 +85,17 @@ def test_too_small_a_chart_for_the_blur_is_an_error():
         chart_spec(design_for_camera(CAM, *REFERENCE_RANGE, 40, 30))
 
 
+@pytest.mark.parametrize("args", [["--width-mm", "-5"], ["--dpi", "0"], ["--slant-deg", "0"],
+                                  ["--max-blur-px", "-1"]])
+def test_bad_target_options_exit_2(tmp_path, args, capsys):
+    base = {"--width-mm": "100", "--height-mm": "75", "--dpi": "100"}
+    base.update(dict(zip(args[::2], args[1::2])))
+    with pytest.raises(SystemExit) as e:
+        main(["target", str(tmp_path / "c"), *sum(map(list, base.items()), [])])
+    assert e.value.code == 2 and args[0] in capsys.readouterr().err
+    assert not (tmp_path / "c" / "chart.yaml").exists()
+
+
 def test_raster_dark_area_matches_the_geometry():
     spec = chart_spec(ChartDesign(100, 75, 21.9, 0.181, 0.794, 5.0, 300))
     img = rasterize(spec)
