@@ -1,5 +1,6 @@
 """Slanted-edge measurement: accuracy against exact edges and simulated captures, flags, CLI."""
 
+import json
 import shutil
 from pathlib import Path
 
@@ -213,6 +214,8 @@ def test_measurements_file_round_trip(simulated, tmp_path):
     assert e.x_px.shape == e.lsf.shape == e.lsf_sigma.shape == e.esf.shape
     assert e.freq_cy_per_px.shape == e.mtf.shape and e.mtf[0] == pytest.approx(1.0)
     assert e.orientation in ("vertical", "horizontal") and e.used and e.reject_reason == ""
+    assert e.extra["rms_width_px"] > 0 and e.extra["window_end_px"] > e.extra["window_flat_px"]
+    assert json.loads(e.extra["warnings"]) == []
     assert len(list((tmp_path / "plots").glob("*.png"))) == 4
 
 
