@@ -557,9 +557,9 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
             det = detect_chart(image.mean, chart, scale)
         except ChartNotFound as e:
             raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
-        located = (f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
-                   f"markers {det.marker_ids or 'none decoded'}, corner rms "
-                   f"{det.reprojection_rms_px:.2f} px")
+        located = "; ".join([f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
+                             f"markers {det.marker_ids or 'none decoded'}, corner rms "
+                             f"{det.reprojection_rms_px:.2f} px", *det.notes])
         for edge in chart["edges"]:
             p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
             mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
@@ -572,8 +572,6 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
     notes = [f"edge {k}: rejected: {a.measurement.reject_reason}"
              for k, a in enumerate(analyses) if not a.measurement.used]
     notes += [f"edge {k}: warning: {w}" for k, a in enumerate(analyses) for w in a.warnings]
-    if det is not None:
-        notes += det.notes
     med = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
     report = CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
                            len(analyses) - len(used), med([a.rms_width_px for a in used]),
@@ -621,6 +619,8 @@ def measure_manifest(manifest_path, channel="luma", plots_dir=None, skip_bad=Fal
         chart = load_spec(man.target)
     ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
                         chart["chart_id"] if chart else "")
+    if log and progress:
+        log = lambda m: tqdm.write(m, file=sys.stderr)  # noqa: E731  (keeps the bar intact)
     reports, skipped = [], []
     for cap in tqdm(man.captures, desc="measure captures", unit="capture", file=sys.stderr,
                     disable=not progress):
