@@ -141,3 +141,21 @@ def test_edges_scene_bands_have_no_seams():
         inner = img[rows.start + m:rows.stop - m, 100 + 12 + m:-m]
         np.testing.assert_allclose(inner, right[name], atol=1e-9, err_msg=name)
     assert {d for _, d in bands.values()} <= set(np.unique(truth))
+
+
+def test_atomic_write_leaves_no_temporary_and_normal_permissions(tmp_path):
+    import os
+
+    from dfdcal.atomic import atomic_path
+
+    target = tmp_path / "out.bin"
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("interrupted")
+    assert not target.exists() and list(tmp_path.iterdir()) == []
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(b"whole")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.read_bytes() == b"whole" and (target.stat().st_mode & 0o777) == 0o666 & ~umask
