@@ -14,9 +14,10 @@ Likelihood
     and samples.
 
     delta_e is the optical centre offset of each edge (the measured edge position vs the
-    PSF centre): profiled at the MAP by Gauss-Newton and then held fixed. For a symmetric PSF
-    the shift is orthogonal to every width parameter (odd vs even derivative), so fixing it
-    does not bias the posterior of the blur.
+    PSF centre): profiled at the MAP by Gauss-Newton; for the posterior it is integrated out
+    in the linearized (Laplace) approximation (Likelihood.marginalize_shifts). With symmetric
+    weights it would be orthogonal to every width parameter (odd vs even derivative); a
+    noisier bright side correlates them a little (a few % on the blur uncertainty).
 
 Priors (from the nominal camera of the measurements file, i.e. the manifest)
     focal length  N(F_nom, 2 %), box +-8 %; focus distance N(D_nom, 5 %), box +-25 %;
@@ -236,6 +237,7 @@ class Likelihood:
                                  aperture))
         self.n_points = int(sum(x.size for x in edges.x))
         self.log_norm = -float(sum(np.sum(np.log(np.sqrt(2 * np.pi) * s)) for s in edges.sigma))
+        self._shift_marg = None
         self.set_shifts(np.zeros(edges.n_edges))
 
     def _support(self, near_theta):
@@ -311,7 +313,36 @@ class Likelihood:
     def log_like(self, theta, log_s, chi2=None):
         s2 = np.exp(2.0 * np.asarray(log_s, float))
         chi2 = self.chi2(theta) if chi2 is None else chi2
-        return -0.5 * chi2 / s2 - self.n_points * 0.5 * np.log(s2) + self.log_norm
+        out = -0.5 * chi2 / s2 - self.n_points * 0.5 * np.log(s2) + self.log_norm
+        if self._shift_marg is not None:
+            q0, g0, G, H = self._shift_marg
+            g = g0 + (to_identified(np.atleast_2d(theta)) - q0) @ G.T       # (W, E)
+            out = out + 0.5 * np.sum(g * g / H, axis=1) / s2 + 0.5 * len(H) * np.log(s2)
+        return out
+
+    def marginalize_shifts(self, theta):
+        """Integrate the per-edge offsets out instead of fixing them (for the sampler).
+
+        Linearized about the current offsets, chi2(delta_e + D) = chi2 + 2 D g_e + D^2 H_e with
+        g_e = sum w (y - m) m', H_e = sum w m'^2; a flat prior on D gives
+        ln L + sum_e g_e^2 / (2 s^2 H_e) + E ln s. g_e is linear in q (to_identified) near the
+        MAP: its gradient G_e is taken by central differences once, so the evaluation stays
+        O(grid). This matters when lsf_sigma is asymmetric (bright side noisier), which
+        correlates offset and width.
+        """
+        theta = np.asarray(theta, float)
+        q0 = to_identified(theta)
+        step = 1e-4 * np.maximum(np.abs(q0), 1e-2)
+
+        def grads(q):
+            return np.array([np.sum((y - m) * dm / s**2) for (m, dm), y, s in
+                             zip(self.per_edge(from_identified(q)), self.edges.y, self.edges.sigma)])
+
+        H = np.array([np.sum(dm * dm / s**2) for (_, dm), s in
+                      zip(self.per_edge(theta), self.edges.sigma)])
+        G = np.column_stack([(grads(q0 + e) - grads(q0 - e)) / (2 * e[i])
+                             for i, e in enumerate(np.diag(step))])
+        self._shift_marg = (q0, grads(q0), G, np.maximum(H, 1e-300))
 
     def profiled(self, theta):
         """ln L maximized over the noise scale (s^2 = chi2 / N, kept in its prior box)."""
@@ -723,6 +754,7 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
     elif n_steps > 0:
         lik_post = Likelihood(edges, lik.family, lik.prior, near_theta=mp.theta)
         lik_post.set_shifts(lik.shifts)
+        lik_post.marginalize_shifts(mp.theta)
         post = sample_posterior(lik_post, mp, n_walkers, n_steps, seed, progress)
         rec.samples, rec.sample_noise_scale = post.samples[:, :-1], np.exp(post.samples[:, -1])
         rec.sample_log_prob = post.log_prob
