@@ -115,7 +115,7 @@ def main(argv=None):
                  for h in table.kernels(method) if h is not None]
         ok = np.isfinite(res.depth)
         rms = float(np.sqrt(np.mean(((res.depth[ok] - truth[ok]) / truth[ok]) ** 2)))
-        rows.append(dict(method=method, window=n, basis="/".join(map(str, ranks)) if tol else "exact",
+        rows.append(dict(load=os.getloadavg()[0], method=method, window=n, basis="/".join(map(str, ranks)) if tol else "exact",
                          first=first, best=best, cpu=cpu, valid=valid,
                          mpxe=valid * K / best / 1e6, lit_px=t_lit, ratio=t_lit / t_fast,
                          same=same, npix=len(pix), cost_err=cost_err, peak=peak,
@@ -154,7 +154,9 @@ def write_report(path, table, shape, rows, scal, big):
         "",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs "
         f"(shared with other jobs), Python {platform.python_version()}, numpy {np.__version__}. "
-        f"Load average at the end: {os.getloadavg()[0]:.2f}.",
+        f"The load average is given per row: above ~1 other jobs were competing for the two "
+        f"cores and the wall times are inflated (the CPU time is less affected). Load at the "
+        f"end: {os.getloadavg()[0]:.2f}.",
         "",
         f"Table: `{Path(table.path).name}` ({TABLE_ORIGIN}), reference camera, {K} entries over "
         f"{table.depth_m.min():.2f}-{table.depth_m.max():.2f} m, h3 {k}x{k}"
@@ -171,8 +173,8 @@ def write_report(path, table, shape, rows, scal, big):
         "| method | window N | kernels (SVD rank) | fast: first call [s] | fast: best of 3 [s] | CPU time of it [s] "
         "| valid px | Mpx-entries/s "
         "| literal [s/px] | speed ratio per px | argmin identical | max rel. cost diff "
-        "| peak traced memory [MiB] | rms depth error [% of distance] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| peak traced memory [MiB] | rms depth error [% of distance] | load avg (1 min) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
@@ -180,7 +182,8 @@ def write_report(path, table, shape, rows, scal, big):
             f"| {r['valid']} "
             f"| {r['mpxe']:.1f} | {r['lit_px']:.3f} | {r['ratio']:.0f}x "
             f"| {'yes' if r['same'] else 'NO'} ({r['npix']} px) | {r['cost_err']:.1e} "
-            f"| {r['peak'] / mib:.0f} | {100 * r['rms']:.2f} ({100 * r['kept']:.0f} % kept) |")
+            f"| {r['peak'] / mib:.0f} | {100 * r['rms']:.2f} ({100 * r['kept']:.0f} % kept) "
+            f"| {r['load']:.1f} |")
     lines += [
         "",
         "Targets (issue 6): literal >= 100x slower per pixel; a 640x480 map in < 1 s on 2 cores.",
