@@ -80,7 +80,7 @@ def write_preview(path, depth: np.ndarray, title: str = "") -> None:
     fig, ax = plt.subplots(figsize=(6.4, 6.4 * h / w + 0.6), dpi=100)
     cmap = plt.get_cmap("viridis_r").with_extremes(bad="0.6")
     finite = depth[np.isfinite(depth)]
-    lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (0.0, 1.0))
+    lo, hi = (finite.min(), finite.max()) if finite.size else (0.0, 1.0)
     im = ax.imshow(np.ma.masked_invalid(depth), cmap=cmap, vmin=lo, vmax=hi)
     ax.set_axis_off()
     ax.set_title(title, fontsize=9)
