@@ -138,6 +138,26 @@ class Case:
         return (ents, *self.estimate(np.stack([e.h3 for e in ents]).astype(np.float32), window))
 
 
+#: Depth errors within this fraction of the minimum are ties (the spread between scenes).
+TIE = 0.02
+#: On a plateau of tied values, take the most regularized lambda (the benchmark's PSFs are
+#: exact, so it cannot see how lambda suppresses measurement noise); the other parameters
+#: take the first value listed (k takes the plain minimum).
+PREFER = {"lambda_smooth": max, "lambda_tail": max}
+
+
+def plateau(errs: dict, prefer=None):
+    """The preferred value among those whose error is within TIE of the minimum."""
+    low = min(errs.values())
+    tied = [v for v, e in errs.items() if e <= (1 + TIE) * low]
+    return prefer(tied) if prefer else tied[0]
+
+
+def canonical(reg):
+    """The tail power does not matter without a tail penalty: one spelling per setting."""
+    return replace(reg, tail_power=h3.DEFAULT_TAIL_POWER) if reg.lambda_tail == 0 else reg
+
+
 def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.md"):
     t0 = time.time()
     cases = [Case("ThinLens(sigma 0.5 px)", ThinLens(REFERENCE_CAMERA, 0.5)),
@@ -158,23 +178,26 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
                        f"{e[1]:.2f} % range; median residual 2-D {rows[-1][4]:.3f}", file=sys.stderr)
         return cache[key][1][0]
 
-    # Coordinate search over one parameter at a time, from the plan's kernel size.
-    best_k = h3.default_kernel_size(main_case.lens, NEAR, FAR)
-    best = h3.Regularization(1e-3, 1e-2, 2.0, "lift")
+    # Per method, a coordinate search over one parameter at a time (twice), from the plan's
+    # kernel size; "2d" (k^2 unknowns, slow) is evaluated at the optimum of "radial".
     space = {"k": [21, 25, 29, 33, 37, 43],
-             "method": ["lift", "radial"],
              "lambda_smooth": [0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0],
              "lambda_tail": [0.0, 1e-3, 1e-2, 1e-1, 1.0],
              "tail_power": [1.0, 2.0, 4.0]}
-    for _ in range(2):
-        for name, values in tqdm(space.items(), desc="coordinate search", file=sys.stderr):
-            if name == "k":
-                errs = {v: run(v, best) for v in values}
-                best_k = min(errs, key=errs.get)
-            else:
-                errs = {v: run(best_k, replace(best, **{name: v})) for v in values}
-                best = replace(best, **{name: min(errs, key=errs.get)})
-    run(best_k, replace(best, method="2d"))
+    optimum = {}
+    for method in ("lift", "radial"):
+        best_k = h3.default_kernel_size(main_case.lens, NEAR, FAR)
+        best = h3.Regularization(1e-3, 1e-2, 2.0, method)
+        for _ in range(2):
+            for name, values in tqdm(space.items(), desc=f"search {method}", file=sys.stderr):
+                if name == "k":
+                    errs = {v: run(v, best) for v in values}
+                    best_k = min(errs, key=errs.get)
+                else:
+                    errs = {v: run(best_k, canonical(replace(best, **{name: v}))) for v in values}
+                    best = canonical(replace(best, **{name: plateau(errs, PREFER.get(name))}))
+        optimum[method] = (best_k, best)
+    run(optimum["radial"][0], replace(optimum["radial"][1], method="2d"))
     # Hold-out validation: the search used the scenes of SEEDS, so its minimum is optimistic.
     # The three best configurations of each method are re-evaluated on new scenes and the
     # default is the best there.
@@ -188,7 +211,11 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
     for c in tqdm(cands, desc="hold-out", file=sys.stderr):
         held[c] = depth_error(*holdout.evaluate(*c)[1:])
         tqdm.write(f"hold-out k={c[0]} {c[1]}: depth err {held[c][0]:.3f} % dist", file=sys.stderr)
-    best_k, best = min(held, key=lambda c: held[c][0])
+    # Near-ties on the hold-out scenes are broken by robustness to a PSF outside the
+    # pillbox family (RimLens): equal in-family accuracy, prefer the one that fails less.
+    low = min(e[0] for e in held.values())
+    ties = [c for c in held if held[c][0] <= (1 + TIE) * low]
+    best_k, best = min(ties, key=lambda c: run(*c, cases[1]))
     for method in h3.METHODS:
         run(best_k, replace(best, method=method), cases[1])
     auto = h3.choose_lambda_lcurve(main_case.lens, main_case.depths, best_k, best.lambda_tail,
@@ -242,7 +269,11 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
          "symmetric kernel by inverse-Abel onion peeling (exact projection, no cropping); "
          "`radial` solves the 2-D problem over circularly symmetric kernels (1-px annuli); "
          "`2d` solves over all k^2 pixels. Search: one parameter at a time, twice, on the "
-         "search scenes; then hold-out validation on new scenes.",
+         f"search scenes; errors within {TIE:.0%} of the minimum count as ties, and among "
+         "tied values the largest lambda is taken (the simulated PSFs are exact, so the "
+         "benchmark cannot reward noise suppression). Then hold-out "
+         "validation on new scenes; hold-out ties are broken by the depth error with the "
+         "RimLens (a PSF outside the pillbox family).",
          "",
          f"**Chosen defaults: k = {k}, lambda_smooth = {best.lambda_smooth:g}, lambda_tail = "
          f"{best.lambda_tail:g}, tail weight w(r) = (r/c)^{best.tail_power:g}, method = "

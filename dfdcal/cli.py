@@ -146,14 +146,16 @@ def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed
     click.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
-def _command_line(ctx) -> str:
-    """The running command with every option that has a value, as a shell line (provenance:
-    running it again rebuilds the same artifact)."""
+def _command_line(ctx, params=None) -> str:
+    """The running command with every option that has a value (``params`` overrides
+    ctx.params, e.g. with resolved defaults), as a shell line: running it again rebuilds
+    the same artifact even if defaults change."""
     import shlex
 
+    params = {**ctx.params, **(params or {})}
     parts = ["dfdcal", ctx.info_name]
     for p in ctx.command.params:
-        v = ctx.params.get(p.name)
+        v = params.get(p.name)
         if isinstance(p, click.Argument):
             parts.append(str(v))
         elif v is True:
@@ -207,13 +209,14 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
             raise InputError(f"{source}: has no posterior samples; omit --posterior-samples")
         table = h3.build_table(src.lens, near, far, entries, spacing, kernel_size, reg,
                                auto_lambda=auto_lambda, posterior_lenses=post, source_sha256=src.source_sha256,
-                               provenance={"family": src.family,
-                                           "command_line": _command_line(click.get_current_context())},
-                               progress=True)
+                               provenance={"family": src.family}, progress=True)
     except ValueError as e:
         if isinstance(e, (InputError, OpticsError)):
             raise
         raise InputError(f"build-table: {e}") from None
+    table.provenance["command_line"] = _command_line(click.get_current_context(), {
+        "kernel_size": table.kernel_size, "method": reg.method, "lambda_tail": reg.lambda_tail,
+        "tail_power": reg.tail_power, "lambda_smooth": None if auto_lambda else reg.lambda_smooth})
     write_table(output, table)
     if auto_lambda:
         click.echo(table.regularization["auto"])

@@ -91,13 +91,17 @@ def test_larger_lambda_smooth_gives_smoother_kernels_and_larger_residuals():
     m, k = h3.psf_size(LENS, [0.85]), 29
     h1, h2 = h3.psf_pair(LENS, 0.85, m)
     C = h3.smoothness_operator(k)
-    rough, res = [], []
+    rough, res, neg = [], [], []
     for lam in (1e-4, 1e-2, 1.0, 100.0):
         p = h3.solve_profile(h3.project(h1), h3.project(h2), k, h3.Regularization(lam, 0.0))
         rough.append(np.linalg.norm(C @ p))
         res.append(h3.residual_1d(h3.project(h1), p, h3.project(h2)))
+        lifted = h3.lift_profile(p)
+        neg.append(-lifted[lifted < 0].sum())
     assert np.all(np.diff(rough) < 0), rough
     assert np.all(np.diff(res) > 0), res
+    # smoothing is what makes the kernels non-negative-ish: the negative mass falls with it
+    assert np.all(np.diff(neg) < 0) and neg[-1] < 0.01, neg
 
 
 def test_default_residuals_over_the_reference_range_stay_at_the_measured_level(small_table):
