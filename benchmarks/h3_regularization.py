@@ -10,7 +10,7 @@ over entries, parabola sub-entry refinement, linear interpolation in 1/D.
 
     python benchmarks/h3_regularization.py            # writes docs/h3-regularization.md
 
-Takes ~10 min on 2 cores.
+Takes ~8 min on 2 cores.
 """
 
 from __future__ import annotations
@@ -199,23 +199,27 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
         optimum[method] = (best_k, best)
     run(optimum["radial"][0], replace(optimum["radial"][1], method="2d"))
     # Hold-out validation: the search used the scenes of SEEDS, so its minimum is optimistic.
-    # The three best configurations of each method are re-evaluated on new scenes and the
-    # default is the best there.
+    # The three best configurations of each method and its search optimum (plateau rule)
+    # are re-evaluated on new scenes and the default is the best there.
     holdout = Case(main_case.name, main_case.lens, HOLDOUT_SEEDS)
     cands = []
     for method in h3.METHODS:
         mine = sorted((r for r in rows if r[0] == main_case.name and r[2].method == method),
                       key=lambda r: r[3][0])
-        cands += [(r[1], r[2]) for r in mine[:3] if (r[1], r[2]) not in cands]
+        top = [(r[1], r[2]) for r in mine[:3]] + ([optimum[method]] if method in optimum else [])
+        cands += [c for c in top if c not in cands]
     held = {}
     for c in tqdm(cands, desc="hold-out", file=sys.stderr):
         held[c] = depth_error(*holdout.evaluate(*c)[1:])
         tqdm.write(f"hold-out k={c[0]} {c[1]}: depth err {held[c][0]:.3f} % dist", file=sys.stderr)
     # Near-ties on the hold-out scenes are broken by robustness to a PSF outside the
-    # pillbox family (RimLens): equal in-family accuracy, prefer the one that fails less.
+    # pillbox family (RimLens): equal in-family accuracy, prefer the one that fails less;
+    # remaining ties go to the most regularized.
     low = min(e[0] for e in held.values())
     ties = [c for c in held if held[c][0] <= (1 + TIE) * low]
-    best_k, best = min(ties, key=lambda c: run(*c, cases[1]))
+    rim = {c: run(*c, cases[1]) for c in ties}
+    rim_ties = [c for c in ties if rim[c] <= (1 + TIE) * min(rim.values())]
+    best_k, best = max(rim_ties, key=lambda c: (c[1].lambda_smooth, c[1].lambda_tail))
     for method in h3.METHODS:
         run(best_k, replace(best, method=method), cases[1])
     auto = h3.choose_lambda_lcurve(main_case.lens, main_case.depths, best_k, best.lambda_tail,
@@ -273,7 +277,7 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
          "tied values the largest lambda is taken (the simulated PSFs are exact, so the "
          "benchmark cannot reward noise suppression). Then hold-out "
          "validation on new scenes; hold-out ties are broken by the depth error with the "
-         "RimLens (a PSF outside the pillbox family).",
+         "RimLens (a PSF outside the pillbox family), then by the larger lambdas.",
          "",
          f"**Chosen defaults: k = {k}, lambda_smooth = {best.lambda_smooth:g}, lambda_tail = "
          f"{best.lambda_tail:g}, tail weight w(r) = (r/c)^{best.tail_power:g}, method = "
@@ -289,7 +293,8 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
           f"## Hold-out validation ({len(HOLDOUT_SEEDS)} new scenes, ThinLens)",
           "",
           "The search above is optimistic (it chose on its own scenes); the best three "
-          "configurations of each method were re-run on new textures. The default is the best here.",
+          "configurations of each method and its search optimum were re-run on new textures. "
+          "The default is the best here (ties as described above).",
           "",
           "| k | method | lambda_smooth | lambda_tail | tail p | depth err % dist | % range |",
           "|---|---|---|---|---|---|---|"]

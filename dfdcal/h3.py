@@ -17,20 +17,25 @@ l2 = lambda_tail * tr(A'A) / tr(T'T), so lambda = 1 weighs a term like the data 
 average, at every depth and in 1-D and 2-D alike.  The unit-sum constraint is exact
 (a Lagrange multiplier), because the runtime compares absolute brightness.
 
-Two ways to the 2-D kernel the runtime needs (``Regularization.method``):
+Three ways to the 2-D kernel the runtime needs (``Regularization.method``):
 
-``"lift"``  solve eq. (81) for the 1-D profile h3y (the projection of eq. 74-77) and lift
-            it to a circularly symmetric k x k kernel by inverse Abel "onion peeling":
-            piecewise-constant annuli of width 1 px, pixel-integrated, whose projections
-            reproduce the profile exactly.  The lift stays inside the support (unlike a
-            radial-OTF lift, which is band-limited and must be cropped).
-``"2d"``    solve eq. (81) directly for all k^2 pixels with the 2-D PSFs (normal matrix
-            from the autocorrelation of h1).
+``"lift"``    solve eq. (81) for the 1-D profile h3y (the projection of eq. 74-77) and lift
+              it to a circularly symmetric k x k kernel by inverse Abel "onion peeling":
+              piecewise-constant annuli of width 1 px, pixel-integrated, whose projections
+              reproduce the profile exactly.  The lift stays inside the support (unlike a
+              radial-OTF lift, which is band-limited and must be cropped).  Fastest, and the
+              paper's own 1-D formulation; it controls only the axis-aligned frequencies.
+``"radial"``  solve the 2-D eq. (81) over circularly symmetric kernels h3 = sum g_i B_i
+              (the same annuli): 2-D data term and operators, k // 2 + 1 unknowns.
+``"2d"``      solve the 2-D eq. (81) for all k^2 pixels (normal matrix from the
+              autocorrelation of h1); slow, and it overfits the pixel grid.
 
-Every entry is checked by eq. (82): the relative residual ||h1 (x) h3 - h2|| / ||h2|| is
-computed for the 1-D profile and for the 2-D kernel.  A table should not be judged by its
-residual alone: a compact h3 cannot reproduce a pillbox ratio, and the regularization that
-gives the best *depth* (docs/h3-regularization.md) leaves residuals of several per cent.
+The default ("radial") and the lambdas were chosen by the runtime's depth error on
+simulated slanted scenes, with hold-out validation (benchmarks/h3_regularization.py,
+docs/h3-regularization.md).  Every entry is checked by eq. (82): the relative residual
+||h1 (x) h3 - h2|| / ||h2|| is computed for the 1-D profile and for the 2-D kernel.  A table
+should not be judged by its residual alone: a compact h3 cannot reproduce a pillbox ratio,
+and the regularization that gives the best *depth* leaves residuals of 10-30 %.
 """
 
 from __future__ import annotations
@@ -51,7 +56,10 @@ from .tableio import Table
 DEFAULT_LAMBDA_SMOOTH = 1e-3
 DEFAULT_LAMBDA_TAIL = 1e-2
 DEFAULT_TAIL_POWER = 2.0
-DEFAULT_METHOD = "lift"
+DEFAULT_METHOD = "radial"
+#: Default half-width of h3 in units of s3 = sqrt(var2 - var1), the rms width of the true
+#: ratio (variances add under convolution), at the end of the range farthest from focus.
+DEFAULT_HALF_WIDTH_S3 = 2.2
 #: "lift": 1-D solve + inverse-Abel lift; "radial": 2-D solve over circularly symmetric
 #: kernels; "2d": 2-D solve over all k^2 pixels.
 METHODS = ("lift", "radial", "2d")
@@ -301,12 +309,14 @@ def ratio_from_psfs(h1, h2, k: int, reg: Regularization, depth_m: float = float(
 
 
 def default_kernel_size(lens, near_m: float, far_m: float) -> int:
-    """Default k: the kernel size `dfdcal plan` recommends (1.5x the largest blur-radius
-    difference R2 - R1 + 2 px on each side, eq. 7 and 15). The benchmark
-    (docs/h3-regularization.md) finds the depth error flat for k between about 0.7x and
-    1.15x this value with a 65-px window, and rising for larger k (fewer valid pixels)."""
-    from .optics import plan_range
-    return plan_range(lens.camera, near_m, far_m).kernel_size
+    """Default k = 2 ceil(2.2 s3) + 1, s3 = sqrt(var2 - var1) the rms width of the true
+    ratio at the end of the range farthest from focus (37 for the reference camera).
+    Chosen by depth error with a 65-px window (docs/h3-regularization.md): larger kernels
+    fit h2 better but leave fewer valid pixels in the window."""
+    f1, f2 = lens.camera.f_numbers
+    s3 = max(np.sqrt(max(lens.psf(d, f2).variance_px2() - lens.psf(d, f1).variance_px2(), 0.25))
+             for d in (near_m, far_m))
+    return 2 * int(np.ceil(DEFAULT_HALF_WIDTH_S3 * s3)) + 1
 
 
 def depth_grid(near_m: float, far_m: float, entries: int, spacing: str) -> np.ndarray:
@@ -333,8 +343,9 @@ class AutoChoice:
 
     def explain(self) -> str:
         i = int(np.argmin(np.abs(self.grid - self.lambda_smooth)))
-        return (f"auto-lambda (L-curve): scanned lambda_smooth over {len(self.grid)} values "
-                f"{self.grid[0]:.0e}..{self.grid[-1]:.0e} with lambda_tail={self.lambda_tail:g}; "
+        return (f"auto-lambda (L-curve on the 1-D problem): scanned lambda_smooth over "
+                f"{len(self.grid)} values {self.grid[0]:.0e}..{self.grid[-1]:.0e} with "
+                f"lambda_tail={self.lambda_tail:g}; "
                 f"the curve (log median residual, log median roughness) bends most at "
                 f"lambda_smooth={self.lambda_smooth:.3g} (residual {self.residual[i]:.3f}, "
                 f"roughness {self.roughness[i]:.3g}); smaller values roughen h3 with little "

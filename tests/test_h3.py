@@ -11,10 +11,10 @@ from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError
 LENS = ThinLens(REFERENCE_CAMERA, 0.5)
 NEAR, FAR = REFERENCE_RANGE
 #: eq. (82) residual level of the default regularization over the reference range, measured
-#: by benchmarks/h3_regularization.py (docs/h3-regularization.md: median 0.24, max 0.29 at
-#: k = 29). A compact h3 cannot reproduce a pillbox ratio; this guards against regressions.
-MAX_RESIDUAL_2D = 0.31
-MAX_RESIDUAL_1D = 0.15
+#: with `dfdcal inspect tables/reference.h5` (2-D: median 0.24, max 0.296 at 0.80 m; 1-D:
+#: max 0.128; k = 37). A compact h3 cannot reproduce a pillbox ratio; this guards the level.
+MAX_RESIDUAL_2D = 0.305
+MAX_RESIDUAL_1D = 0.135
 
 
 @pytest.fixture(scope="module")

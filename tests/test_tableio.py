@@ -235,8 +235,8 @@ def test_reference_table_is_valid_and_rebuilds_to_the_same_id(tmp_path):
     cmd = shlex.split(ref.provenance["command_line"])
     readme = (ROOT / "tables" / "README.md").read_text()
     assert ref.provenance["command_line"] in readme          # the documented command is the one used
-    assert cmd[0] == "dfdcal" and "-o" in cmd
-    cmd[cmd.index("-o") + 1] = str(tmp_path / "rebuilt.h5")
+    assert cmd[0] == "dfdcal" and "--output" in cmd
+    cmd[cmd.index("--output") + 1] = str(tmp_path / "rebuilt.h5")
     main(cmd[1:])
     assert tableio.read_table(tmp_path / "rebuilt.h5").table_id == ref.table_id
     params = json.loads(ref.provenance["parameters"])
