@@ -238,14 +238,35 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
                 for k in space["k"] + [51] if k < N - 8}
         kb = min(errs, key=lambda k: errs[k][0])
         by_window.append((N, kb, errs[kb]))
+    rt = runtime_check(main_case.lens, best_k, best)
     ents, _, est, truth = cache[(main_case.name, best_k, best)]
     text = report(rows, held, best_k, best, auto, w_err, eq_err, ents, est, truth, main_case,
-                  by_window, time.time() - t0)
+                  by_window, rt, time.time() - t0)
     out.write_text(text)
     print(text)
 
 
-def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window,
+def runtime_check(lens, k, reg, seed=7, shape=(480, 640)):
+    """The chosen table through the project's runtime (dfdcal.runtime: every pixel, no
+    stride, its own gain and sub-entry refinement) on a full-size slanted scene."""
+    import tempfile
+
+    from dfdcal import runtime, tableio
+    table = h3.build_table(lens, NEAR, FAR, ENTRIES, kernel_size=k, reg=reg)
+    radiance, depth, _, truth = simulate.scene_truth("slanted", shape, seed, NEAR, FAR)
+    i1, i2 = simulate.simulate_pair(radiance, depth, lens, simulate.Sensor(),
+                                    np.random.default_rng(seed), N_FRAMES)
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        t = runtime.load_table(tableio.write_table(Path(tmp) / "t.h5", table))
+        for method, window in (("ratio", WINDOW), ("ratio", None), ("equalize", None)):
+            r = runtime.estimate_depth(t, i1, i2, window=window, method=method, threshold=0.0)
+            ok = np.isfinite(r.depth)
+            out.append((method, r.window, depth_error(r.depth[ok], truth[ok]), float(ok.mean())))
+    return out
+
+
+def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window, rt,
            seconds) -> str:
     L = ["# Choosing the h3 regularization by depth error",
          "",
@@ -316,6 +337,15 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
           "| window N | best k | depth err % dist | % range |",
           "|---|---|---|---|"]
     L += [f"| {N} | {kb} | {e[0]:.3f} | {e[1]:.2f} |" for N, kb, e in by_window]
+    L += ["",
+          "## Cross-check with the project's runtime",
+          "",
+          "The default table through `dfdcal.runtime.estimate_depth` (windows centred on every "
+          "pixel, confidence threshold 0) on a new 640x480 slanted scene:",
+          "",
+          "| method | window | depth err % dist | % range | pixels with depth |",
+          "|---|---|---|---|---|"]
+    L += [f"| {m} | {w} | {e[0]:.3f} | {e[1]:.2f} | {cov:.0%} |" for m, w, e, cov in rt]
     L += ["",
           "",
           "## Per entry, chosen defaults",
