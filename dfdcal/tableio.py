@@ -31,6 +31,7 @@ _UTC = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d+)?Z$")
 _CAMERA_ATTRS = ("focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2")
 _REG_ATTRS = ("lambda_smooth", "lambda_tail", "smooth_operator", "tail_operator", "kernel_size")
 _PROV_ATTRS = ("family", "command_line", "parameters")
+_REQUIRED = ("depth_m", "h3", "h3_profile", "h1", "h2", "residual", "residual_profile")
 
 
 @dataclass
@@ -203,10 +204,8 @@ def _check_attrs(f, group, names, problems):
     return attrs
 
 
-def _validate_open(f) -> list[str]:
-    problems = _check_version(f)
-    if problems:
-        return problems
+def _check_root(f, problems):
+    """Checklist item 3: root attributes (format and version are checked first)."""
     for a in ("dfdcal_version", "created_utc", "table_id", "source_sha256"):
         if a not in f.attrs:
             problems.append(f"root attribute {a} is missing")
@@ -216,22 +215,31 @@ def _validate_open(f) -> list[str]:
     for a in ("table_id", "source_sha256"):
         if a in f.attrs and not _HEX64.match(_str(f.attrs[a])):
             problems.append(f"root attribute {a} is not 64 lowercase hex digits")
-    _check_filters(f, problems)
-    d = _read_all(f, problems)
-    depth = d.get("depth_m")
-    K = None
+
+
+def _check_depth(depth, problems) -> int | None:
+    """Checklist item 7; returns K when /depth_m is usable."""
     if depth is None:
         problems.append("/depth_m: required dataset is missing or unreadable")
     elif depth.dtype != np.float64 or depth.ndim != 1 or depth.size < 2:
-        problems.append(f"/depth_m: MUST be float64 with shape [K], K >= 2 (has {depth.dtype} {depth.shape})")
+        problems.append(f"/depth_m: MUST be float64 with shape [K], K >= 2 "
+                        f"(has {depth.dtype} {depth.shape})")
     elif not (np.all(np.isfinite(depth)) and np.all(depth > 0) and np.all(np.diff(depth) > 0)):
         problems.append("/depth_m: MUST be finite, positive and strictly increasing")
     else:
-        K = depth.size
+        return depth.size
+    return None
+
+
+def _check_datasets(f, d, problems) -> int | None:
+    """Checklist items 6-9 on the data read (``d``); returns the h3 kernel size k."""
+    problems += [f"/{n}: MUST be a dataset" for n in _REQUIRED
+                 if n in f and not isinstance(f[n], h5py.Dataset)]
+    K = _check_depth(d.get("depth_m"), problems)
     k = None
     if "h3" in d and _check_kernels("h3", d["h3"], "<f4", 3, problems):
         k = d["h3"].shape[1]
-    elif "h3" not in d and "h3" not in f:
+    elif "h3" not in f:
         problems.append("/h3: required dataset is missing")
     if "h3_profile" in d or "h3_profile" not in f:
         _check_kernels("h3_profile", d.get("h3_profile"), "<f4", 2, problems, size=k)
@@ -240,9 +248,9 @@ def _validate_open(f) -> list[str]:
             _check_kernels(name, d.get(name), "<f4", 1, problems)
             if name in d and d[name].size and np.any(d[name] < 0):
                 problems.append(f"/{name}: residuals MUST be >= 0")
-    ok = [n in f and (n not in d or _check_kernels(n, d[n], "<f4", 3, problems)) for n in ("h1", "h2")]
     problems += [f"/{n}: required dataset is missing" for n in ("h1", "h2") if n not in f]
-    if all(ok) and "h1" in d and "h2" in d and d["h1"].shape != d["h2"].shape:
+    ok = [n in d and _check_kernels(n, d[n], "<f4", 3, problems) for n in ("h1", "h2")]
+    if all(ok) and d["h1"].shape != d["h2"].shape:
         problems.append("/h1 and /h2 MUST have the same shape")
     if "depth_sigma_m" in d:
         s = d["depth_sigma_m"]
@@ -252,24 +260,43 @@ def _validate_open(f) -> list[str]:
         for n in ("h3", "h3_profile", "residual", "residual_profile", "h1", "h2", "depth_sigma_m"):
             if n in d and d[n].shape[:1] != (K,):
                 problems.append(f"/{n}: first dimension is {d[n].shape[:1]}, MUST equal K = {K}")
+    return k
+
+
+def _check_groups(f, k, problems):
+    """Checklist item 10: /camera, /regularization, /provenance."""
     cam = _check_attrs(f, "camera", _CAMERA_ATTRS, problems)
     if all(n in cam for n in _CAMERA_ATTRS):
         vals = {n: float(cam[n]) for n in _CAMERA_ATTRS}
         if not all(v > 0 for v in vals.values()):
             problems.append("/camera: attributes MUST be positive")
         elif not vals["f_number_1"] > vals["f_number_2"]:
-            problems.append("/camera: f_number_1 (image 1, the smaller aperture) MUST exceed f_number_2")
+            problems.append("/camera: f_number_1 (image 1, the smaller aperture) MUST exceed "
+                            "f_number_2")
     reg = _check_attrs(f, "regularization", _REG_ATTRS, problems)
     if "kernel_size" in reg and k is not None and int(reg["kernel_size"]) != k:
-        problems.append(f"/regularization: kernel_size {int(reg['kernel_size'])} != /h3 kernel size {k}")
+        problems.append(f"/regularization: kernel_size {int(reg['kernel_size'])} != /h3 "
+                        f"kernel size {k}")
     for n in ("lambda_smooth", "lambda_tail"):
         if n in reg and not float(reg[n]) >= 0:
             problems.append(f"/regularization: {n} MUST be >= 0")
     _check_attrs(f, "provenance", _PROV_ATTRS, problems)
-    if (not problems and "table_id" in f.attrs
-            and _str(f.attrs["table_id"]) != table_id(d["depth_m"], d["h3"], d.get("h1"), d.get("h2"))):
-        problems.append("root attribute table_id does not match the sha256 of /depth_m, /h3, /h1, /h2 "
-                        "(data changed after writing)")
+
+
+def _validate_open(f) -> list[str]:
+    """The checklist of docs/table-format.md section 8, in order."""
+    problems = _check_version(f)
+    if problems:
+        return problems
+    _check_root(f, problems)
+    _check_filters(f, problems)
+    d = _read_all(f, problems)
+    k = _check_datasets(f, d, problems)
+    _check_groups(f, k, problems)
+    if not problems and _str(f.attrs["table_id"]) != table_id(d["depth_m"], d["h3"], d["h1"],
+                                                              d["h2"]):
+        problems.append("root attribute table_id does not match the sha256 of /depth_m, /h3, "
+                        "/h1, /h2 (data changed after writing)")
     return problems
 
 
