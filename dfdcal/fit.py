@@ -473,7 +473,8 @@ def _hessian(fun, centre, step):
     pts = [centre + si * E[i] + sj * E[j] for i in range(d) for j in range(d)
            for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
     v = fun(np.array(pts)).reshape(d, d, 4)
-    H = (v[..., 0] - v[..., 1] - v[..., 2] + v[..., 3]) / (4 * np.outer(step, step))
+    with np.errstate(invalid="ignore"):          # inf - inf next to a prior bound -> nan
+        H = (v[..., 0] - v[..., 1] - v[..., 2] + v[..., 3]) / (4 * np.outer(step, step))
     return 0.5 * (H + H.T)
 
 
@@ -509,20 +510,38 @@ def find_map(lik: Likelihood, global_algorithm="GN_CRS2_LM", local_algorithm="LN
     if global_algorithm != "none":
         u, n = _nlopt_run(global_algorithm, single, u, dim, global_evals or 150 * (dim + 1), seed, 1e-4)
         evals += n
+    def along_ridge(u):
+        """Exact 1-D minimization over ln F at fixed identified q: the blur radii do not move,
+        only the prior does, a direction too flat for the local methods to follow."""
+        from scipy.optimize import minimize_scalar
+
+        def f(t):
+            v = u.copy()
+            v[0] = t
+            return single(v)
+        r = minimize_scalar(f, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-7})
+        v = u.copy()
+        v[0] = r.x
+        return (v if r.fun < single(u) else u), r.nfev
+
     for _ in range(shift_rounds + 1):
         u, n = _nlopt_run(local_algorithm, single, u, dim, 200 * (dim + 1), seed)
-        evals += n
+        u, m = along_ridge(u)
+        evals += n + m
         if _refine_shifts(lik, to_theta(u)) < 1e-3:
             break
     # whitened polish: u = u0 + W z with W W^T = H^-1
-    lam, V = np.linalg.eigh(_hessian(objective, u, np.full(dim, 1e-5)))
-    W = V / np.sqrt(np.clip(lam, 1e-9 * max(lam.max(), 1e-300), None))
-    u0 = u.copy()
-    z, n = _nlopt_run(local_algorithm, lambda z: single(u0 + W @ z), np.zeros(dim), dim,
-                      200 * (dim + 1), seed, bounds=(-50.0, 50.0), initial_step=1.0)
-    evals += n + 4 * dim * dim
-    if single(u0 + W @ z) < single(u0):
-        u = u0 + W @ z
+    H = _hessian(objective, u, np.full(dim, 1e-5))
+    evals += 4 * dim * dim
+    if np.all(np.isfinite(H)):                    # not on a prior bound
+        lam, V = np.linalg.eigh(H)
+        W = V / np.sqrt(np.clip(lam, 1e-9 * max(lam.max(), 1e-300), None))
+        u0 = u.copy()
+        z, n = _nlopt_run(local_algorithm, lambda z: single(u0 + W @ z), np.zeros(dim), dim,
+                          200 * (dim + 1), seed, bounds=(-50.0, 50.0), initial_step=1.0)
+        evals += n
+        if single(u0 + W @ z) < single(u0):
+            u = u0 + W @ z
     theta = to_theta(u)
     ll, log_s = lik.profiled(theta[None])
     rel = (theta - p.lo) / (p.hi - p.lo)
@@ -586,8 +605,10 @@ def _laplace_start(target, centre, step, n_walkers, rng):
     try:
         cov = np.linalg.inv(_hessian(lambda x: -target(x), centre, step))
         np.linalg.cholesky(cov)
+        if not np.all(np.isfinite(cov)):
+            raise np.linalg.LinAlgError("non-finite Hessian")
     except np.linalg.LinAlgError:
-        cov = np.diag(step**2)
+        cov = np.diag(step**2)   # a tight ball; the ensemble expands during burn-in
     start = np.empty((0, len(centre)))
     while len(start) < n_walkers:
         x = rng.multivariate_normal(centre, 0.25 * cov, size=n_walkers)
@@ -607,10 +628,12 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     target = _q_log_posterior(lik)
-    centre = np.append(to_identified(mp.theta), mp.log_s)
-    d = len(centre)
     q_lo, q_hi = _identified_box(lik.prior)
-    step = 1e-5 * np.append(q_hi - q_lo, LOG_NOISE_BOUNDS[1] - LOG_NOISE_BOUNDS[0])
+    lo, hi = np.append(q_lo, LOG_NOISE_BOUNDS[0]), np.append(q_hi, LOG_NOISE_BOUNDS[1])
+    step = 1e-5 * (hi - lo)
+    # a MAP on a bound (e.g. no residual blur, sigma0 = 0): start a few Hessian steps inside
+    centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + 3 * step, hi - 3 * step)
+    d = len(centre)
     n_walkers = max(int(n_walkers), 2 * d + 2)
     p0 = _laplace_start(target, centre, step, n_walkers, rng)
     moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]

@@ -232,3 +232,11 @@ def test_a_lens_outside_the_family_is_flagged_by_the_noise_scale():
                            n_steps=0, progress=False)
     assert out.record.noise_scale > 2
     assert any("noise scale" in w and "misfit" in w for w in out.record.warnings)
+
+
+def test_sampling_from_a_map_next_to_a_bound():
+    # a pure pillbox fitted as pillbox-gauss: the residual blur goes to its lower bound 0
+    out = fit_measurements(small_set(ThinLens(TRUE_CAM), edges=2), model="pillbox-gauss",
+                           n_walkers=16, n_steps=100, progress=False)
+    assert out.record.map_theta[4] < 0.05
+    assert np.all(out.record.samples[:, 4:] >= 0) and len(out.record.samples) > 0
