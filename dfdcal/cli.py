@@ -198,6 +198,9 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
 
     if auto_lambda and lambda_smooth is not None:
         raise InputError("--auto-lambda chooses lambda_smooth: do not give --lambda-smooth too")
+    if kernel_size is not None and (kernel_size < 3 or kernel_size % 2 == 0):
+        raise InputError(f"--kernel-size {kernel_size}: must be odd and >= 3 (a kernel has a "
+                         f"centre pixel); try {max(3, kernel_size + 1 - kernel_size % 2)}")
     src = h3.open_source(source)
     d = h3.Regularization()
     reg = h3.Regularization(d.lambda_smooth if lambda_smooth is None else lambda_smooth,
