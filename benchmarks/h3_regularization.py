@@ -266,6 +266,37 @@ def runtime_check(lens, k, reg, seed=7, shape=(480, 640)):
     return out
 
 
+def findings(rows, k, best, w_err, eq_err, by_window) -> list[str]:
+    """The conclusions, with the numbers they rest on."""
+    main = [r for r in rows if r[0] == rows[0][0]]
+    ours = next(r for r in main if r[1] == k and r[2] == best)[3][0]     # search scenes
+    by_res = min(main, key=lambda r: r[4])
+    by_depth = min(main, key=lambda r: r[3][0])
+    same = [r for r in main if r[1] == k and r[2].method == best.method
+            and r[2].lambda_tail == best.lambda_tail and r[2].tail_power == best.tail_power]
+    lo, hi = min(same, key=lambda r: r[2].lambda_smooth), max(same, key=lambda r: r[2].lambda_smooth)
+    win = {N: e[0] for N, _, e in by_window}
+    return [
+        "Findings:",
+        "",
+        f"- Spatial least squares with the support constraint beats frequency-domain division "
+        f"by far: {ours:.2f} % vs {w_err[0]:.2f} % of distance (search scenes).",
+        f"- The residual does not rank tables by depth accuracy: the lowest median residual "
+        f"searched ({by_res[4]:.3f}, {by_res[2].method}, k = {by_res[1]}) gives "
+        f"{by_res[3][0]:.3f} % depth error, the best depth ({by_depth[3][0]:.3f} %) comes with "
+        f"residual {by_depth[4]:.3f}.",
+        f"- lambda_smooth hardly changes the depth error on exact PSFs ({lo[2].lambda_smooth:g}"
+        f" -> {hi[2].lambda_smooth:g}: {lo[3][0]:.3f} -> {hi[3][0]:.3f} %) while it cuts the "
+        f"negative mass ({lo[6]:.2f} -> {hi[6]:.2f}); it matters for noisy measured PSFs, "
+        "which this benchmark does not have. Tail weights of 0.1 and more cost accuracy.",
+        f"- The window matters more than the regularization: {min(win)} px -> {max(win)} px "
+        f"takes the error from {win[min(win)]:.2f} % to {win[max(win)]:.2f} %.",
+        f"- Blur equalization with /h1, /h2 is {ours / eq_err[0]:.1f}x more accurate than "
+        f"the chosen h3 on the same scenes ({eq_err[0]:.3f} % vs {ours:.3f} %): it needs no "
+        "division at all.",
+    ]
+
+
 def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_window, rt,
            seconds) -> str:
     L = ["# Choosing the h3 regularization by depth error",
@@ -303,6 +334,10 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
          f"**Chosen defaults: k = {k}, lambda_smooth = {best.lambda_smooth:g}, lambda_tail = "
          f"{best.lambda_tail:g}, tail weight w(r) = (r/c)^{best.tail_power:g}, method = "
          f"{best.method}.**",
+         "",
+         *findings(rows, k, best, w_err, eq_err, by_window),
+         "",
+         "## Search (search scenes)",
          "",
          "| lens | k | method | lambda_smooth | lambda_tail | tail p | depth err % dist | "
          "% range | residual 2-D | residual 1-D | neg. mass |",
