@@ -224,13 +224,12 @@ def write_report(path, table, shape, rows, scal, big):
         "4 entries (instead of 8 or 16) and tiles of 2 N (instead of 128 for every N) cut the",
         "CPU time by ~25 % (cache reuse; less overlap for large windows).",
         "",
-        "`rank_tol` (off by default) replaces the kernels by a truncated SVD basis: the",
-        "reference table's h3 are exactly rank 15 (the 'lift' builds them from 15 annuli), so",
-        "15 FFTs replace 64 and each entry is a matrix product of the 15 basis images. On one",
-        "tile this saved ~24 % CPU for `ratio` with single-threaded BLAS, but OpenBLAS's own",
-        "threads compete with the tile threads (CPU time doubled with its default threading),",
-        "and the saving is small for `equalize` (h1/h2 need ranks 44/31 for 1e-6). The exact",
-        "kernels stay the default; the argmin was identical in both cases.",
+        "`rank_tol` (off by default) replaces the kernels by a truncated SVD basis (rows with",
+        "an SVD rank above): the block is convolved with the r basis kernels and each entry is",
+        "a matrix product of the r basis images. The FFTs are not where the time goes, and the",
+        "matrix products run in OpenBLAS, whose own threads compete with the tile threads (on",
+        "one tile with single-threaded BLAS the basis saved ~24 % CPU for `ratio`; with the",
+        "default BLAS threading the CPU time doubled). The exact kernels stay the default.",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
