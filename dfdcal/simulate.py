@@ -367,18 +367,13 @@ def expose(irradiance, f_number: float, sensor: Sensor, rng: np.random.Generator
 
 
 def read_chart_spec(chart_yaml) -> tuple[Path, tuple[float, float], dict]:
-    """(png path, (width_mm, height_mm), spec) from a chart.yaml written by `dfdcal target`."""
-    chart_yaml = Path(chart_yaml)
-    try:
-        spec = yaml.safe_load(chart_yaml.read_text())
-        png = chart_yaml.parent / spec["png"]
-        size = (float(spec["width_mm"]), float(spec["height_mm"]))
-    except FileNotFoundError:
-        raise InputError(f"{chart_yaml}: chart spec not found") from None
-    except (KeyError, TypeError, yaml.YAMLError) as e:
-        raise InputError(f"{chart_yaml}: not a chart spec (missing {e}); "
-                         "make one with `dfdcal target`") from None
-    return png, size, spec
+    """(png path, (width_mm, height_mm), spec) of a chart.yaml written by `dfdcal target`
+    (read and checked by dfdcal.targets, the one place that knows the chart format)."""
+    from .targets import load_spec
+
+    spec = load_spec(chart_yaml)
+    return (Path(spec["_dir"]) / spec["png"], (float(spec["width_mm"]), float(spec["height_mm"])),
+            spec)
 
 
 def simulate_calibration(out_dir, chart_yaml, lens: Lens, distances_m, f_numbers=None,

@@ -1,9 +1,10 @@
 """Simulator physics: flux, PSF moments, exposure ratio, noise, occlusion, manifest round trip."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
-import yaml
 
 from dfdcal.lens import GaussianLens, ThinLens
 from dfdcal.manifest import load_manifest
@@ -89,18 +90,13 @@ def test_slanted_plane_spans_the_paper_range():
     assert d[0, 0] == 0.95 and d[0, -1] == 0.80 and np.all(np.diff(d[0]) < 0)
 
 
-def _tiny_chart(tmp_path):
+SHIPPED_CHART = Path(__file__).resolve().parents[1] / "targets" / "reference-100x75" / "chart.yaml"
+
+
+def test_chart_lands_at_the_thin_lens_magnification():
     png = np.full((300, 400), 255, np.uint8)
-    png[75:225, 100:300] = 0
-    cv2.imwrite(str(tmp_path / "chart.png"), png)
-    (tmp_path / "chart.yaml").write_text(yaml.safe_dump(
-        {"chart_id": "test", "width_mm": 100.0, "height_mm": 75.0, "png": "chart.png"}))
-    return tmp_path / "chart.yaml"
-
-
-def test_chart_lands_at_the_thin_lens_magnification(tmp_path):
-    chart = _tiny_chart(tmp_path)
-    img, H = render_chart(cv2.imread(str(tmp_path / "chart.png"), 0), (100.0, 75.0),
+    png[75:225, 100:300] = 0  # a 50 x 37.5 mm dark square in a 100 x 75 mm chart
+    img, H = render_chart(png, (100.0, 75.0),
                           GaussianLens(CAM, 0.05), 0.9, 2.0, image_shape=(480, 640),
                           background=1.0)
     # dark square: 50 mm wide at 0.9 m -> 50e-3 * D_i / 0.9 / 12e-6 px
@@ -113,8 +109,7 @@ def test_chart_lands_at_the_thin_lens_magnification(tmp_path):
 
 
 def test_calibration_manifest_parses_back(tmp_path):
-    chart = _tiny_chart(tmp_path)
-    m = simulate_calibration(tmp_path / "cal", chart, LENS, [0.82, 0.9], n_frames=2,
+    m = simulate_calibration(tmp_path / "cal", SHIPPED_CHART, LENS, [0.82, 0.9], n_frames=2,
                              image_shape=(96, 128), supersample=2)
     man = load_manifest(m)
     assert len(man.captures) == 4
