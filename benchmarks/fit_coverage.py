@@ -37,7 +37,7 @@ BEGIN, END = "<!-- BEGIN fit benchmark -->", "<!-- END fit benchmark -->"
 
 
 def draw_truth(family_name, rng):
-    """A true lens with camera drawn from the fit prior and a plausible shape."""
+    """A true lens with camera and shape drawn from the fit prior."""
     fam = get_family(family_name)
     prior = Prior.for_family(fam, NOMINAL)
     while True:
@@ -46,7 +46,10 @@ def draw_truth(family_name, rng):
             break
     cam = Camera(theta[0], theta[1], NOMINAL.pixel_pitch_m, (theta[2], theta[3]))
     if family_name == "pillbox-gauss":
-        return ThinLens(cam, rng.uniform(0.2, 1.2), rng.uniform(0.0, 0.08))
+        # the shape from the fit's own uniform prior box: only then is nominal coverage the
+        # promise (a narrower truth range biases the blur via the sigma-R trade-off)
+        (lo0, hi0), (lo1, hi1) = fam.shape_bounds
+        return ThinLens(cam, rng.uniform(lo0, hi0), rng.uniform(lo1, hi1))
     if family_name == "gauss":
         return GaussianLens(cam)
     if family_name == "pillbox":
