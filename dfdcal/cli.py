@@ -419,7 +419,7 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
     from .fit import fit_file
 
     out = fit_file(measurements, output, model, walkers, steps, seed, global_opt, local_opt,
-                   wavelength_nm * 1e-9, plots_dir, "dfdcal " + " ".join(sys.argv[1:]))
+                   wavelength_nm * 1e-9, plots_dir, _command_line(click.get_current_context()))
     for line in out.report:
         click.echo(line)
     rec = out.record

@@ -815,6 +815,18 @@ def _residuals(lik: Likelihood, mp: MapResult) -> list[dict]:
     return out
 
 
+def energy_halfwidth(x_px, lsf, fraction: float = 0.995) -> float:
+    """Half-width |x| outside which at most (1 - fraction) / 2 of the LSF's area lies on
+    each side, plus 1 px of margin."""
+    x_px, lsf = np.asarray(x_px, float), np.asarray(lsf, float)
+    cum = np.cumsum(lsf * np.gradient(x_px))
+    cum /= cum[-1]
+    tail = (1.0 - fraction) / 2.0
+    lo = x_px[np.searchsorted(cum, tail)]
+    hi = x_px[min(np.searchsorted(cum, 1.0 - tail), x_px.size - 1)]
+    return float(max(abs(lo), abs(hi))) + 1.0
+
+
 def measured_table(lik: Likelihood, theta) -> MeasuredTable:
     """The `measured` model: per setting the mean OTF (eq. 74-77) of its edges, each centred
     by its fitted offset; every edge's OTF is kept for the bootstrap posterior."""
@@ -826,8 +838,11 @@ def measured_table(lik: Likelihood, theta) -> MeasuredTable:
                          for e in range(ed.n_edges)])
     n = len(s_keys)
     otf = np.array([edge_otf[setting == s].mean(axis=0) for s in range(n)])
-    support = np.array([max(float(np.max(np.abs(ed.x[e]))) for e in np.flatnonzero(setting == s))
-                        for s in range(n)])
+    # Support from where the energy is, not from the measurement strip (which is 2.25 R
+    # wide so as to see the whole blur): the median over a setting's edges resists noise.
+    halfwidth = np.array([energy_halfwidth(ed.x[e] - lik.shifts[e], ed.y[e])
+                          for e in range(ed.n_edges)])
+    support = np.array([float(np.median(halfwidth[setting == s])) for s in range(n)])
     f_eff = np.where(lik.s_f_index == 0, theta[2], theta[3])
     return MeasuredTable(lik.s_distance.copy(), f_eff, MEASURED_RHO.copy(), otf, support,
                          edge_otf, setting)

@@ -133,3 +133,14 @@ def test_measured_model_interpolates_in_blur_radius(truth):
 def test_width_ratio_reduces_to_the_radius_ratio_for_large_blur():
     assert width_ratio(20.0, 10.0) == pytest.approx(2.0, rel=2e-3)
     assert width_ratio(0.0, 0.0) == 1.0
+
+
+def test_energy_halfwidth_of_a_pillbox_lsf_is_its_radius():
+    from dfdcal.fit import energy_halfwidth
+    from dfdcal.psf import Pillbox
+
+    x = np.arange(-60, 60, 0.25)
+    R = 20.0
+    # 99.5 % of a semicircle's area lies within |x| < 0.975 R; the pixel box adds < 0.5 px
+    hw = energy_halfwidth(x, Pillbox(R).lsf(x)) - 1.0
+    assert 0.965 * R < hw < 0.975 * R + 0.5
