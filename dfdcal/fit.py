@@ -15,7 +15,7 @@ Likelihood
 
     delta_e is the optical centre offset of each edge (the measured edge position vs the
     PSF centre): profiled at the MAP by Gauss-Newton; for the posterior it is integrated out
-    in the linearized (Laplace) approximation (Likelihood.marginalize_shifts). With symmetric
+    in the Laplace approximation evaluated at every theta (Likelihood.marginalize_shifts). With symmetric
     weights it would be orthogonal to every width parameter (odd vs even derivative); a
     noisier bright side correlates them a little (a few % on the blur uncertainty).
 
@@ -194,6 +194,10 @@ def _aperture_class(angle_rad):
 _FFT_SIZES = np.array(sorted({2**i * m for i in range(5, 14) for m in (2, 3)}))
 
 
+#: Sample stride of the per-edge offset marginalization (samples are 1/4 px apart).
+SHIFT_STRIDE = 4
+
+
 class Likelihood:
     """Vectorized ln L(theta, s) of one family over an EdgeSet (see the module docstring)."""
 
@@ -237,7 +241,7 @@ class Likelihood:
                                  aperture))
         self.n_points = int(sum(x.size for x in edges.x))
         self.log_norm = -float(sum(np.sum(np.log(np.sqrt(2 * np.pi) * s)) for s in edges.sigma))
-        self._shift_marg = None
+        self._marginal_shifts = False
         self.set_shifts(np.zeros(edges.n_edges))
 
     def _support(self, near_theta):
@@ -273,6 +277,13 @@ class Likelihood:
             gi.append(idx), ti.append(t), wy.append(w * self.edges.y[e]), ww.append(w)
             yy += float(np.sum(w * self.edges.y[e] ** 2))
         idx, t, wy, w = (np.concatenate(v) for v in (gi, ti, wy, ww))
+        # every SHIFT_STRIDE-th sample of each edge, for the offset marginalization
+        y, w = np.concatenate(self.edges.y), np.concatenate([1 / v**2 for v in self.edges.sigma])
+        sizes = [x.size for x in self.edges.x]
+        sub = np.concatenate([o + np.arange(0, n, SHIFT_STRIDE)
+                              for o, n in zip(np.cumsum([0] + sizes[:-1]), sizes)])
+        starts = np.concatenate([[0], np.cumsum([len(range(0, n, SHIFT_STRIDE)) for n in sizes])[:-1]])
+        self._sub = (idx[sub], t[sub], y[sub], w[sub], starts)
         size = self.size
         self._b = (np.bincount(idx, wy * (1 - t), size) + np.bincount(idx + 1, wy * t, size))
         self._d = (np.bincount(idx, w * (1 - t) ** 2, size) + np.bincount(idx + 1, w * t * t, size))
@@ -303,46 +314,57 @@ class Likelihood:
             parts.append(np.fft.fftshift(line, axes=-1).reshape(len(theta), -1))
         return np.concatenate(parts, axis=1)
 
-    def chi2(self, theta):
-        """chi2 for each row of theta (W, d) in O(G n) through the tridiagonal statistics."""
-        L = self.model_grid(theta)
+    def chi2(self, theta, L=None):
+        """chi2 for each row of theta (W, d) in O(G n) through the tridiagonal statistics
+        (``L``: the model grids, if already computed)."""
+        L = self.model_grid(theta) if L is None else L
         # einsum, not BLAS: a threaded GEMV is far slower than this on a busy 2-core machine
         return (self._c + np.einsum("wi,wi->w", L, L * self._d - 2.0 * self._b)
                 + 2.0 * np.einsum("wi,wi->w", L[:, :-1], L[:, 1:] * self._o))
 
     def log_like(self, theta, log_s, chi2=None):
         s2 = np.exp(2.0 * np.asarray(log_s, float))
-        chi2 = self.chi2(theta) if chi2 is None else chi2
-        out = -0.5 * chi2 / s2 - self.n_points * 0.5 * np.log(s2) + self.log_norm
-        if self._shift_marg is not None:
-            q0, g0, G, H = self._shift_marg
-            g = g0 + (to_identified(np.atleast_2d(theta)) - q0) @ G.T       # (W, E)
-            out = out + 0.5 * np.sum(g * g / H, axis=1) / s2 + 0.5 * len(H) * np.log(s2)
-        return out
+        if not self._marginal_shifts:
+            chi2 = self.chi2(theta) if chi2 is None else chi2
+            return -0.5 * chi2 / s2 - self.n_points * 0.5 * np.log(s2) + self.log_norm
+        L = self.model_grid(theta)
+        gain, log_h = self._shift_gain(L)
+        n_free = self.n_points - self.edges.n_edges
+        return (-0.5 * (self.chi2(theta, L) - gain) / s2 - 0.5 * n_free * np.log(s2)
+                - 0.5 * log_h + self.log_norm)
 
-    def marginalize_shifts(self, theta):
+    def marginalize_shifts(self, on: bool = True):
         """Integrate the per-edge offsets out instead of fixing them (for the sampler).
 
-        Linearized about the current offsets, chi2(delta_e + D) = chi2 + 2 D g_e + D^2 H_e with
-        g_e = sum w (y - m) m', H_e = sum w m'^2; a flat prior on D gives
-        ln L + sum_e g_e^2 / (2 s^2 H_e) + E ln s. g_e is linear in q (to_identified) near the
-        MAP: its gradient G_e is taken by central differences once, so the evaluation stays
-        O(grid). This matters when lsf_sigma is asymmetric (bright side noisier), which
-        correlates offset and width.
+        Per edge, chi2(D) ~ chi2 - 2 D g_e + D^2 H_e about the current offset, with
+        g_e = sum w (y - m) m' and H_e = sum w m'^2 evaluated *at each theta*; a flat prior on
+        D gives ln L + g_e^2 / (2 s^2 H_e) - ln(H_e) / 2 + ln s. By Cauchy-Schwarz
+        g_e^2 / H_e <= chi2_e, so the correction never exceeds the edge's own misfit and
+        the posterior stays proper (a correction linearized once at the MAP does not: it
+        grows without bound away from it). This matters when lsf_sigma is asymmetric
+        (bright side noisier), which correlates offset and width.
         """
-        theta = np.asarray(theta, float)
-        q0 = to_identified(theta)
-        step = 1e-4 * np.maximum(np.abs(q0), 1e-2)
+        self._marginal_shifts = bool(on)
 
-        def grads(q):
-            return np.array([np.sum((y - m) * dm / s**2) for (m, dm), y, s in
-                             zip(self.per_edge(from_identified(q)), self.edges.y, self.edges.sigma)])
+    def _shift_gain(self, L):
+        """(sum_e g_e^2 / H_e, sum_e ln H_e) for each row of the model grids L (W, size).
 
-        H = np.array([np.sum(dm * dm / s**2) for (_, dm), s in
-                      zip(self.per_edge(theta), self.edges.sigma)])
-        G = np.column_stack([(grads(q0 + e) - grads(q0 - e)) / (2 * e[i])
-                             for i, e in enumerate(np.diag(step))])
-        self._shift_marg = (q0, grads(q0), G, np.maximum(H, 1e-300))
+        g_e and H_e are sums over an edge's samples of smooth functions (the LSF is sampled
+        at 1/4 px); every SHIFT_STRIDE-th sample, weighted by the stride, estimates them at
+        a fraction of the cost of a full pass, which keeps the sampler within its budget.
+        """
+        idx, t, y, w, starts = self._sub
+        La = np.take(L, idx, axis=1)
+        d = np.take(L, idx + 1, axis=1)
+        d -= La                                   # h * slope
+        r = y - La
+        r -= t * d                                # residual y - m
+        wd = w * d
+        g = np.add.reduceat(wd * r, starts, axis=1)
+        H = np.maximum(np.add.reduceat(wd * d, starts, axis=1), 1e-300)
+        # g and H carry h and h^2, which cancel in g^2 / H; ln H gets -2 ln h per edge
+        log_h = np.sum(np.log(H), axis=1) - 2 * len(starts) * np.log(self.h)
+        return SHIFT_STRIDE * np.sum(g * g / H, axis=1), log_h
 
     def profiled(self, theta):
         """ln L maximized over the noise scale (s^2 = chi2 / N, kept in its prior box)."""
@@ -777,7 +799,7 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
     elif n_steps > 0:
         lik_post = Likelihood(edges, lik.family, lik.prior, near_theta=mp.theta)
         lik_post.set_shifts(lik.shifts)
-        lik_post.marginalize_shifts(mp.theta)
+        lik_post.marginalize_shifts()
         post = sample_posterior(lik_post, mp, n_walkers, n_steps, seed, progress)
         rec.samples, rec.sample_noise_scale = post.samples[:, :-1], np.exp(post.samples[:, -1])
         rec.sample_log_prob = post.log_prob
