@@ -240,3 +240,29 @@ def test_sampling_from_a_map_next_to_a_bound():
                            n_walkers=16, n_steps=100, progress=False)
     assert out.record.map_theta[4] < 0.05
     assert np.all(out.record.samples[:, 4:] >= 0) and len(out.record.samples) > 0
+
+
+def test_offset_marginalization_keeps_the_posterior_proper():
+    """The marginal ln L with the edge offsets integrated out must fall, like the profile
+    ln L, far from the data's optimum: by Cauchy-Schwarz each edge's correction is at most
+    its own misfit. (A correction linearized at the MAP grew quadratically instead, and on a
+    lens outside the family the walkers ran to the prior corners.)"""
+    from dfdcal import fit
+    from dfdcal.lens import AberratedLens
+
+    cal = inverse_spaced(0.79, 0.96, 7)
+    ms = simulate_measurements(AberratedLens(TRUE_CAM), cal, nominal=NOMINAL, edges_per_capture=4,
+                               seed=2)
+    theta = np.asarray(fit_measurements(ms, model="pillbox-gauss", n_steps=0,
+                                        progress=False).record.map_theta)
+    fam = get_family("pillbox-gauss")
+    lik = fit.Likelihood(fit.collect_edges(ms), fam, Prior.for_family(fam, NOMINAL),
+                         near_theta=theta)
+    fit._refine_shifts(lik, theta)
+    corner = np.array([0.046, 0.75, 2.38, 1.556, 0.05, 0.24])   # where the walkers went
+    path = theta + np.linspace(0, 1, 6)[:, None] * (corner - theta)
+    profile = lik.log_like(path, np.zeros(6))
+    lik.marginalize_shifts()
+    marginal = lik.log_like(path, np.zeros(6))
+    assert np.all(profile[1:] < profile[0] - 1e3)
+    assert np.all(marginal[1:] < marginal[0] - 1e3)
