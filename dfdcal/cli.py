@@ -55,7 +55,7 @@ def cli():
     """
 
 
-@cli.command()
+@cli.command(short_help="Blur radii, depth resolution and recommended sizes for a camera and range.")
 @camera_options
 @click.option("--steps", type=int, default=7, show_default=True, help="Rows in the table.")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
@@ -102,7 +102,7 @@ def _sim_setup(focal_length_mm, focus_m, f1, f2, pixel_um, psf_kind, sigma_px, b
     return make_lens(cam, psf_kind, sigma_px), sensor
 
 
-@cli.group()
+@cli.group(short_help="Simulated captures of a chart, or a 3-D scene with its true depth.")
 def simulate():
     """Render what a camera would record: chart captures or a 3-D scene."""
 
@@ -165,7 +165,7 @@ def _command_line(ctx, params=None) -> str:
     return " ".join(shlex.quote(x) for x in parts)
 
 
-@cli.command("build-table")
+@cli.command("build-table", short_help="Regularized h3 table (eq. 80-82) from a psf.h5 -> table.h5.")
 @click.argument("source")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
               help="Table file to write (HDF5, docs/table-format.md).")
@@ -227,7 +227,7 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
                f"residual median {float(np.median(table.residual)):.3f}, table_id {table.table_id[:16]}")
 
 
-@cli.command()
+@cli.command(short_help="Summary of an h3 table (camera, range, residuals); --plot for a kernel montage.")
 @click.argument("table", type=click.Path(exists=True, dir_okay=False))
 @click.option("--plot", type=click.Path(dir_okay=False), default=None,
               help="Write a PNG montage of kernels across the range.")
@@ -245,7 +245,7 @@ def inspect(table, plot):
         click.echo(f"wrote {plot}")
 
 
-@cli.command()
+@cli.command(short_help="Check a table against every MUST of the format spec (exit 0/1).")
 @click.argument("table", type=click.Path(dir_okay=False))
 def validate(table):
     """Check every MUST of docs/table-format.md and the checksums: exit 0 if valid, else 1."""
@@ -260,7 +260,7 @@ def validate(table):
     click.echo(f"{table}: valid h3 table (format 1.x)")
 
 
-@cli.command()
+@cli.command(short_help="Depth map from two images (small aperture, large aperture) and a table.")
 @click.argument("table", type=click.Path(dir_okay=False))
 @click.argument("image1", type=click.Path(dir_okay=False))
 @click.argument("image2", type=click.Path(dir_okay=False))
@@ -282,8 +282,11 @@ def validate(table):
               help="Camera response of both frames: linear, srgb or gamma:<g>.")
 @click.option("--black-level", type=float, default=0.0, show_default=True,
               help="Black level in DN, subtracted before linearizing.")
+@click.option("--white-level", type=float, default=None,
+              help="White level in DN [default: 255 if every pixel is <= 255, else 65535]; "
+              "matters for srgb/gamma responses (e.g. 4095 for 12-bit data in 16-bit files).")
 def depth(table, image1, image2, output, method, confidence, preview, window, response,
-          black_level):
+          black_level, white_level):
     """Depth map from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
     aperture) with an h3 TABLE from `dfdcal build-table`."""
     from pathlib import Path
@@ -309,7 +312,7 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
 
     try:
         run = run_depth(table, image1, image2, method, window, response, black_level,
-                        progress=progress)
+                        white_level, progress=progress)
     finally:
         for b in bars:
             b.close()
@@ -385,7 +388,7 @@ def measure(manifest, output, plots_dir, skip_bad, channel):
     click.echo(f"wrote {output}")
 
 
-@cli.command()
+@cli.command(short_help="Fit PSF models (MAP + posterior) to measurements.h5 -> psf.h5.")
 @click.argument("measurements", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="psf.h5 to write (atomically).")
@@ -431,7 +434,7 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
     click.echo(f"wrote {output}")
 
 
-@cli.command()
+@cli.command(short_help="The whole pipeline on a simulated camera, scored against the paper.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="dfdcal-demo",
               show_default=True, help="Folder for every artifact (captures, h5 files, previews).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noisy frame.")
