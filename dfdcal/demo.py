@@ -95,6 +95,8 @@ def _stage(report, name, log, t0):
 def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
+    import tifffile
+
     from .depth import run_depth, write_preview
     from .fit import fit_file
     from .h3 import build_table, open_source
@@ -152,11 +154,10 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
         tables[label] = write_table(out / f"table_{label}.h5", table)
     t = _stage(report, "build tables", log, t)
 
+    bands = edges_scene(image_shape, near, far, seed)[4]
     for scene in ("slanted", "edges"):
         paths = simulate_scene(out / "scenes" / scene, scene, lens, sensor, scene_frames, seed,
                                image_shape, vignetting, near, far)
-        import tifffile
-
         truth = tifffile.imread(paths["depth_true"])
         report.truth[scene] = truth
         for tab, method in METHODS:
@@ -170,7 +171,6 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
                 report.scores[("alphabet", "alphabet sheet", tab, method)] = \
                     depth_error(res.depth, truth, near, far)
             else:
-                bands = edges_scene(image_shape, near, far, seed)[4]
                 pts = edge_points(image_shape, bands, res.window)
                 errs = []
                 for name, mask in pts.items():
