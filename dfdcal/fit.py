@@ -194,8 +194,18 @@ def _aperture_class(angle_rad):
 _FFT_SIZES = np.array(sorted({2**i * m for i in range(5, 14) for m in (2, 3)}))
 
 
-#: Sample stride of the per-edge offset marginalization (samples are 1/4 px apart).
+#: Largest sample stride of the per-edge offset marginalization (samples are 1/4 px apart).
 SHIFT_STRIDE = 4
+
+
+def _edge_stride(x_px, lsf) -> int:
+    """Stride for an edge's samples: at most half its rms width apart, at most SHIFT_STRIDE."""
+    x_px, lsf = np.asarray(x_px, float), np.clip(np.asarray(lsf, float), 0, None)
+    wsum = max(float(lsf.sum()), 1e-300)
+    mean = float((lsf * x_px).sum()) / wsum
+    width = np.sqrt(max(float((lsf * (x_px - mean) ** 2).sum()) / wsum, 0.0))
+    spacing = float(np.median(np.diff(x_px))) if x_px.size > 1 else 1.0
+    return int(np.clip(np.floor(0.5 * width / spacing), 1, SHIFT_STRIDE))
 
 
 class Likelihood:
@@ -277,13 +287,17 @@ class Likelihood:
             gi.append(idx), ti.append(t), wy.append(w * self.edges.y[e]), ww.append(w)
             yy += float(np.sum(w * self.edges.y[e] ** 2))
         idx, t, wy, w = (np.concatenate(v) for v in (gi, ti, wy, ww))
-        # every SHIFT_STRIDE-th sample of each edge, for the offset marginalization
+        # a subsample of each edge for the offset marginalization: every s_e-th sample, s_e
+        # up to SHIFT_STRIDE but no coarser than half the edge's rms width (sharp LSFs
+        # keep every sample; their slope is not smooth on a 1-px scale)
         y, w = np.concatenate(self.edges.y), np.concatenate([1 / v**2 for v in self.edges.sigma])
         sizes = [x.size for x in self.edges.x]
-        sub = np.concatenate([o + np.arange(0, n, SHIFT_STRIDE)
-                              for o, n in zip(np.cumsum([0] + sizes[:-1]), sizes)])
-        starts = np.concatenate([[0], np.cumsum([len(range(0, n, SHIFT_STRIDE)) for n in sizes])[:-1]])
-        self._sub = (idx[sub], t[sub], y[sub], w[sub], starts)
+        offsets = np.cumsum([0] + sizes[:-1])
+        strides = np.array([_edge_stride(x, yy) for x, yy in zip(self.edges.x, self.edges.y)])
+        picks = [o + np.arange(0, n, st) for o, n, st in zip(offsets, sizes, strides)]
+        sub = np.concatenate(picks)
+        starts = np.concatenate([[0], np.cumsum([len(p) for p in picks])[:-1]])
+        self._sub = (idx[sub], t[sub], y[sub], w[sub], starts, strides.astype(float))
         size = self.size
         self._b = (np.bincount(idx, wy * (1 - t), size) + np.bincount(idx + 1, wy * t, size))
         self._d = (np.bincount(idx, w * (1 - t) ** 2, size) + np.bincount(idx + 1, w * t * t, size))
@@ -349,22 +363,22 @@ class Likelihood:
     def _shift_gain(self, L):
         """(sum_e g_e^2 / H_e, sum_e ln H_e) for each row of the model grids L (W, size).
 
-        g_e and H_e are sums over an edge's samples of smooth functions (the LSF is sampled
-        at 1/4 px); every SHIFT_STRIDE-th sample, weighted by the stride, estimates them at
-        a fraction of the cost of a full pass, which keeps the sampler within its budget.
+        g_e and H_e are sums over an edge's samples of functions that are smooth on the
+        scale of the LSF width; every s_e-th sample, weighted by s_e (see ``_edge_stride``),
+        estimates them at a fraction of the cost of a full pass.
         """
-        idx, t, y, w, starts = self._sub
+        idx, t, y, w, starts, stride = self._sub
         La = np.take(L, idx, axis=1)
         d = np.take(L, idx + 1, axis=1)
         d -= La                                   # h * slope
         r = y - La
         r -= t * d                                # residual y - m
         wd = w * d
-        g = np.add.reduceat(wd * r, starts, axis=1)
-        H = np.maximum(np.add.reduceat(wd * d, starts, axis=1), 1e-300)
+        g = stride * np.add.reduceat(wd * r, starts, axis=1)
+        H = np.maximum(stride * np.add.reduceat(wd * d, starts, axis=1), 1e-300)
         # g and H carry h and h^2, which cancel in g^2 / H; ln H gets -2 ln h per edge
         log_h = np.sum(np.log(H), axis=1) - 2 * len(starts) * np.log(self.h)
-        return SHIFT_STRIDE * np.sum(g * g / H, axis=1), log_h
+        return np.sum(g * g / H, axis=1), log_h
 
     def profiled(self, theta):
         """ln L maximized over the noise scale (s^2 = chi2 / N, kept in its prior box)."""
