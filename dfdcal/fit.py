@@ -208,6 +208,18 @@ def _edge_stride(x_px, lsf) -> int:
     return int(np.clip(np.floor(0.5 * width / spacing), 1, SHIFT_STRIDE))
 
 
+def _marginalization_subsample(edges):
+    """Samples for the offset marginalization: every s_e-th sample of each edge (s_e from
+    ``_edge_stride``: sharp LSFs keep every sample, their slope is not smooth on a 1-px
+    scale). Returns (indices into the concatenated samples, per-edge starts, strides)."""
+    sizes = [x.size for x in edges.x]
+    offsets = np.cumsum([0] + sizes[:-1])
+    strides = np.array([_edge_stride(x, y) for x, y in zip(edges.x, edges.y)])
+    picks = [o + np.arange(0, n, st) for o, n, st in zip(offsets, sizes, strides)]
+    starts = np.concatenate([[0], np.cumsum([len(p) for p in picks])[:-1]])
+    return np.concatenate(picks), starts, strides.astype(float)
+
+
 class Likelihood:
     """Vectorized ln L(theta, s) of one family over an EdgeSet (see the module docstring)."""
 
@@ -252,6 +264,7 @@ class Likelihood:
         self.n_points = int(sum(x.size for x in edges.x))
         self.log_norm = -float(sum(np.sum(np.log(np.sqrt(2 * np.pi) * s)) for s in edges.sigma))
         self._marginal_shifts = False
+        self._subsample = _marginalization_subsample(edges)
         self.set_shifts(np.zeros(edges.n_edges))
 
     def _support(self, near_theta):
@@ -287,17 +300,8 @@ class Likelihood:
             gi.append(idx), ti.append(t), wy.append(w * self.edges.y[e]), ww.append(w)
             yy += float(np.sum(w * self.edges.y[e] ** 2))
         idx, t, wy, w = (np.concatenate(v) for v in (gi, ti, wy, ww))
-        # a subsample of each edge for the offset marginalization: every s_e-th sample, s_e
-        # up to SHIFT_STRIDE but no coarser than half the edge's rms width (sharp LSFs
-        # keep every sample; their slope is not smooth on a 1-px scale)
-        y, w = np.concatenate(self.edges.y), np.concatenate([1 / v**2 for v in self.edges.sigma])
-        sizes = [x.size for x in self.edges.x]
-        offsets = np.cumsum([0] + sizes[:-1])
-        strides = np.array([_edge_stride(x, yy) for x, yy in zip(self.edges.x, self.edges.y)])
-        picks = [o + np.arange(0, n, st) for o, n, st in zip(offsets, sizes, strides)]
-        sub = np.concatenate(picks)
-        starts = np.concatenate([[0], np.cumsum([len(p) for p in picks])[:-1]])
-        self._sub = (idx[sub], t[sub], y[sub], w[sub], starts, strides.astype(float))
+        sub, starts, strides = self._subsample
+        self._sub = (idx[sub], t[sub], np.concatenate(self.edges.y)[sub], w[sub], starts, strides)
         size = self.size
         self._b = (np.bincount(idx, wy * (1 - t), size) + np.bincount(idx + 1, wy * t, size))
         self._d = (np.bincount(idx, w * (1 - t) ** 2, size) + np.bincount(idx + 1, w * t * t, size))
