@@ -27,11 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dfdcal.fit import Prior, fit_measurements, simulate_measurements  # noqa: E402
-from dfdcal.lens import GaussianLens, ThinLens  # noqa: E402
-from dfdcal.models import blur_radius_px, get_family, make_lens  # noqa: E402
-from dfdcal.optics import REFERENCE_CAMERA as NOMINAL  # noqa: E402
-from dfdcal.optics import Camera, inverse_spaced  # noqa: E402
+from dfdcal.fit.run import Prior, fit_measurements, simulate_measurements  # noqa: E402
+from dfdcal.optics.lens import GaussianLens, ThinLens  # noqa: E402
+from dfdcal.optics.families import blur_radius_px, get_family, make_lens  # noqa: E402
+from dfdcal.optics.camera import REFERENCE_CAMERA as NOMINAL  # noqa: E402
+from dfdcal.optics.camera import Camera, inverse_spaced  # noqa: E402
 
 BEGIN, END = "<!-- BEGIN fit benchmark -->", "<!-- END fit benchmark -->"
 

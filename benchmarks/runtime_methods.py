@@ -27,9 +27,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from runtime_speed import LENS, TABLE_ORIGIN, reference_table  # noqa: E402
 
-from dfdcal import baselines, runtime, simulate  # noqa: E402
-from dfdcal.evaluate import depth_error  # noqa: E402
-from dfdcal.optics import REFERENCE_RANGE  # noqa: E402
+import dfdcal.depth.baselines as baselines  # noqa: E402
+import dfdcal.depth.runtime as runtime  # noqa: E402
+import dfdcal.simulate.campaign as simulate  # noqa: E402
+from dfdcal.depth.evaluate import depth_error  # noqa: E402
+from dfdcal.optics.camera import REFERENCE_RANGE  # noqa: E402
 
 NEAR, FAR = REFERENCE_RANGE
 #: Rows skipped at each band boundary of the edges scene, so no window (N <= 2 * 56 + 1)

@@ -26,9 +26,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from dfdcal import h3, runtime, simulate, tableio  # noqa: E402
-from dfdcal.lens import ThinLens  # noqa: E402
-from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
+import dfdcal.table.build as h3  # noqa: E402
+import dfdcal.depth.runtime as runtime  # noqa: E402
+import dfdcal.simulate.campaign as simulate  # noqa: E402
+import dfdcal.io.table as tableio  # noqa: E402
+from dfdcal.optics.lens import ThinLens  # noqa: E402
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
 
 LENS = ThinLens(REFERENCE_CAMERA, sigma_px=0.5)
 #: Where the table comes from when tables/reference.h5 is absent.

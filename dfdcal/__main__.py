@@ -1,5 +1,5 @@
 """`python -m dfdcal` runs the CLI."""
 
-from .cli import main
+from dfdcal.cli import main
 
 main()

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluate import PAPER, DepthError, depth_error
-from .lens import AberratedLens
-from .optics import REFERENCE_CAMERA, REFERENCE_RANGE, plan_range
-from .simulate import Sensor, edges_scene, simulate_calibration, simulate_scene
+from dfdcal.depth.evaluate import PAPER, DepthError, depth_error
+from dfdcal.optics.lens import AberratedLens
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, plan_range
+from dfdcal.simulate.campaign import Sensor, edges_scene, simulate_calibration, simulate_scene
 
 #: Methods scored on every scene: (table label, depth method).
 METHODS = (("measured", "equalize"), ("measured", "ratio"), ("parametric", "equalize"),
@@ -97,14 +97,14 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
     import tifffile
 
-    from .depth import run_depth, write_preview
-    from .fit import fit_file
-    from .h3 import build_table, open_source
-    from .imageio import write_float_map
-    from .measfile import write_measurements
-    from .measure import measure_manifest
-    from .tableio import write_table
-    from .targets import design_for_camera, write_chart
+    from dfdcal.depth.run import run_depth, write_preview
+    from dfdcal.fit.run import fit_file
+    from dfdcal.table.build import build_table, open_source
+    from dfdcal.io.images import write_float_map
+    from dfdcal.io.measurements import write_measurements
+    from dfdcal.measure.edge import measure_manifest
+    from dfdcal.io.table import write_table
+    from dfdcal.measure.chart import design_for_camera, write_chart
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -209,7 +209,7 @@ def plot_depth_vs_expected(report: DemoReport, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .atomic import atomic_path
+    from dfdcal.io.atomic import atomic_path
 
     truth = report.truth["slanted"][0]
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=100)

@@ -1,5 +1,5 @@
 """Shared fixtures for the runtime/baseline tests: small h3 tables built and written by the
-project's own producers (dfdcal.h3, dfdcal.tableio) and simulated image pairs."""
+project's own producers (dfdcal.table.build, dfdcal.io.table) and simulated image pairs."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import functools
 
 import numpy as np
 
-from dfdcal import h3, simulate, tableio
-from dfdcal.lens import ThinLens
-from dfdcal.optics import REFERENCE_CAMERA
+import dfdcal.table.build as h3
+import dfdcal.simulate.campaign as simulate
+import dfdcal.io.table as tableio
+from dfdcal.optics.lens import ThinLens
+from dfdcal.optics.camera import REFERENCE_CAMERA
 
 LENS = ThinLens(REFERENCE_CAMERA, sigma_px=0.5)
 #: A short range near focus keeps kernels (and tests) small: R1 2.9-6.1 px, R2 4.4-9.4 px.

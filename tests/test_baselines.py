@@ -1,4 +1,4 @@
-"""Constrained inverse filtering, eq. (41)-(62) (dfdcal.baselines)."""
+"""Constrained inverse filtering, eq. (41)-(62) (dfdcal.depth.baselines)."""
 
 import sys
 from pathlib import Path
@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dfdcal import baselines, runtime
+import dfdcal.depth.baselines as baselines
+import dfdcal.depth.runtime as runtime
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _tables as T  # noqa: E402

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from dfdcal import __version__
-from dfdcal.optics import REFERENCE_CAMERA
+from dfdcal.optics.camera import REFERENCE_CAMERA
 
 
 def run(*args, input=None):

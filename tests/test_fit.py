@@ -1,7 +1,7 @@
 """`dfdcal fit`: recovery of the generating lens, model comparison, posterior honesty, bad input.
 
 Test inputs are MeasurementSets whose LSFs are lens.psf(d, f).lsf(x, angle) of a known lens
-plus Gaussian noise of known lsf_sigma (dfdcal.fit.simulate_measurements).
+plus Gaussian noise of known lsf_sigma (dfdcal.fit.run.simulate_measurements).
 """
 
 import hashlib
@@ -11,13 +11,13 @@ import pytest
 
 from dfdcal.cli import main
 from dfdcal.errors import InputError
-from dfdcal.fit import Prior, fit_measurements, simulate_measurements
-from dfdcal.lens import GaussianLens, RimLens, ThinLens
-from dfdcal.measfile import write_measurements
-from dfdcal.models import blur_radius_px, get_family, make_lens
-from dfdcal.optics import REFERENCE_CAMERA as NOMINAL
-from dfdcal.optics import Camera, inverse_spaced
-from dfdcal.psffile import read_psf_file
+from dfdcal.fit.run import Prior, fit_measurements, simulate_measurements
+from dfdcal.optics.lens import GaussianLens, RimLens, ThinLens
+from dfdcal.io.measurements import write_measurements
+from dfdcal.optics.families import blur_radius_px, get_family, make_lens
+from dfdcal.optics.camera import REFERENCE_CAMERA as NOMINAL
+from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.io.psffile import read_psf_file
 
 PITCH = NOMINAL.pixel_pitch_m
 # truth off the nominal camera: F +1 %, focus +2 %, f-numbers -2.5 % / +2.3 %
@@ -141,7 +141,7 @@ def test_measured_model_from_a_lens_outside_the_families(tmp_path):
     write_measurements(tmp_path / "m.h5", ms)
     out = fit_measurements(ms, model="measured", n_steps=0, progress=False)
     assert out.record.family == "measured"
-    from dfdcal.psffile import write_psf_file
+    from dfdcal.io.psffile import write_psf_file
     write_psf_file(tmp_path / "psf.h5", out.record, tmp_path / "m.h5", "test")
     psf = read_psf_file(tmp_path / "psf.h5")
     # the MTF along the edge normal, at a calibration distance and half-way (in 1/D) between
@@ -247,8 +247,8 @@ def test_offset_marginalization_keeps_the_posterior_proper():
     ln L, far from the data's optimum: by Cauchy-Schwarz each edge's correction is at most
     its own misfit. (A correction linearized at the MAP grew quadratically instead, and on a
     lens outside the family the walkers ran to the prior corners.)"""
-    from dfdcal import fit
-    from dfdcal.lens import AberratedLens
+    import dfdcal.fit.run as fit
+    from dfdcal.optics.lens import AberratedLens
 
     cal = inverse_spaced(0.79, 0.96, 7)
     ms = simulate_measurements(AberratedLens(TRUE_CAM), cal, nominal=NOMINAL, edges_per_capture=4,

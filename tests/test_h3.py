@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from dfdcal import h3
-from dfdcal.lens import GaussianLens, RimLens, ThinLens
-from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError
+import dfdcal.table.build as h3
+from dfdcal.optics.lens import GaussianLens, RimLens, ThinLens
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError
 
 LENS = ThinLens(REFERENCE_CAMERA, 0.5)
 NEAR, FAR = REFERENCE_RANGE

@@ -5,8 +5,8 @@ import pytest
 import yaml
 
 from dfdcal.errors import InputError
-from dfdcal.imageio import write_image
-from dfdcal.manifest import load_manifest
+from dfdcal.io.images import write_image
+from dfdcal.io.manifest import load_manifest
 
 
 def _write(tmp_path, doc, frames=("a_0.png", "a_1.png", "b_0.png")):

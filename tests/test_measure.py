@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from dfdcal.cli import main
-from dfdcal.lens import GaussianLens, RimLens, ThinLens
-from dfdcal.manifest import CaptureSpec, dump_manifest
-from dfdcal.measfile import read_measurements
-from dfdcal.measure import (BIN_PX, MTF_STEP, CaptureImage, edge_image, measure_capture,
+from dfdcal.optics.lens import GaussianLens, RimLens, ThinLens
+from dfdcal.io.manifest import CaptureSpec, dump_manifest
+from dfdcal.io.measurements import read_measurements
+from dfdcal.measure.edge import (BIN_PX, MTF_STEP, CaptureImage, edge_image, measure_capture,
                             measure_edge, measure_manifest, tukey)
-from dfdcal.optics import REFERENCE_CAMERA as CAM
-from dfdcal.psf import Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
-from dfdcal.simulate import Sensor, chart_pose, expose, render_chart, simulate_calibration
-from dfdcal.targets import load_spec
+from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
+from dfdcal.optics.psf import Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
+from dfdcal.simulate.campaign import Sensor, chart_pose, expose, render_chart, simulate_calibration
+from dfdcal.measure.chart import load_spec
 
 CHART = Path(__file__).resolve().parents[1] / "targets" / "reference-100x75" / "chart.yaml"
 SENSOR = Sensor()
@@ -338,7 +338,7 @@ def test_bad_input_exits_2_naming_the_file_and_writes_nothing(small_set, damage,
     elif damage == "black":
         cv2.imwrite(str(frame), np.zeros((480, 640), np.uint16))
     elif damage == "spec":
-        from dfdcal.targets import design_for_camera, write_chart
+        from dfdcal.measure.chart import design_for_camera, write_chart
         write_chart(folder / "other", design_for_camera(CAM, 0.8, 0.95, 150, 110, dpi=100))
         text = man.read_text().replace(str(CHART.resolve()), str(folder / "other" / "chart.yaml"))
         man.write_text(text)

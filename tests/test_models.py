@@ -1,15 +1,15 @@
-"""PSF model families (dfdcal.models): physics of each family and the measured model."""
+"""PSF model families (dfdcal.optics.families): physics of each family and the measured model."""
 
 import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from dfdcal.lens import RimLens, ThinLens
-from dfdcal.models import (MeasuredLens, blur_radius_px, get_family, hopkins_otf, lsf_to_otf,
+from dfdcal.optics.lens import RimLens, ThinLens
+from dfdcal.optics.families import (MeasuredLens, blur_radius_px, get_family, hopkins_otf, lsf_to_otf,
                            make_lens, width_ratio)
-from dfdcal.optics import REFERENCE_CAMERA as CAM
-from dfdcal.optics import Camera, inverse_spaced
-from dfdcal.psf import Pillbox, pillbox_gauss
+from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
+from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.optics.psf import Pillbox, pillbox_gauss
 
 PITCH = CAM.pixel_pitch_m
 
@@ -136,8 +136,8 @@ def test_width_ratio_reduces_to_the_radius_ratio_for_large_blur():
 
 
 def test_energy_halfwidth_of_a_pillbox_lsf_is_its_radius():
-    from dfdcal.fit import energy_halfwidth
-    from dfdcal.psf import Pillbox
+    from dfdcal.fit.run import energy_halfwidth
+    from dfdcal.optics.psf import Pillbox
 
     x = np.arange(-60, 60, 0.25)
     R = 20.0

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from dfdcal.optics import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError, inverse_spaced, plan_range
-from dfdcal.restricted import restricted_convolve, restricted_matrix, solve_noise_free
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError, inverse_spaced, plan_range
+from restricted import restricted_convolve, restricted_matrix, solve_noise_free
 
 CAM = REFERENCE_CAMERA
 

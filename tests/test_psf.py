@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dfdcal.psf import Convolved, Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
+from dfdcal.optics.psf import Convolved, Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
 
 
 @pytest.mark.parametrize("R", [1.0, 3.0, 8.0, 21.0])

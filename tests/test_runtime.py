@@ -1,4 +1,4 @@
-"""The depth runtime (dfdcal.runtime): table loading, eq. (72) cost volume, confidence,
+"""The depth runtime (dfdcal.depth.runtime): table loading, eq. (72) cost volume, confidence,
 tiling, and the `dfdcal depth` command."""
 
 import ast
@@ -11,7 +11,8 @@ import h5py
 import numpy as np
 import pytest
 
-from dfdcal import runtime, tableio
+import dfdcal.depth.runtime as runtime
+import dfdcal.io.table as tableio
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _tables as T  # noqa: E402

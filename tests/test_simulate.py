@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from dfdcal.lens import GaussianLens, ThinLens
-from dfdcal.manifest import load_manifest
-from dfdcal.optics import REFERENCE_CAMERA as CAM
-from dfdcal.simulate import (Sensor, expose, layer_weight, render_chart, render_depth, render_scene,
+from dfdcal.optics.lens import GaussianLens, ThinLens
+from dfdcal.io.manifest import load_manifest
+from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
+from dfdcal.simulate.campaign import (Sensor, expose, layer_weight, render_chart, render_depth, render_scene,
                              simulate_calibration, slanted_plane_depth, step_scene, edges_scene)
 
 LENS = ThinLens(CAM, sigma_px=0.6)
@@ -141,7 +141,7 @@ def test_edges_scene_bands_have_no_seams():
 def test_atomic_write_leaves_no_temporary_and_normal_permissions(tmp_path):
     import os
 
-    from dfdcal.atomic import atomic_path
+    from dfdcal.io.atomic import atomic_path
 
     target = tmp_path / "out.bin"
     with pytest.raises(RuntimeError):

@@ -12,11 +12,12 @@ import h5py
 import numpy as np
 import pytest
 
-from dfdcal import h3, tableio
+import dfdcal.table.build as h3
+import dfdcal.io.table as tableio
 from dfdcal.cli import main
 from dfdcal.errors import InputError
-from dfdcal.lens import ThinLens
-from dfdcal.optics import REFERENCE_CAMERA
+from dfdcal.optics.lens import ThinLens
+from dfdcal.optics.camera import REFERENCE_CAMERA
 
 ROOT = Path(__file__).resolve().parents[1]
 LENS = ThinLens(REFERENCE_CAMERA, 0.5)
@@ -62,7 +63,7 @@ def test_round_trip_and_valid(table, path):
 
 
 def test_the_runtime_loader_accepts_what_the_writer_writes(table, path):
-    from dfdcal.runtime import load_table
+    from dfdcal.depth.runtime import load_table
     t = load_table(path)
     assert t.table_id == table.table_id and t.h3.shape == table.h3.shape
 
@@ -244,10 +245,10 @@ def test_reference_table_is_valid_and_rebuilds_to_the_same_id(tmp_path):
 
 
 def test_cli_builds_from_a_fitted_psf_file_with_posterior(tmp_path, capsys):
-    """SOURCE = psf.h5 (dfdcal.psffile): camera from the MAP, source_sha256 = the file's
+    """SOURCE = psf.h5 (dfdcal.io.psffile): camera from the MAP, source_sha256 = the file's
     sha256, /depth_sigma_m from --posterior-samples."""
-    from dfdcal.models import get_family, param_names
-    from dfdcal.psffile import PSFRecord, sha256_file, write_psf_file
+    from dfdcal.optics.families import get_family, param_names
+    from dfdcal.io.psffile import PSFRecord, sha256_file, write_psf_file
 
     fam = get_family("pillbox-gauss")
     theta = [0.05, 1.0, 2.0, 1.3, 0.5, 0.0]
@@ -263,7 +264,7 @@ def test_cli_builds_from_a_fitted_psf_file_with_posterior(tmp_path, capsys):
     assert t.source_sha256 == sha256_file(psf)
     assert t.provenance["family"] == "pillbox-gauss"
     assert t.depth_sigma_m is not None and np.all(t.depth_sigma_m > 0)
-    assert "depth sigma (posterior)" in __import__("dfdcal.h3", fromlist=["x"]).summarize(t)
+    assert "depth sigma (posterior)" in __import__("dfdcal.table.build", fromlist=["x"]).summarize(t)
 
 
 def test_cli_auto_lambda_prints_its_choice_and_stores_it(tmp_path, capsys):

@@ -48,8 +48,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg, signal
 
-from .optics import inverse_spaced
-from .tableio import Table
+from dfdcal.optics.camera import inverse_spaced
+from dfdcal.io.table import Table
 
 #: Defaults chosen by the depth error on a simulated slanted scene, not by the residual
 #: (benchmarks/h3_regularization.py, docs/h3-regularization.md).
@@ -452,7 +452,7 @@ def build_table(lens, near_m: float, far_m: float, entries: int = 64, spacing: s
 
     Parameters
     ----------
-    lens : dfdcal.lens.Lens
+    lens : dfdcal.optics.lens.Lens
         Anything with ``.camera`` and ``.psf(distance_m, f_number) -> RadialPSF``.
     near_m, far_m : float
         Range, entirely on one side of the focus distance (else OpticsError: ambiguous).
@@ -536,14 +536,14 @@ class Source:
 
 
 def open_source(source: str) -> Source:
-    """A psf.h5 written by `dfdcal fit` (dfdcal.psffile), or "reference" for the built-in
+    """A psf.h5 written by `dfdcal fit` (dfdcal.io.psffile), or "reference" for the built-in
     reference camera with a thin-lens PSF (ThinLens, sigma 0.5 px)."""
     if source == REFERENCE_SOURCE:
-        from .lens import ThinLens
-        from .optics import REFERENCE_CAMERA
+        from dfdcal.optics.lens import ThinLens
+        from dfdcal.optics.camera import REFERENCE_CAMERA
         lens = ThinLens(REFERENCE_CAMERA, REFERENCE_SIGMA_PX)
         return Source(lens, lens.family, _describe_sha256(lens))
-    from .psffile import read_psf_file
+    from dfdcal.io.psffile import read_psf_file
     p = read_psf_file(source)
     return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses)
 
@@ -581,7 +581,7 @@ def plot_montage(table: Table, png_path, n: int = 8) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .atomic import atomic_path
+    from dfdcal.io.atomic import atomic_path
 
     idx = np.unique(np.linspace(0, len(table.depth_m) - 1, n).round().astype(int))
     fig, ax = plt.subplots(2, len(idx), figsize=(2.0 * len(idx), 4.2), squeeze=False)

@@ -39,11 +39,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
-from .atomic import atomic_path
-from .errors import InputError
-from .models import MeasuredLens, get_family, make_lens
-from .optics import Camera
+from dfdcal import __version__
+from dfdcal.io.atomic import atomic_path
+from dfdcal.errors import InputError
+from dfdcal.optics.families import MeasuredLens, get_family, make_lens
+from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-psf"
 FORMAT_VERSION = "1.0"
@@ -59,7 +59,7 @@ def sha256_file(path) -> str:
 
 @dataclass
 class MeasuredTable:
-    """The data of the `measured` model (see :class:`dfdcal.models.MeasuredLens`)."""
+    """The data of the `measured` model (see :class:`dfdcal.optics.families.MeasuredLens`)."""
 
     distances_m: np.ndarray
     f_numbers: np.ndarray          # effective f-number of each setting
@@ -152,7 +152,7 @@ class PSFFile:
     ``nominal_camera``   the camera of the measurements file (manifest values)
     ``family``           model family name
     ``source_sha256``    sha256 of the psf.h5 file itself
-    ``lens``             the MAP lens (dfdcal.lens protocol; psf() takes nominal or
+    ``lens``             the MAP lens (dfdcal.optics.lens protocol; psf() takes nominal or
                          effective f-numbers)
     ``posterior_lenses(m, seed)``  m lenses drawn from the posterior samples
     """

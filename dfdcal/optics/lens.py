@@ -1,7 +1,7 @@
 """A lens = a camera plus the PSF it produces at every (distance, f-number).
 
 Everything downstream of the optics (simulator, h3 tables) asks a ``Lens`` for
-``psf(distance_m, f_number) -> RadialPSF``; fitted models (dfdcal.models / dfdcal.fit)
+``psf(distance_m, f_number) -> RadialPSF``; fitted models (dfdcal.optics.families / dfdcal.fit.run)
 and the simulator's ground truth both implement it, and tests plug in lenses outside
 the fitted families (Gaussian-only, bright rim, diffraction) through the same door.
 """
@@ -13,8 +13,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .optics import Camera
-from .psf import Convolved, Gaussian, Mixture, Pillbox, RadialPSF, Ring, pillbox_gauss
+from dfdcal.optics.camera import Camera
+from dfdcal.optics.psf import Convolved, Gaussian, Mixture, Pillbox, RadialPSF, Ring, pillbox_gauss
 
 
 @runtime_checkable

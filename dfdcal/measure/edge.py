@@ -45,8 +45,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .errors import InputError
-from .measfile import EdgeMeasurement, MeasurementSet
+from dfdcal.errors import InputError
+from dfdcal.io.measurements import EdgeMeasurement, MeasurementSet
 
 #: ESF oversampling factor along the edge normal (ISO 12233).
 OVERSAMPLE = 4
@@ -462,8 +462,8 @@ class CaptureImage:
 def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
                  channel="luma") -> CaptureImage:
     """Read, check, linearize and average the frames of one capture."""
-    from .imageio import read_frame
-    from .radiometry import linearize
+    from dfdcal.io.images import read_frame
+    from dfdcal.io.response import linearize
 
     frames, clipped, shape = [], None, None
     for f in files:
@@ -541,7 +541,7 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
     """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
     ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
     Returns (CaptureMeasurement, CaptureReport, detection or None)."""
-    from .measfile import CaptureMeasurement
+    from dfdcal.io.measurements import CaptureMeasurement
 
     analyses, det = [], None
     if cap.roi is not None:
@@ -549,7 +549,7 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
         analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half, cap.roi))
         located = f"roi {list(cap.roi)}"
     else:
-        from .targets import ChartNotFound, detect_chart
+        from dfdcal.measure.chart import ChartNotFound, detect_chart
 
         try:
             scale = None if camera is None else float(
@@ -610,12 +610,12 @@ def measure_manifest(manifest_path, channel="luma", plots_dir=None, skip_bad=Fal
 
     from tqdm import tqdm
 
-    from .manifest import load_manifest
+    from dfdcal.io.manifest import load_manifest
 
     man = load_manifest(manifest_path)
     chart = None
     if man.target is not None:
-        from .targets import load_spec
+        from dfdcal.measure.chart import load_spec
         chart = load_spec(man.target)
     ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
                         chart["chart_id"] if chart else "")
@@ -656,7 +656,7 @@ def plot_capture(plots_dir, name, img, cm, det=None) -> None:
 
     from matplotlib.figure import Figure
 
-    from .atomic import atomic_path
+    from dfdcal.io.atomic import atomic_path
 
     fig = Figure(figsize=(11, 8))
     ax = fig.add_subplot(2, 2, 1)

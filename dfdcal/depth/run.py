@@ -1,7 +1,7 @@
 """`dfdcal depth` as a library call: files in, a depth result and its artifacts out.
 
-Loads the table (dfdcal.runtime.load_table), reads and linearizes both frames
-(dfdcal.imageio, dfdcal.radiometry), runs the table runtime or the inverse-filtering
+Loads the table (dfdcal.depth.runtime.load_table), reads and linearizes both frames
+(dfdcal.io.images, dfdcal.io.response), runs the table runtime or the inverse-filtering
 baseline, and writes the depth / confidence maps and a colour-mapped preview.
 """
 
@@ -12,16 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import InputError
+from dfdcal.io.atomic import atomic_path
+from dfdcal.errors import InputError
 
 METHODS = ("ratio", "equalize", "inverse-filter")
 
 
 @dataclass(frozen=True)
 class DepthRun:
-    result: object            # dfdcal.runtime.DepthResult
-    table: object             # dfdcal.runtime.Table
+    result: object            # dfdcal.depth.runtime.DepthResult
+    table: object             # dfdcal.depth.runtime.Table
     warnings: tuple[str, ...]
 
 
@@ -34,9 +34,9 @@ def run_depth(table_path, image1_path, image2_path, method: str | None = None, w
               response: str = "linear", black_level: float = 0.0, white=None,
               progress=None) -> DepthRun:
     """Depth map from two frames. Errors (bad table, sizes, window) raise InputError."""
-    from . import runtime
-    from .imageio import read_frame
-    from .radiometry import linearize
+    from dfdcal.depth import runtime
+    from dfdcal.io.images import read_frame
+    from dfdcal.io.response import linearize
 
     method = method or runtime.DEFAULT_METHOD
     if method not in METHODS:
@@ -58,7 +58,7 @@ def run_depth(table_path, image1_path, image2_path, method: str | None = None, w
         notes.append(f"{image1_path}, {image2_path}: {msg}")
     try:
         if method == "inverse-filter":
-            from .baselines import inverse_filter_depth
+            from dfdcal.depth.baselines import inverse_filter_depth
             res = inverse_filter_depth(table, i1, i2, window=window or 64, progress=progress)
         else:
             res = runtime.estimate_depth(table, i1, i2, window=window, method=method,

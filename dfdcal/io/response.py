@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InputError
+from dfdcal.errors import InputError
 
 
 def parse_response(text: str) -> tuple[str, float]:

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import yaml
 
-from .errors import InputError
-from .optics import Camera, OpticsError
-from .radiometry import parse_response
+from dfdcal.errors import InputError
+from dfdcal.optics.camera import Camera, OpticsError
+from dfdcal.io.response import parse_response
 
 _CAMERA_KEYS = {"focal_length_mm", "focus_distance_m", "pixel_pitch_um", "response",
                 "black_level", "white_level"}

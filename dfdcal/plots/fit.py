@@ -12,8 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .fit import FitOutput  # noqa: E402
-from .models import blur_radius_px  # noqa: E402
+from dfdcal.fit.run import FitOutput  # noqa: E402
+from dfdcal.optics.families import blur_radius_px  # noqa: E402
 
 _BAND_DRAWS = 200
 

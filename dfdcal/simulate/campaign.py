@@ -9,7 +9,7 @@ Image formation, in order:
 2. Defocus: every scene point spreads with its *own* PSF (the scatter model). Depth maps
    are rendered in layers uniform in 1/D (blur is affine in 1/D, eq. 7) with soft
    (linear-in-1/D) layer weights; occluders are composited back to front with their blurred
-   coverage. The PSF comes from a pluggable ``Lens`` (dfdcal.lens), pixel aperture included.
+   coverage. The PSF comes from a pluggable ``Lens`` (dfdcal.optics.lens), pixel aperture included.
 3. Radiometry: optional vignetting that grows with the aperture, exposure proportional to
    1/f^2 (the larger aperture is brighter), photon shot noise, read noise, the camera
    response, quantization to 8 or 16 bit, clipping at the white level.
@@ -29,12 +29,12 @@ import numpy as np
 import yaml
 from scipy.signal import fftconvolve
 
-from .errors import InputError
-from .imageio import write_image
-from .lens import Lens
-from .manifest import CaptureSpec, dump_manifest
-from .optics import Camera, inverse_spaced
-from .psf import RadialPSF
+from dfdcal.errors import InputError
+from dfdcal.io.images import write_image
+from dfdcal.optics.lens import Lens
+from dfdcal.io.manifest import CaptureSpec, dump_manifest
+from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.optics.psf import RadialPSF
 
 #: Largest step in blur radius (px, at the larger aperture) between rendering layers.
 LAYER_STEP_PX = 0.25
@@ -347,7 +347,7 @@ class Sensor:
 def expose(irradiance, f_number: float, sensor: Sensor, rng: np.random.Generator,
            n_frames: int = 1) -> list[np.ndarray]:
     """Noisy quantized frames: Poisson shot noise + Gaussian read noise, response, clip."""
-    from .radiometry import encode
+    from dfdcal.io.response import encode
 
     if sensor.bit_depth not in (8, 16):
         raise ValueError("bit_depth must be 8 or 16")
@@ -368,8 +368,8 @@ def expose(irradiance, f_number: float, sensor: Sensor, rng: np.random.Generator
 
 def read_chart_spec(chart_yaml) -> tuple[Path, tuple[float, float], dict]:
     """(png path, (width_mm, height_mm), spec) of a chart.yaml written by `dfdcal target`
-    (read and checked by dfdcal.targets, the one place that knows the chart format)."""
-    from .targets import load_spec
+    (read and checked by dfdcal.measure.chart, the one place that knows the chart format)."""
+    from dfdcal.measure.chart import load_spec
 
     spec = load_spec(chart_yaml)
     return (Path(spec["_dir"]) / spec["png"], (float(spec["width_mm"]), float(spec["height_mm"])),
@@ -449,7 +449,7 @@ def simulate_scene(out_dir, kind: str, lens: Lens, sensor: Sensor = Sensor(), n_
                    seed: int = 0, image_shape=(480, 640), vignetting: float = 0.0,
                    near_m: float = 0.80, far_m: float = 0.95) -> dict:
     """Write image1.png (f_1), image2.png (f_2), depth_true.tiff and scene.yaml; return paths."""
-    from .imageio import write_float_map
+    from dfdcal.io.images import write_float_map
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -12,9 +12,9 @@ import sys
 
 import click
 
-from . import __version__
-from .errors import InputError
-from .optics import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError
+from dfdcal import __version__
+from dfdcal.errors import InputError
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError
 
 
 def camera_options(f):
@@ -61,7 +61,7 @@ def cli():
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 def plan(focal_length_mm, focus_m, f1, f2, pixel_um, near, far, steps, as_json):
     """Blur radii, depth resolution and recommended table/window sizes for a camera and range."""
-    from .optics import plan_range
+    from dfdcal.optics.camera import plan_range
 
     p = plan_range(make_camera(focal_length_mm, focus_m, f1, f2, pixel_um), near, far, steps)
     click.echo(json.dumps(p.to_dict(), indent=2) if as_json else p.format())
@@ -69,7 +69,7 @@ def plan(focal_length_mm, focus_m, f1, f2, pixel_um, near, far, steps, as_json):
 
 def sim_options(f):
     """Lens and sensor options shared by the simulate commands."""
-    from .lens import LENS_KINDS
+    from dfdcal.optics.lens import LENS_KINDS
 
     opts = [
         click.option("--psf", "psf_kind", type=click.Choice(LENS_KINDS), default="pillbox-gauss",
@@ -93,8 +93,8 @@ def sim_options(f):
 
 def _sim_setup(focal_length_mm, focus_m, f1, f2, pixel_um, psf_kind, sigma_px, bits,
                read_noise_e, full_well_e):
-    from .lens import make_lens
-    from .simulate import Sensor
+    from dfdcal.optics.lens import make_lens
+    from dfdcal.simulate.campaign import Sensor
 
     cam = make_camera(focal_length_mm, focus_m, f1, f2, pixel_um)
     sensor = Sensor(full_well_e=full_well_e, read_noise_e=read_noise_e, bit_depth=int(bits),
@@ -117,8 +117,8 @@ def simulate():
 def simulate_calibration_cmd(out_dir, chart_yaml, distances, near, far, frames, size, vignetting,
                              seed, **kw):
     """Chart captures at the planned calibration distances, both f-numbers -> manifest.yaml."""
-    from .optics import plan_range
-    from .simulate import simulate_calibration
+    from dfdcal.optics.camera import plan_range
+    from dfdcal.simulate.campaign import simulate_calibration
 
     lens, sensor = _sim_setup(**kw)
     dists = plan_range(lens.camera, near, far, n_calibration=distances).calibration_distances_m
@@ -138,7 +138,7 @@ def simulate_calibration_cmd(out_dir, chart_yaml, distances, near, far, frames, 
 @sim_options
 def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed, **kw):
     """A textured scene with a known depth map: image1.png (f1), image2.png (f2), depth_true.tiff."""
-    from .simulate import simulate_scene
+    from dfdcal.simulate.campaign import simulate_scene
 
     lens, sensor = _sim_setup(**kw)
     paths = simulate_scene(out_dir, scene, lens, sensor, frames, seed, (size[1], size[0]), vignetting,
@@ -193,8 +193,8 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
     `reference` for the built-in reference camera with a thin-lens PSF."""
     import numpy as np
 
-    from . import h3
-    from .tableio import write_table
+    from dfdcal.table import build as h3
+    from dfdcal.io.table import write_table
 
     if auto_lambda and lambda_smooth is not None:
         raise InputError("--auto-lambda chooses lambda_smooth: do not give --lambda-smooth too")
@@ -233,8 +233,8 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
               help="Write a PNG montage of kernels across the range.")
 def inspect(table, plot):
     """Human summary of an h3 table: camera, range, K, k, residuals, kernel statistics."""
-    from . import h3
-    from .tableio import read_table, warnings
+    from dfdcal.table import build as h3
+    from dfdcal.io.table import read_table, warnings
 
     t = read_table(table)
     click.echo(h3.summarize(t))
@@ -249,7 +249,7 @@ def inspect(table, plot):
 @click.argument("table", type=click.Path(dir_okay=False))
 def validate(table):
     """Check every MUST of docs/table-format.md and the checksums: exit 0 if valid, else 1."""
-    from .tableio import validate as check
+    from dfdcal.io.table import validate as check
 
     problems = check(table)
     for p in problems:
@@ -294,8 +294,8 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
     import numpy as np
     from tqdm import tqdm
 
-    from .depth import run_depth, write_preview
-    from .imageio import write_float_map
+    from dfdcal.depth.run import run_depth, write_preview
+    from dfdcal.io.images import write_float_map
 
     for opt, path, exts in (("-o", output, (".tif", ".tiff", ".npy")),
                             ("--confidence", confidence, (".tif", ".tiff", ".npy")),
@@ -352,7 +352,7 @@ def target(out_dir, width_mm, height_mm, dpi, slant_deg, max_blur_px, focal_leng
     largest blur (the near end of the calibration distances, at the larger aperture). The
     chart must be fully in view there; the command prints its size in pixels.
     """
-    from .targets import design_for_camera, write_chart
+    from dfdcal.measure.chart import design_for_camera, write_chart
 
     cam = make_camera(focal_length_mm, focus_m, f1, f2, pixel_um)
     design = design_for_camera(cam, near, far, width_mm, height_mm, slant_deg, dpi, max_blur_px)
@@ -378,8 +378,8 @@ def target(out_dir, width_mm, height_mm, dpi, slant_deg, max_blur_px, focal_leng
               show_default=True, help="Colour frames: luminance or one channel.")
 def measure(manifest, output, plots_dir, skip_bad, channel):
     """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5."""
-    from .measfile import write_measurements
-    from .measure import measure_manifest
+    from dfdcal.io.measurements import write_measurements
+    from dfdcal.measure.edge import measure_manifest
 
     res = measure_manifest(manifest, channel, plots_dir, skip_bad, progress=True,
                            log=lambda m: click.echo(m, err=True))
@@ -419,7 +419,7 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
     family is fitted to every used edge at once: MAP by nlopt, posterior by emcee, families
     compared by BIC. Priors come from the nominal camera in the measurements file.
     """
-    from .fit import fit_file
+    from dfdcal.fit.run import fit_file
 
     out = fit_file(measurements, output, model, walkers, steps, seed, global_opt, local_opt,
                    wavelength_nm * 1e-9, plots_dir, _command_line(click.get_current_context()))
@@ -440,7 +440,7 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noisy frame.")
 def demo(out_dir, seed):
     """Run the whole pipeline on a simulated camera and score it against the paper."""
-    from .demo import run_demo
+    from dfdcal.demo import run_demo
 
     run_demo(out_dir, seed=seed, log=lambda m: click.echo(m, err=False))
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import InputError
+from dfdcal.io.atomic import atomic_path
+from dfdcal.errors import InputError
 
 #: Rec. 709 luma weights, applied to linear-ish DN of colour frames.
 LUMA = (0.2126, 0.7152, 0.0722)

@@ -17,10 +17,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
-from .atomic import atomic_path
-from .errors import InputError
-from .optics import Camera
+from dfdcal import __version__
+from dfdcal.io.atomic import atomic_path
+from dfdcal.errors import InputError
+from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-h3-table"
 FORMAT_VERSION = "1.0"

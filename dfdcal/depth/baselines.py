@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .runtime import DepthResult, Table
+from dfdcal.depth.runtime import DepthResult, Table
 
 J1_ZERO = 3.8317  # first zero of J1 (eq. 56)
 

@@ -24,7 +24,7 @@ Priors (from the nominal camera of the measurements file, i.e. the manifest)
     each f-number N(f_nom, 5 %) (a sixth of a stop), box +-20 %; shape parameters uniform
     over the family's box; noise scale log-uniform on [0.1, 10].
     Blur against distance identifies D_focus and the two slopes P F^2 / (2 f_i (D_f - F)),
-    eq. (7); the prior splits F from the f-numbers (see dfdcal.models).
+    eq. (7); the prior splits F from the f-numbers (see dfdcal.optics.families).
 
 MAP by nlopt in box-normalized identified coordinates (ln F, D_f, ln A_1, ln A_2, shape):
 a global search (default GN_CRS2_LM, controlled random search with local mutation: robust on
@@ -49,13 +49,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import fft as sfft
 
-from .errors import InputError
-from .measfile import MeasurementSet
-from .models import FAMILY_NAMES, Family, blur_radius_px, get_family, lsf_to_otf, param_names
-from .optics import Camera
-from .psffile import MeasuredTable, PSFRecord
+from dfdcal.errors import InputError
+from dfdcal.io.measurements import MeasurementSet
+from dfdcal.optics.families import FAMILY_NAMES, Family, blur_radius_px, get_family, lsf_to_otf, param_names
+from dfdcal.optics.camera import Camera
+from dfdcal.io.psffile import MeasuredTable, PSFRecord
 
-OVERSAMPLE = 8            # fine-grid samples per pixel (matches dfdcal.psf.DEFAULT_OVERSAMPLE)
+OVERSAMPLE = 8            # fine-grid samples per pixel (matches dfdcal.optics.psf.DEFAULT_OVERSAMPLE)
 LOG_NOISE_BOUNDS = (math.log(0.1), math.log(10.0))
 MIN_CHAIN_TAU = 50        # a chain shorter than this many autocorrelation times is not converged
 F_NUMBER_MATCH = 0.01     # relative tolerance between a capture's f-number and the camera's
@@ -892,15 +892,15 @@ def fit_file(measurements_path, output_path, model="auto", n_walkers=16, n_steps
              global_algorithm="GN_CRS2_LM", local_algorithm="LN_BOBYQA", wavelength_m=None,
              plots_dir=None, command_line="", progress=True) -> FitOutput:
     """`dfdcal fit`: read measurements.h5, fit, write psf.h5 atomically (and the plots)."""
-    from .measfile import read_measurements
-    from .psffile import write_psf_file
+    from dfdcal.io.measurements import read_measurements
+    from dfdcal.io.psffile import write_psf_file
 
     ms = read_measurements(measurements_path)
     out = fit_measurements(ms, model, n_walkers, n_steps, seed, global_algorithm, local_algorithm,
                            wavelength_m, progress, source=str(measurements_path))
     write_psf_file(output_path, out.record, measurements_path, command_line)
     if plots_dir is not None:
-        from .fitplots import write_plots
+        from dfdcal.plots.fit import write_plots
 
         out.report.append("plots: " + ", ".join(str(p) for p in write_plots(out, plots_dir)))
     return out
@@ -915,7 +915,7 @@ def simulate_measurements(lens, distances_m, nominal: Camera | None = None, edge
     side as for photon noise. Half the edges are near-vertical (normal ~5 deg), half
     near-horizontal (~95 deg); each has a random centre offset of sd ``shift_sd_px``.
     ``nominal`` is the camera written to the set (default: the lens's own camera)."""
-    from .measfile import CaptureMeasurement, EdgeMeasurement, MeasurementSet
+    from dfdcal.io.measurements import CaptureMeasurement, EdgeMeasurement, MeasurementSet
 
     rng = np.random.default_rng(seed)
     cam = lens.camera

@@ -38,8 +38,8 @@ import cv2
 import numpy as np
 import yaml
 
-from .atomic import atomic_path
-from .errors import InputError
+from dfdcal.io.atomic import atomic_path
+from dfdcal.errors import InputError
 
 ARUCO_DICT = "DICT_4X4_50"
 MARKER_CELLS = 6          # 4 x 4 bits plus the one-cell black border
@@ -280,7 +280,7 @@ def write_pdf(path, spec) -> None:
 
 def write_chart(out_dir, design: ChartDesign) -> dict:
     """chart.pdf, chart.png and chart.yaml in ``out_dir``; returns the spec."""
-    from .imageio import write_image
+    from dfdcal.io.images import write_image
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -296,7 +296,7 @@ def design_for_camera(camera, near_m, far_m, width_mm, height_mm, slant_deg=5.0,
                       max_blur_px=None) -> ChartDesign:
     """A design for the largest blur `dfdcal plan` predicts over the calibration distances
     (larger aperture), at the distance where it occurs (eq. 7, 15; magnification D_i/D_o)."""
-    from .optics import plan_range
+    from dfdcal.optics.camera import plan_range
 
     plan = plan_range(camera, near_m, far_m)
     dists = np.asarray(plan.calibration_distances_m)

@@ -3,7 +3,7 @@
 The paper insists that depth from focus must not depend on one defocus-operator model
 (Ens & Lawrence 1993, sec. I-B-2), so every family here answers the same questions:
 for parameters theta, an object distance D_o and an f-number f, what is the radial OTF
-H(rho) (rho in cycles/pixel), and from it (via :class:`dfdcal.psf.RadialPSF`) the LSF at
+H(rho) (rho in cycles/pixel), and from it (via :class:`dfdcal.optics.psf.RadialPSF`) the LSF at
 any positions and the pixel-sampled 2-D kernel. All parametric families include the
 square pixel aperture (applied by RadialPSF when sampling).
 
@@ -18,7 +18,7 @@ They enter only through the signed thin-lens blur radius of eq. (7) in pixels, e
 which is affine in 1/D_o. Blur measured against distance therefore identifies only the
 focus distance D_f (the common zero of both lines) and the two slopes
 A_i = P F^2 / (2 f_i (D_f - F)); F and the f-numbers are degenerate along F^2 / f_i = const
-and are separated only by their priors (see dfdcal.fit and docs/fit.md).
+and are separated only by their priors (see dfdcal.fit.run and docs/fit.md).
 
 Family-specific shape parameters:
 
@@ -44,8 +44,8 @@ from scipy import fft as sfft
 from scipy.interpolate import CubicSpline
 from scipy.special import j1
 
-from .optics import Camera
-from .psf import RadialPSF
+from dfdcal.optics.camera import Camera
+from dfdcal.optics.psf import RadialPSF
 
 #: Camera parameters of every parametric family, in theta order.
 CAMERA_PARAMS = ("focal_length_m", "focus_distance_m", "f_number_1", "f_number_2")
@@ -57,7 +57,7 @@ def blur_radius_px(F, Df, f_number, distance_m, pixel_pitch_m):
     """Signed thin-lens blur radius in pixels, eq. (7) and (15), vectorized over arrays.
 
     Uses D_i = F D_f / (D_f - F) (lens law, eq. 6), so R = F D_i (1/D_o - 1/D_f) / (2 f),
-    identical to :meth:`dfdcal.optics.Camera.blur_radius_px`.
+    identical to :meth:`dfdcal.optics.camera.Camera.blur_radius_px`.
     """
     F, Df = np.asarray(F, float), np.asarray(Df, float)
     slope = F * F * Df / (Df - F) / (2.0 * np.asarray(f_number, float) * pixel_pitch_m) / Df
@@ -293,7 +293,7 @@ def _effective_f(f_number, camera: Camera, nominal: tuple[float, float]) -> floa
 
 @dataclass(frozen=True)
 class ModelLens:
-    """A fitted parametric lens (dfdcal.lens protocol).
+    """A fitted parametric lens (dfdcal.optics.lens protocol).
 
     ``camera`` carries the fitted focal length, focus distance and *effective* f-numbers;
     :meth:`psf` accepts either those or the nominal f-numbers of the manifest
