@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from dfdcal.depth.runtime import DepthResult, Table
+from dfdcal.optics.camera import blur_radius, distance_from_blur
 
 J1_ZERO = 3.8317  # first zero of J1 (eq. 56)
 
@@ -76,21 +77,18 @@ def quadratic_fit(I1: np.ndarray, I2: np.ndarray, rho2: np.ndarray, mask: np.nda
 
 
 def _distance(table: Table, r2_px: np.ndarray) -> np.ndarray:
-    """eq. (62): D_o = F D_i / (2 f_2 R_2 + D_i - F), R_2 signed by the table's side of focus."""
+    """eq. (62) = eq. (8) for image 2: depth from R_2, signed by the table's side of focus."""
     c = table.camera
-    F, Df = c.focal_length_m, c.focus_distance_m
-    Di = F * Df / (Df - F)
-    sign = 1.0 if np.median(table.depth_m) < Df else -1.0   # R > 0 in front of focus (eq. 7)
-    return F * Di / (2.0 * c.f_number_2 * sign * r2_px * c.pixel_pitch_m + Di - F)
+    sign = 1.0 if np.median(table.depth_m) < c.focus_distance_m else -1.0  # R > 0 in front (eq. 7)
+    return distance_from_blur(c.focal_length_m, c.focus_distance_m, c.f_number_2,
+                              sign * r2_px * c.pixel_pitch_m)
 
 
 def _blur2_px(table: Table, depth_m) -> float:
     """|R_2| in pixels at depth_m by eq. (7), for the starting valid circle."""
     c = table.camera
-    F, Df = c.focal_length_m, c.focus_distance_m
-    Di = F * Df / (Df - F)
-    R = (F * Di + F * depth_m - Di * depth_m) / (2.0 * c.f_number_2 * depth_m)
-    return abs(R) / c.pixel_pitch_m
+    R = blur_radius(c.focal_length_m, c.focus_distance_m, c.f_number_2, depth_m)
+    return float(abs(R)) / c.pixel_pitch_m
 
 
 def inverse_filter_depth(table: Table, image1, image2, window: int = 64, stride: int | None = None,

@@ -16,6 +16,33 @@ class OpticsError(ValueError):
     """A camera or range that the thin-lens model cannot work with."""
 
 
+# --- eq. (6)-(8), vectorized over every argument (the fit varies F and D_f per sample) -----
+
+def sensor_distance(focal_length_m, focus_distance_m):
+    """Lens to sensor distance D_i = F D_f / (D_f - F): the lens law, eq. (6), at focus."""
+    F, Df = np.asarray(focal_length_m, dtype=float), np.asarray(focus_distance_m, dtype=float)
+    return F * Df / (Df - F)
+
+
+def blur_radius(focal_length_m, focus_distance_m, f_number, distance_m):
+    """Signed blur-circle radius R = (F D_i + F D_o - D_i D_o) / (2 f D_o), eq. (7), metres.
+
+    R > 0 for objects nearer than the focus distance, R < 0 beyond it.
+    """
+    F, Di = np.asarray(focal_length_m, dtype=float), sensor_distance(focal_length_m,
+                                                                      focus_distance_m)
+    Do = np.asarray(distance_m, dtype=float)
+    return (F * Di + F * Do - Di * Do) / (2.0 * np.asarray(f_number, dtype=float) * Do)
+
+
+def distance_from_blur(focal_length_m, focus_distance_m, f_number, radius_m):
+    """Object distance from a signed blur radius, D_o = F D_i / (2 f R + D_i - F), eq. (8)."""
+    F, Di = np.asarray(focal_length_m, dtype=float), sensor_distance(focal_length_m,
+                                                                      focus_distance_m)
+    return F * Di / (2.0 * np.asarray(f_number, dtype=float) * np.asarray(radius_m, dtype=float)
+                     + Di - F)
+
+
 @dataclass(frozen=True)
 class Camera:
     """A thin-lens camera focused at ``focus_distance_m``.
@@ -57,8 +84,7 @@ class Camera:
     @property
     def sensor_distance_m(self) -> float:
         """D_i, lens to sensor, from the lens law eq. (6) at the focus distance."""
-        F, Df = self.focal_length_m, self.focus_distance_m
-        return F * Df / (Df - F)
+        return float(sensor_distance(self.focal_length_m, self.focus_distance_m))
 
     @property
     def pixels_per_m(self) -> float:
@@ -70,19 +96,16 @@ class Camera:
         return self.sensor_distance_m / np.asarray(distance_m, dtype=float)
 
     def blur_radius_m(self, distance_m, f_number):
-        """Signed blur-circle radius R, eq. (7): R = (F D_i + F D_o - D_i D_o) / (2 f D_o)."""
-        F, Di = self.focal_length_m, self.sensor_distance_m
-        Do = np.asarray(distance_m, dtype=float)
-        return (F * Di + F * Do - Di * Do) / (2.0 * f_number * Do)
+        """Signed blur-circle radius R, eq. (7)."""
+        return blur_radius(self.focal_length_m, self.focus_distance_m, f_number, distance_m)
 
     def blur_radius_px(self, distance_m, f_number):
         """Signed blur radius in pixels, R_p = R P, eq. (15)."""
         return self.blur_radius_m(distance_m, f_number) * self.pixels_per_m
 
     def distance_from_blur_m(self, radius_m, f_number):
-        """Object distance from a signed blur radius, eq. (8): D_o = F D_i / (2 f R + D_i - F)."""
-        F, Di = self.focal_length_m, self.sensor_distance_m
-        return F * Di / (2.0 * f_number * np.asarray(radius_m, dtype=float) + Di - F)
+        """Object distance from a signed blur radius, eq. (8)."""
+        return distance_from_blur(self.focal_length_m, self.focus_distance_m, f_number, radius_m)
 
     def distance_from_blur_px(self, radius_px, f_number):
         """eq. (8) with R given in pixels (eq. 15 inverted)."""

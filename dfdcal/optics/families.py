@@ -44,7 +44,7 @@ from scipy import fft as sfft
 from scipy.interpolate import CubicSpline
 from scipy.special import j1
 
-from dfdcal.optics.camera import Camera
+from dfdcal.optics.camera import Camera, blur_radius
 from dfdcal.optics.psf import RadialPSF
 
 #: Camera parameters of every parametric family, in theta order.
@@ -54,14 +54,9 @@ DEFAULT_WAVELENGTH_M = 550e-9
 
 
 def blur_radius_px(F, Df, f_number, distance_m, pixel_pitch_m):
-    """Signed thin-lens blur radius in pixels, eq. (7) and (15), vectorized over arrays.
-
-    Uses D_i = F D_f / (D_f - F) (lens law, eq. 6), so R = F D_i (1/D_o - 1/D_f) / (2 f),
-    identical to :meth:`dfdcal.optics.camera.Camera.blur_radius_px`.
-    """
-    F, Df = np.asarray(F, float), np.asarray(Df, float)
-    slope = F * F * Df / (Df - F) / (2.0 * np.asarray(f_number, float) * pixel_pitch_m) / Df
-    return slope * (Df / np.asarray(distance_m, float) - 1.0)
+    """Signed thin-lens blur radius in pixels, eq. (7) and (15), vectorized over arrays
+    (:func:`dfdcal.optics.camera.blur_radius` divided by the pixel pitch)."""
+    return blur_radius(F, Df, f_number, distance_m) / pixel_pitch_m
 
 
 def _jinc_exact(z):
