@@ -3,7 +3,7 @@ vs 2-D solve) by the DEPTH error on a simulated slanted scene, and report residu
 
 Scene: the paper's slanted alphabet sheet (sec. III-A), 0.95 m at the left edge to 0.80 m at
 the right, reference camera, f/2.0 (image 1) and f/1.3 (image 2), rendered by the project's
-simulator (dfdcal.simulate.campaign: scatter model, shot + read noise, 4 frames averaged).
+simulator (dfdcal.simulate: scatter model, shot + read noise, 4 frames averaged).
 Depth is estimated by a minimal eq. (72) evaluator: for each window (N = 65 px, on a stride
 grid), i1 (x) h3_e on the window's valid region against i2 with a least-squares gain, argmin
 over entries, parabola sub-entry refinement, linear interpolation in 1/D.
@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import dfdcal.table.build as h3  # noqa: E402
-import dfdcal.simulate.campaign as simulate  # noqa: E402
+import dfdcal.simulate as simulate  # noqa: E402
 from dfdcal.optics.lens import RimLens, ThinLens  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
 
@@ -110,7 +110,7 @@ def _padto(h, n):
 
 
 class Case:
-    """A true lens, its rendered noisy scenes (dfdcal.simulate.campaign, as the demo renders them: one
+    """A true lens, its rendered noisy scenes (dfdcal.simulate, as the demo renders them: one
     text texture per seed) and cached PSF pairs at the table depths."""
 
     def __init__(self, name, lens, seeds=SEEDS):
@@ -307,7 +307,7 @@ def report(rows, held, k, best, auto, w_err, eq_err, ents, est, truth, case, by_
          f"{seconds / 60:.1f} min on this machine).",
          "",
          f"Scene: slanted alphabet sheet {SHAPE[1]}x{SHAPE[0]} px, {FAR} m (left) to {NEAR} m "
-         f"(right), reference camera f/2.0 vs f/1.3, rendered by `dfdcal.simulate.campaign` (the demo's "
+         f"(right), reference camera f/2.0 vs f/1.3, rendered by `dfdcal.simulate` (the demo's "
          f"scene: text texture, scatter model, default Sensor, {N_FRAMES} noisy frames averaged), "
          f"{ENTRIES} entries uniform in 1/D, window "
          f"{WINDOW} px on a {STRIDE}-px grid ({truth.size} windows over {len(SEEDS)} scenes), "

@@ -3,7 +3,7 @@
     python benchmarks/measure_accuracy.py [--seeds 4] [--out docs/measure-accuracy.md]
 
 Sweeps blur radius, PSF family, edge angle and noise on exact edge images
-(dfdcal.measure.edge_image exposed by dfdcal.simulate.campaign.expose: shot + read noise, 16 bit,
+(dfdcal.measure.edge_image exposed by dfdcal.simulate.sensor.expose: shot + read noise, 16 bit,
 4 frames), then runs the whole pipeline (chart detection + measurement) on a simulated
 calibration set of the shipped chart at the reference camera's 11 calibration distances and
 both f-numbers. Prints the tables and writes them into the markdown page.
@@ -21,9 +21,10 @@ import numpy as np
 
 from dfdcal.optics.lens import ThinLens
 from dfdcal.measure.edge import edge_image, lsf_mtf, measure_edge, measure_manifest
-from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, plan_range
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE
+from dfdcal.optics.plan import plan_range
 from dfdcal.optics.psf import Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
-from dfdcal.simulate.campaign import Sensor, expose, simulate_calibration
+from dfdcal.simulate import Sensor, expose, simulate_calibration
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPE = (300, 400)

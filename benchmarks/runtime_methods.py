@@ -29,7 +29,7 @@ from runtime_speed import LENS, TABLE_ORIGIN, reference_table  # noqa: E402
 
 import dfdcal.depth.baselines as baselines  # noqa: E402
 import dfdcal.depth.runtime as runtime  # noqa: E402
-import dfdcal.simulate.campaign as simulate  # noqa: E402
+import dfdcal.simulate as simulate  # noqa: E402
 from dfdcal.depth.evaluate import depth_error  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_RANGE  # noqa: E402
 

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 import dfdcal.table.build as h3  # noqa: E402
 import dfdcal.depth.runtime as runtime  # noqa: E402
-import dfdcal.simulate.campaign as simulate  # noqa: E402
+import dfdcal.simulate as simulate  # noqa: E402
 import dfdcal.io.table as tableio  # noqa: E402
 from dfdcal.optics.lens import ThinLens  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402

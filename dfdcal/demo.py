@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -25,8 +26,9 @@ import numpy as np
 
 from dfdcal.depth.evaluate import PAPER, DepthError, depth_error
 from dfdcal.optics.lens import AberratedLens
-from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, plan_range
-from dfdcal.simulate.campaign import Sensor, edges_scene, simulate_calibration, simulate_scene
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE
+from dfdcal.optics.plan import plan_range
+from dfdcal.simulate import Sensor, edges_scene, simulate_calibration, simulate_scene
 
 #: Methods scored on every scene: (table label, depth method).
 METHODS = (("measured", "equalize"), ("measured", "ratio"), ("parametric", "equalize"),
@@ -96,6 +98,7 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
     import tifffile
+    from tqdm import tqdm
 
     from dfdcal.depth.run import run_depth, write_preview
     from dfdcal.fit.run import fit_file
@@ -120,10 +123,13 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
         f"range {near}-{far} m; simulated lens: {lens.family} (outside the fitted families)")
     write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
     plan = plan_range(cam, near, far)
-    manifest = simulate_calibration(out / "captures", out / "chart" / "chart.yaml", lens,
-                                    plan.calibration_distances_m, sensor=sensor, n_frames=4,
-                                    seed=seed, image_shape=image_shape, progress=progress,
-                                    vignetting=vignetting)
+    with tqdm(desc="simulate captures", unit="capture", file=sys.stderr,
+              disable=not progress) as bar:
+        manifest = simulate_calibration(
+            out / "captures", out / "chart" / "chart.yaml", lens, plan.calibration_distances_m,
+            sensor=sensor, n_frames=4, seed=seed, image_shape=image_shape, vignetting=vignetting,
+            progress=(lambda d, t, w: (setattr(bar, "total", t), bar.update(d - bar.n)))
+            if progress else None)
     t = _stage(report, "simulate calibration", log, t)
 
     meas = measure_manifest(manifest, plots_dir=out / "plots" / "measure", progress=progress,

@@ -8,7 +8,7 @@ import functools
 import numpy as np
 
 import dfdcal.table.build as h3
-import dfdcal.simulate.campaign as simulate
+import dfdcal.simulate as simulate
 import dfdcal.io.table as tableio
 from dfdcal.optics.lens import ThinLens
 from dfdcal.optics.camera import REFERENCE_CAMERA

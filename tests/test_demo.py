@@ -5,7 +5,7 @@ import pytest
 
 from dfdcal.demo import EDGE_POINTS, DemoReport, _pool, edge_points
 from dfdcal.depth.evaluate import DepthError, depth_error
-from dfdcal.simulate.campaign import edges_scene
+from dfdcal.simulate import edges_scene
 
 
 def test_depth_error_metrics_match_their_definitions():

@@ -16,7 +16,7 @@ from dfdcal.measure.edge import (BIN_PX, MTF_STEP, CaptureImage, edge_image, mea
                             measure_edge, measure_manifest, tukey)
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
 from dfdcal.optics.psf import Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
-from dfdcal.simulate.campaign import Sensor, chart_pose, expose, render_chart, simulate_calibration
+from dfdcal.simulate import Sensor, chart_pose, expose, render_chart, simulate_calibration
 from dfdcal.measure.chart import load_spec
 
 CHART = Path(__file__).resolve().parents[1] / "targets" / "reference-100x75" / "chart.yaml"

@@ -9,7 +9,7 @@ import pytest
 from dfdcal.optics.lens import GaussianLens, ThinLens
 from dfdcal.io.manifest import load_manifest
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
-from dfdcal.simulate.campaign import (Sensor, expose, layer_weight, render_chart, render_depth, render_scene,
+from dfdcal.simulate import (Sensor, expose, layer_weight, render_chart, render_depth, render_scene,
                              simulate_calibration, slanted_plane_depth, step_scene, edges_scene)
 
 LENS = ThinLens(CAM, sigma_px=0.6)

@@ -13,7 +13,7 @@ from dfdcal.errors import InputError
 from dfdcal.optics.lens import ThinLens
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
 from dfdcal.optics.camera import REFERENCE_RANGE
-from dfdcal.simulate.campaign import Sensor, expose, read_chart_spec, render_chart
+from dfdcal.simulate import Sensor, expose, read_chart_spec, render_chart
 from dfdcal.measure.chart import (MIN_ROI_LENGTH_PX, ChartDesign, ChartNotFound, chart_spec,
                             design_for_camera, detect_chart, load_spec, marker_bits, rasterize,
                             write_chart)

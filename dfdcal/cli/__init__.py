@@ -61,7 +61,7 @@ def cli():
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 def plan(focal_length_mm, focus_m, f1, f2, pixel_um, near, far, steps, as_json):
     """Blur radii, depth resolution and recommended table/window sizes for a camera and range."""
-    from dfdcal.optics.camera import plan_range
+    from dfdcal.optics.plan import plan_range
 
     p = plan_range(make_camera(focal_length_mm, focus_m, f1, f2, pixel_um), near, far, steps)
     click.echo(json.dumps(p.to_dict(), indent=2) if as_json else p.format())
@@ -94,7 +94,7 @@ def sim_options(f):
 def _sim_setup(focal_length_mm, focus_m, f1, f2, pixel_um, psf_kind, sigma_px, bits,
                read_noise_e, full_well_e):
     from dfdcal.optics.lens import make_lens
-    from dfdcal.simulate.campaign import Sensor
+    from dfdcal.simulate import Sensor
 
     cam = make_camera(focal_length_mm, focus_m, f1, f2, pixel_um)
     sensor = Sensor(full_well_e=full_well_e, read_noise_e=read_noise_e, bit_depth=int(bits),
@@ -117,14 +117,18 @@ def simulate():
 def simulate_calibration_cmd(out_dir, chart_yaml, distances, near, far, frames, size, vignetting,
                              seed, **kw):
     """Chart captures at the planned calibration distances, both f-numbers -> manifest.yaml."""
-    from dfdcal.optics.camera import plan_range
-    from dfdcal.simulate.campaign import simulate_calibration
+    from tqdm import tqdm
+
+    from dfdcal.optics.plan import plan_range
+    from dfdcal.simulate import simulate_calibration
 
     lens, sensor = _sim_setup(**kw)
     dists = plan_range(lens.camera, near, far, n_calibration=distances).calibration_distances_m
-    m = simulate_calibration(out_dir, chart_yaml, lens, dists, sensor=sensor, n_frames=frames,
-                             seed=seed, image_shape=(size[1], size[0]), progress=True,
-                             vignetting=vignetting)
+    with tqdm(desc="simulate captures", unit="capture", file=sys.stderr) as bar:
+        m = simulate_calibration(
+            out_dir, chart_yaml, lens, dists, sensor=sensor, n_frames=frames, seed=seed,
+            image_shape=(size[1], size[0]), vignetting=vignetting,
+            progress=lambda d, t, w: (setattr(bar, "total", t), bar.update(d - bar.n)))
     click.echo(f"wrote {len(dists) * 2} captures x {frames} frames; manifest: {m}")
 
 
@@ -138,7 +142,7 @@ def simulate_calibration_cmd(out_dir, chart_yaml, distances, near, far, frames, 
 @sim_options
 def simulate_scene_cmd(out_dir, scene, near, far, frames, size, vignetting, seed, **kw):
     """A textured scene with a known depth map: image1.png (f1), image2.png (f2), depth_true.tiff."""
-    from dfdcal.simulate.campaign import simulate_scene
+    from dfdcal.simulate import simulate_scene
 
     lens, sensor = _sim_setup(**kw)
     paths = simulate_scene(out_dir, scene, lens, sensor, frames, seed, (size[1], size[0]), vignetting,

@@ -296,7 +296,7 @@ def design_for_camera(camera, near_m, far_m, width_mm, height_mm, slant_deg=5.0,
                       max_blur_px=None) -> ChartDesign:
     """A design for the largest blur `dfdcal plan` predicts over the calibration distances
     (larger aperture), at the distance where it occurs (eq. 7, 15; magnification D_i/D_o)."""
-    from dfdcal.optics.camera import plan_range
+    from dfdcal.optics.plan import plan_range
 
     plan = plan_range(camera, near_m, far_m)
     dists = np.asarray(plan.calibration_distances_m)
