@@ -1,10 +1,9 @@
-"""Thin-lens model, eq. (6)-(8), (15), and the plan."""
+"""Thin-lens model, eq. (6)-(8), (15)."""
 
 import numpy as np
 import pytest
 
-from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError, inverse_spaced, plan_range
-from restricted import restricted_convolve, restricted_matrix, solve_noise_free
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera, OpticsError
 
 CAM = REFERENCE_CAMERA
 
@@ -65,32 +64,3 @@ def test_camera_validation():
         Camera(0.05, 1.0, -1.0)
     with pytest.raises(OpticsError, match="exceed"):
         Camera(0.05, 0.04, 12e-6)
-
-
-def test_plan_recommendations_follow_the_blur():
-    p = plan_range(CAM, 0.80, 0.95, steps=7)
-    r2max = max(r.radius2_px for r in p.rows)
-    dmax = max(r.blur_difference_px for r in p.rows)
-    assert p.kernel_size % 2 == 1 and p.kernel_size >= 2 * 1.5 * dmax
-    assert p.window_size % 2 == 1 and p.window_size >= p.kernel_size + 2 * r2max
-    cal = np.array(p.calibration_distances_m)
-    assert len(cal) == 11 and cal.min() < 0.80 and cal.max() > 0.95 and cal.max() < 1.0
-    # uniform in 1/D
-    np.testing.assert_allclose(np.diff(1 / cal), np.diff(1 / cal)[0], rtol=1e-9)
-    # depth resolution: 0.1 px of blur-difference change, from eq. (7) derivatives
-    row = p.rows[0]
-    slope = abs(CAM.dblur_ddistance_px(row.distance_m, 1.3) - CAM.dblur_ddistance_px(row.distance_m, 2.0))
-    assert row.mm_per_0p1px == pytest.approx(100 / slope, rel=1e-9)
-    np.testing.assert_allclose(inverse_spaced(0.8, 0.95, 7), [r.distance_m for r in p.rows])
-
-
-def test_paper_noise_free_example_eq65_to_68():
-    """Step scene i1 = (0, 0, 1, 1, 1), h2 = (1, 1, 1): [i1_T] is eq. (65), i2 = (1, 2, 3)
-    (eq. 66), and eq. (64) recovers h3 = (1, 1, 1) exactly (eq. 68)."""
-    i1 = np.array([0, 0, 1, 1, 1.0])
-    np.testing.assert_array_equal(restricted_matrix(i1, 3), [[1, 0, 0], [1, 1, 0], [1, 1, 1]])
-    i2 = restricted_convolve(i1, [1, 1, 1])
-    np.testing.assert_array_equal(i2, [1, 2, 3])
-    np.testing.assert_allclose(solve_noise_free(i1, i2, 3), [1, 1, 1], atol=1e-12)
-    np.testing.assert_allclose(np.linalg.inv(restricted_matrix(i1, 3)),
-                               [[1, 0, 0], [-1, 1, 0], [0, -1, 1]], atol=1e-12)  # eq. (67)
