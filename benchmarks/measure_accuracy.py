@@ -139,7 +139,8 @@ def pipeline():
            "max MTF error | MTF50 error [%] median |", "|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory() as tmp:
         man = simulate_calibration(tmp, chart, lens, dists, n_frames=4, seed=11, vignetting=0.1,
-                                   progress=True)
+                                   progress=lambda d, t, w: print(f"simulate {d}/{t} {w}",
+                                                                  file=sys.stderr))
         res = measure_manifest(man, progress=True)
     for cm, rep in zip(res.measurements.captures, res.reports):
         psf = lens.psf(cm.distance_m, cm.f_number)

@@ -59,19 +59,21 @@ def psf_kernel(psf: RadialPSF, supersample: int = 1) -> np.ndarray:
     The unit sum conserves flux: defocus redistributes the light, it does not absorb it.
     """
     scaled = psf if supersample == 1 else Scaled(psf, supersample)
+    # odd size covering the support, plus one pixel (supersample samples) and a sample of
+    # margin on each side for the pixel aperture and the sub-sample integration
     size = 2 * int(np.ceil(scaled.support_px())) + 2 * supersample + 3
     k = scaled.kernel(size, oversample=max(2, KERNEL_OVERSAMPLE // supersample))
     return k / k.sum()
 
 
-def blur(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+def _blur(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Convolution with edge replication (the scene continues beyond the frame)."""
     p = kernel.shape[0] // 2
     padded = np.pad(img, p, mode="edge")
     return fftconvolve(padded, kernel, mode="valid")
 
 
-def block_mean(img: np.ndarray, s: int) -> np.ndarray:
+def _block_mean(img: np.ndarray, s: int) -> np.ndarray:
     """Average s x s blocks: the pixel aperture over supersampled irradiance."""
     if s == 1:
         return img
@@ -139,8 +141,8 @@ def render_depth(radiance: np.ndarray, depth_m: np.ndarray, lens: Lens, f_number
     for k, inv_d in enumerate(inv_layers):
         w = layer_weight(inv_depth, inv_layers, k)
         if w.any():
-            out += blur(w * radiance, psf_kernel(lens.psf(1.0 / inv_d, f_number), supersample))
-    return block_mean(out, supersample)
+            out += _blur(w * radiance, psf_kernel(lens.psf(1.0 / inv_d, f_number), supersample))
+    return _block_mean(out, supersample)
 
 
 def render_scene(radiance: np.ndarray, depth_m: np.ndarray, lens: Lens, f_number: float, *,
@@ -157,5 +159,5 @@ def render_scene(radiance: np.ndarray, depth_m: np.ndarray, lens: Lens, f_number
     img = render_depth(radiance, depth_m, lens, f_number)
     for occ_rad, alpha, occ_depth in sorted(occluders, key=lambda o: -o[2]):
         k = psf_kernel(lens.psf(float(occ_depth), f_number))
-        img = img * (1.0 - blur(alpha, k)) + blur(alpha * occ_rad, k)
+        img = img * (1.0 - _blur(alpha, k)) + _blur(alpha * occ_rad, k)
     return img * vignetting_gain(img.shape, f_number, vignetting)
