@@ -97,7 +97,7 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
     import tifffile
 
-    from dfdcal.depth.run import run_depth, write_preview
+    from dfdcal.depth.run import run_depth
     from dfdcal.fit.run import fit_file
     from dfdcal.table.build import build_table, open_source
     from dfdcal.io.images import write_float_map
@@ -105,6 +105,7 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     from dfdcal.measure.edge import measure_manifest
     from dfdcal.io.table import write_table
     from dfdcal.measure.chart import design_for_camera, write_chart
+    from dfdcal.plots.depth import write_preview
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -294,7 +294,7 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
     import numpy as np
     from tqdm import tqdm
 
-    from dfdcal.depth.run import run_depth, write_preview
+    from dfdcal.depth.run import run_depth
     from dfdcal.io.images import write_float_map
 
     for opt, path, exts in (("-o", output, (".tif", ".tiff", ".npy")),
@@ -304,7 +304,7 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
             raise InputError(f"{opt} {path}: the file name must end in {' or '.join(exts)}")
     bars = []
 
-    def progress(done, total):      # the bar appears once the inputs are validated
+    def progress(done, total, what):    # the bar appears once the inputs are validated
         if not bars:
             bars.append(tqdm(total=total, desc="depth", unit="tile", file=sys.stderr,
                              leave=False))
@@ -323,6 +323,8 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
     if confidence:
         write_float_map(confidence, r.confidence)
     if preview:
+        from dfdcal.plots.depth import write_preview
+
         write_preview(preview, r.depth, f"{Path(image1).name}: {r.method}, window {r.window}")
     ok = np.isfinite(r.depth)
     rng = f", {np.nanmin(r.depth):.3f}-{np.nanmax(r.depth):.3f} m" if ok.any() else ""

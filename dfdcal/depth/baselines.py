@@ -28,6 +28,7 @@ import numpy as np
 
 from dfdcal.depth.runtime import DepthResult, Table
 from dfdcal.optics.camera import blur_radius, distance_from_blur
+from dfdcal.progress import report
 
 J1_ZERO = 3.8317  # first zero of J1 (eq. 56)
 
@@ -100,6 +101,7 @@ def inverse_filter_depth(table: Table, image1, image2, window: int = 64, stride:
     and 0 otherwise, cost = relative misfit of the quadratic to the regularized H3, index =
     the depth's fractional position in the table (for comparison; entry = nearest), at_end = depth outside
     the table's range. The table supplies only the camera and the starting valid circle.
+    ``progress(done, total, what)`` is called after each row of windows (dfdcal.progress).
     """
     i1 = np.asarray(image1, float)
     i2 = np.asarray(image2, float)
@@ -140,8 +142,7 @@ def inverse_filter_depth(table: Table, image1, image2, window: int = 64, stride:
             fit = (a[:, None, None] * rho2 + b[:, None, None]) * mask
             misfit[row] = np.sqrt(np.nansum(np.abs(I1) ** 2 * (ratio - fit) ** 2, axis=(1, 2))
                                   / np.nansum(np.abs(I1) ** 2 * ratio**2 * mask, axis=(1, 2)))
-        if progress is not None:
-            progress(row + 1, len(ys))
+        report(progress, row + 1, len(ys), "window rows")
     return _to_pixels(table, grid, misfit, ys + n // 2, xs + n // 2, s, (H, W), n)
 
 

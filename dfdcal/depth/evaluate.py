@@ -44,11 +44,3 @@ def depth_error(estimate, truth, near_m: float, far_m: float, mask=None) -> Dept
     return DepthError(100 * float(np.sqrt(np.mean(err**2))) / (far_m - near_m),
                       100 * float(np.sqrt(np.mean((err / tru[ok]) ** 2))), int(ok.sum()),
                       ok.sum() / max(n_req, 1))
-
-
-def grid_points(shape, margin: int, spacing: int) -> np.ndarray:
-    """Boolean mask of a regular grid of evaluation points ``margin`` px inside the frame
-    (the paper evaluated one depth per local region)."""
-    m = np.zeros(shape, bool)
-    m[margin:shape[0] - margin:spacing, margin:shape[1] - margin:spacing] = True
-    return m

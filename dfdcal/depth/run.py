@@ -1,21 +1,22 @@
-"""`dfdcal depth` as a library call: files in, a depth result and its artifacts out.
+"""`dfdcal depth` as a library call: files in, a depth result out.
 
 Loads the table (dfdcal.depth.runtime.load_table), reads and linearizes both frames
 (dfdcal.io.images, dfdcal.io.response), runs the table runtime or the inverse-filtering
-baseline, and writes the depth / confidence maps and a colour-mapped preview.
+baseline, and returns the result (the CLI writes the maps; dfdcal.plots.depth the preview).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from dfdcal.io.atomic import atomic_path
+from dfdcal.depth import runtime
 from dfdcal.errors import InputError
 
-METHODS = ("ratio", "equalize", "inverse-filter")
+#: The `dfdcal depth --method` choices: the runtime's cost criteria (table search, eq. 72
+#: and blur equalization) and the paper's inverse-filtering baseline (eq. 41-62).
+DEPTH_METHODS = (*runtime.COST_METHODS, "inverse-filter")
 
 
 @dataclass(frozen=True)
@@ -33,14 +34,17 @@ def white_level(*images) -> float:
 def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
               response: str = "linear", black_level: float = 0.0, white=None,
               progress=None) -> DepthRun:
-    """Depth map from two frames. Errors (bad table, sizes, window) raise InputError."""
-    from dfdcal.depth import runtime
+    """Depth map from two frames. Errors (bad table, sizes, window) raise InputError.
+
+    ``method`` is one of DEPTH_METHODS (default: the runtime's DEFAULT_COST_METHOD);
+    ``progress(done, total, what)`` is called as tiles (or rows of windows) finish.
+    """
     from dfdcal.io.images import read_frame
     from dfdcal.io.response import linearize
 
-    method = method or runtime.DEFAULT_METHOD
-    if method not in METHODS:
-        raise InputError(f"--method {method!r} is not one of {', '.join(METHODS)}")
+    method = method or runtime.DEFAULT_COST_METHOD
+    if method not in DEPTH_METHODS:
+        raise InputError(f"--method {method!r} is not one of {', '.join(DEPTH_METHODS)}")
     try:
         table = runtime.load_table(table_path)
     except runtime.TableError as e:
@@ -66,26 +70,3 @@ def run_depth(table_path, image1_path, image2_path, method: str | None = None, w
     except ValueError as e:
         raise InputError(f"{table_path} with {image1_path}: {e}") from None
     return DepthRun(res, table, tuple(notes))
-
-
-def write_preview(path, depth: np.ndarray, title: str = "") -> None:
-    """Colour-mapped depth (grey = no estimate) with a colour bar in metres, PNG, atomic."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    h, w = depth.shape
-    fig, ax = plt.subplots(figsize=(6.4, 6.4 * h / w + 0.6), dpi=100)
-    cmap = plt.get_cmap("viridis_r").with_extremes(bad="0.6")
-    finite = depth[np.isfinite(depth)]
-    lo, hi = (finite.min(), finite.max()) if finite.size else (0.0, 1.0)
-    im = ax.imshow(np.ma.masked_invalid(depth), cmap=cmap, vmin=lo, vmax=hi)
-    ax.set_axis_off()
-    ax.set_title(title, fontsize=9)
-    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02).set_label("depth [m]")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)

@@ -16,7 +16,7 @@ Cost (``method``), for the window of N x N pixels centred on every output pixel:
                 same centre region of i2.
 ``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2), both
                 valid inside the window. Well posed (no division), exact when the PSFs are;
-                the default (``DEFAULT_METHOD``), being the more accurate on simulated scenes.
+                the default (``DEFAULT_COST_METHOD``), being the more accurate on simulated scenes.
 
 Brightness: the larger aperture is brighter and vignetting differs between the apertures, so
 each window gets its own least-squares gain g between the two sides of the comparison,
@@ -67,14 +67,17 @@ except ImportError:  # pragma: no cover - exercised only without scipy
     _FFT_KW = {}
 
 FORMAT = "dfdcal-h3-table"
-#: Major version this reader implements; a newer major version is refused.
-FORMAT_MAJOR = 1
-#: Tolerance on the unit sum of stored kernels (float32 storage rounds at ~1e-7 per value).
+#: The format version this module writes and reads (docs/table-format.md); files of any
+#: minor version of its major version are read, other major versions refused (sec. 3.1).
+FORMAT_VERSION = "1.0"
+#: |sum - 1| allowed for a stored float32 kernel, the sum accumulated in float64 (sec. 4):
+#: float32 storage rounds at ~1e-7 per value, up to ~4000 values per kernel.
 SUM_TOL = 1e-4
-METHODS = ("ratio", "equalize")
+#: The cost criteria of ``estimate_depth`` (module docstring).
+COST_METHODS = ("ratio", "equalize")
 #: Blur equalization was the more accurate criterion on every simulated scene, at every
 #: window size (benchmarks/runtime_methods.py, docs/runtime-methods.md).
-DEFAULT_METHOD = "equalize"
+DEFAULT_COST_METHOD = "equalize"
 
 #: Confidence parameters (see ``estimate_depth``).
 DEFAULT_THRESHOLD = 0.1
@@ -85,8 +88,13 @@ UNIQUENESS_GAP = 2
 
 
 class TableError(ValueError):
-    """A table file that does not follow docs/table-format.md; the message names the
-    file and the violated rule."""
+    """A table file that does not follow docs/table-format.md. The message names the file
+    and every violation (``check_table``'s list, also in ``problems``), on one line."""
+
+    def __init__(self, path, problems: list[str]):
+        super().__init__(f"{path}: " + "; ".join(problems))
+        self.path = str(path)
+        self.problems = list(problems)
 
 
 # --------------------------------------------------------------------------- the table
@@ -133,14 +141,27 @@ class Table:
             return self.h3, None
         if method == "equalize":
             return self.h2, self.h1
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        raise ValueError(f"method must be one of {', '.join(COST_METHODS)}, got {method!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class TableFile:
+    """A valid table file's contents exactly as stored (``read_table_file``): for tools
+    that need every object of the format, not only what ``estimate_depth`` uses."""
+
+    path: str
+    attrs: dict                  # root attributes (strings decoded, numbers as Python scalars)
+    data: dict                   # every root dataset, in the file's dtype
+    groups: dict                 # every root group's attributes: {"camera": {...}, ...}
 
 
 _ROOT = ("dfdcal_version", "created_utc", "table_id", "source_sha256")
 _CAMERA = ("focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2")
-_GROUPS = {"regularization": ("lambda_smooth", "lambda_tail", "smooth_operator", "tail_operator",
-                              "kernel_size"),
+_GROUPS = {"camera": _CAMERA,
+           "regularization": ("lambda_smooth", "lambda_tail", "smooth_operator",
+                              "tail_operator", "kernel_size"),
            "provenance": ("family", "command_line", "parameters")}
+_REQUIRED = ("depth_m", "h3", "h3_profile", "h1", "h2", "residual", "residual_profile")
 _HEX64 = re.compile(r"^[0-9a-f]{64}$")
 _UTC = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d+)?Z$")
 
@@ -159,146 +180,254 @@ def _text(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
-def _version_problem(attrs) -> str | None:
-    """The checks that decide whether the file can be interpreted at all."""
-    if _text(attrs.get("format", "")) != FORMAT:
-        return (f"root attribute format is {attrs.get('format')!r}, expected {FORMAT!r} "
-                "(not a dfdcal h3 table)")
-    v = _text(attrs.get("format_version", ""))
-    m = re.fullmatch(r"(\d+)\.(\d+)", v)
-    if not m:
-        return f"root attribute format_version {v!r} is not 'MAJOR.MINOR'"
-    if int(m.group(1)) > FORMAT_MAJOR:
-        return f"format_version {v} is newer than this reader ({FORMAT_MAJOR}.x): upgrade the runtime"
-    if int(m.group(1)) < FORMAT_MAJOR:
-        return f"format_version {v} is older than any version this reader knows ({FORMAT_MAJOR}.x)"
+def _attr(v):
+    """An HDF5 attribute value as Python: strings decoded, numpy scalars unwrapped."""
+    if isinstance(v, (bytes, str)):
+        return _text(v)
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def _number(v) -> float | None:
+    """A number attribute as float (sec. 2.1), None when it is not a number."""
+    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
+        return float(v)
     return None
 
 
-def _read_datasets(f, problems) -> dict:
-    """Read every dataset fully, so HDF5 verifies its Fletcher-32 checksum; check filters."""
-    data = {}
-    for name, obj in f.items():
-        if not isinstance(obj, h5py.Dataset):
-            continue
-        if not (obj.chunks and obj.compression == "gzip" and obj.shuffle and obj.fletcher32):
-            problems.append(f"/{name} is not stored chunked with gzip + shuffle + fletcher32")
-        try:
-            data[name] = obj[()]
-        except OSError as e:
-            problems.append(f"/{name} cannot be read: Fletcher-32 checksum or compressed data "
-                            f"corrupted ({str(e).splitlines()[0]})")
-    return data
+def version_problem(attrs, name: str = FORMAT, version: str = FORMAT_VERSION,
+                    hint: str = "not an h3 table; build one with `dfdcal build-table`") -> str | None:
+    """The format name and major version of a dfdcal file (docs/table-format.md sec. 3.1,
+    the rule of every dfdcal HDF5 format): None when a reader of ``version`` can read it
+    (any minor version of its major), else the reason. ``hint`` says what to pass instead."""
+    fmt = attrs.get("format")
+    if fmt is None or _text(fmt) != name:
+        shown = _text(fmt) if isinstance(fmt, bytes) else fmt
+        return f"root attribute format is {shown!r}, expected {name!r} ({hint})"
+    v = attrs.get("format_version")
+    m = re.fullmatch(r"(\d+)\.(\d+)", _text(v)) if v is not None else None
+    if m is None:
+        return f"root attribute format_version is {v!r}, expected 'MAJOR.MINOR' like {version!r}"
+    major, ours = int(m.group(1)), int(version.split(".")[0])
+    if major > ours:
+        return f"format_version {_text(v)} is newer than this reader ({version}): upgrade dfdcal to read it"
+    if major < ours:
+        return f"format_version {_text(v)} is older than any version this reader knows ({version})"
+    return None
 
 
-def _check_array(name, a, dtype, shape, problems, unit_sum=False) -> None:
-    """dtype, shape (None = any size, 'odd' = odd size), finiteness, optional unit sums."""
-    if a is None:
-        problems.append(f"required dataset /{name} is missing")
-        return
-    if a.dtype != np.dtype(dtype):
-        problems.append(f"/{name} is {a.dtype}, must be {np.dtype(dtype).name}")
-    ok = a.ndim == len(shape) and all(
-        s is None or (s == "odd" and n % 2 == 1) or n == s for n, s in zip(a.shape, shape))
-    if not ok:
-        problems.append(f"/{name} has shape {a.shape}, must be {tuple(shape)}")
-        return
-    if not np.all(np.isfinite(a)):
-        problems.append(f"/{name} contains non-finite values")
-        return
-    if unit_sum:
-        sums = a.reshape(a.shape[0], -1).astype(np.float64).sum(axis=1)
-        bad = np.flatnonzero(np.abs(sums - 1.0) > SUM_TOL)
-        if bad.size:
-            problems.append(f"/{name} entry {bad[0]} sums to {sums[bad[0]]:.6g}, not 1 "
-                            f"({bad.size} entries off by more than {SUM_TOL:g})")
-
-
-def _table_problems(f, attrs: dict, d: dict) -> list[str]:
-    """Every MUST of docs/table-format.md the open file violates (the validator's rules)."""
-    problems = [f"missing root attribute {a}" for a in _ROOT if a not in attrs]
+def _root_problems(attrs: dict) -> list[str]:
+    """Checklist item 3: root attributes (format and version are checked first)."""
+    problems = [f"root attribute {a} is missing" for a in _ROOT if a not in attrs]
     if "created_utc" in attrs and not _UTC.match(_text(attrs["created_utc"])):
-        problems.append("root attribute created_utc is not ISO 8601 UTC (YYYY-MM-DDTHH:MM:SSZ)")
+        problems.append(f"root attribute created_utc {_text(attrs['created_utc'])!r} is not "
+                        "ISO 8601 UTC (YYYY-MM-DDTHH:MM:SSZ)")
     problems += [f"root attribute {a} is not 64 lowercase hex digits"
                  for a in ("table_id", "source_sha256")
                  if a in attrs and not _HEX64.match(_text(attrs[a]))]
-    depth = d.get("depth_m")
-    _check_array("depth_m", depth, "<f8", (None,), problems)
-    K = None
-    if depth is not None and depth.ndim == 1 and depth.size >= 2:
-        if np.all(np.isfinite(depth)) and np.all(depth > 0) and np.all(np.diff(depth) > 0):
-            K = depth.size
-        else:
-            problems.append("/depth_m must be finite, positive and strictly increasing")
-    elif depth is not None:
-        problems.append("/depth_m must have K >= 2 entries")
-    h3 = d.get("h3")
-    _check_array("h3", h3, "<f4", (K, "odd", "odd"), problems, unit_sum=True)
-    k = h3.shape[-1] if h3 is not None and h3.ndim == 3 else None
-    _check_array("h3_profile", d.get("h3_profile"), "<f4", (K, k), problems, unit_sum=True)
+    return problems
+
+
+def _read_datasets(f, problems) -> dict:
+    """Checklist items 4-5: every dataset's filters, then its data, read fully so that HDF5
+    verifies the Fletcher-32 checksum of every chunk."""
+    sets = {name: obj for name, obj in f.items() if isinstance(obj, h5py.Dataset)}
+    for name, obj in sets.items():
+        if not (obj.chunks and obj.compression == "gzip" and obj.shuffle and obj.fletcher32):
+            problems.append(f"/{name}: MUST be stored with gzip + shuffle + fletcher32 "
+                            f"(has compression={obj.compression}, shuffle={obj.shuffle}, "
+                            f"fletcher32={obj.fletcher32})")
+    data = {}
+    for name, obj in sets.items():
+        try:
+            data[name] = obj[()]
+        except OSError as e:
+            problems.append(f"/{name}: cannot be read, its Fletcher-32 checksum or compressed "
+                            f"data is corrupted ({str(e).splitlines()[0]}); rebuild the table")
+    return data
+
+
+def _required(f, data, name, problems):
+    """The data of a required dataset, or None after saying why there is none (an
+    unreadable dataset was reported when it was read)."""
+    if name in data:
+        return data[name]
+    if name not in f:
+        problems.append(f"/{name}: required dataset is missing")
+    elif not isinstance(f[name], h5py.Dataset):
+        problems.append(f"/{name}: MUST be a dataset")
+    return None
+
+
+def _check_kernels(name, a, ndim, problems, size=None) -> bool:
+    """float32 dtype, rank, finiteness, square odd kernels (rank 3), last dimension
+    ``size`` and unit sums (rank >= 2); False when the values cannot be used further."""
+    if a is None:
+        return False
+    if a.dtype != np.dtype("<f4"):
+        problems.append(f"/{name}: dtype is {a.dtype}, MUST be float32")
+        if a.dtype.kind not in "fiu":
+            return False
+    if a.ndim != ndim:
+        problems.append(f"/{name}: has {a.ndim} dimensions, MUST have {ndim}")
+        return False
+    if not np.all(np.isfinite(a)):
+        problems.append(f"/{name}: contains NaN or infinite values")
+        return False
+    if ndim == 3 and (a.shape[1] != a.shape[2] or a.shape[1] % 2 == 0):
+        problems.append(f"/{name}: kernels are {a.shape[1]} x {a.shape[2]}, MUST be square with odd size")
+        return False
+    if size is not None and a.shape[-1] != size:
+        problems.append(f"/{name}: last dimension is {a.shape[-1]}, MUST equal the kernel size {size}")
+        return False
+    if ndim >= 2:
+        sums = a.reshape(a.shape[0], -1).astype(np.float64).sum(axis=1)
+        bad = np.flatnonzero(np.abs(sums - 1.0) > SUM_TOL)
+        if bad.size:
+            problems.append(f"/{name}: entries {bad[:5].tolist()}{'...' if bad.size > 5 else ''} "
+                            f"do not sum to 1 (e.g. {sums[bad[0]]:.6f}; tolerance {SUM_TOL:g})")
+    return True
+
+
+def _check_depth(depth, problems) -> int | None:
+    """Checklist item 7; returns K when /depth_m is usable."""
+    if depth is None:
+        return None
+    if depth.dtype != np.float64 or depth.ndim != 1 or depth.size < 2:
+        problems.append(f"/depth_m: MUST be float64 with shape [K], K >= 2 "
+                        f"(has {depth.dtype} {depth.shape})")
+    elif not (np.all(np.isfinite(depth)) and np.all(depth > 0) and np.all(np.diff(depth) > 0)):
+        problems.append("/depth_m: MUST be finite, positive and strictly increasing")
+    else:
+        return depth.size
+    return None
+
+
+def _dataset_problems(f, d: dict, problems) -> int | None:
+    """Checklist items 6-9 on the data read (``d``); returns the h3 kernel size k."""
+    req = {n: _required(f, d, n, problems) for n in _REQUIRED}
+    K = _check_depth(req["depth_m"], problems)
+    k = req["h3"].shape[1] if _check_kernels("h3", req["h3"], 3, problems) else None
+    _check_kernels("h3_profile", req["h3_profile"], 2, problems, size=k)
     for name in ("residual", "residual_profile"):
-        _check_array(name, d.get(name), "<f4", (K,), problems)
-        if name in d and np.any(d[name] < 0):
-            problems.append(f"/{name} must be >= 0")
-    for name in ("h1", "h2"):
-        _check_array(name, d.get(name), "<f4", (K, "odd", "odd"), problems, unit_sum=True)
-    if "h1" in d and "h2" in d and d["h1"].shape != d["h2"].shape:
-        problems.append("/h1 and /h2 must have the same shape")
-    if "depth_sigma_m" in d:
-        s = d["depth_sigma_m"]
-        _check_array("depth_sigma_m", s, "<f8", (K,), problems)
-        if np.any(s < 0):
-            problems.append("/depth_sigma_m must be >= 0")
-    groups = {}
-    for g, names in {"camera": _CAMERA, **_GROUPS}.items():
-        if g not in f or not isinstance(f[g], h5py.Group):
-            problems.append(f"missing group /{g}")
-            continue
-        groups[g] = dict(f[g].attrs)
-        problems += [f"missing /{g} attribute {n}" for n in names if n not in groups[g]]
+        if _check_kernels(name, req[name], 1, problems) and np.any(req[name] < 0):
+            problems.append(f"/{name}: residuals MUST be >= 0")
+    ok = [_check_kernels(n, req[n], 3, problems) for n in ("h1", "h2")]
+    if all(ok) and req["h1"].shape != req["h2"].shape:
+        problems.append("/h1 and /h2 MUST have the same shape")
+    s = d.get("depth_sigma_m")
+    if s is not None and (s.dtype != np.float64 or s.ndim != 1 or not np.all(np.isfinite(s))
+                          or np.any(s < 0)):
+        problems.append("/depth_sigma_m: MUST be float64 [K], finite and >= 0")
+    if K is not None:
+        for n in (*_REQUIRED[1:], "depth_sigma_m"):
+            if n in d and d[n].shape[:1] != (K,):
+                problems.append(f"/{n}: first dimension is {d[n].shape[:1]}, MUST equal K = {K}")
+    return k
+
+
+def _group_problems(f, k, problems) -> dict:
+    """Checklist item 10: /camera, /regularization, /provenance; returns every root
+    group's attributes."""
+    groups = {name: {a: _attr(v) for a, v in obj.attrs.items()}
+              for name, obj in f.items() if isinstance(obj, h5py.Group)}
+    for g, names in _GROUPS.items():
+        if g not in groups:
+            problems.append(f"/{g}: required group is missing")
+        problems += [f"/{g}: required attribute {n} is missing"
+                     for n in names if g in groups and n not in groups[g]]
     cam = groups.get("camera", {})
     if all(n in cam for n in _CAMERA):
-        if not all(float(cam[n]) > 0 for n in _CAMERA):
-            problems.append("/camera attributes must be positive")
-        elif not float(cam["f_number_1"]) > float(cam["f_number_2"]):
-            problems.append("/camera f_number_1 (image 1, the smaller aperture) must exceed "
+        vals = {n: _number(cam[n]) for n in _CAMERA}
+        if any(v is None for v in vals.values()):
+            problems.append("/camera: attributes MUST be numbers")
+        elif not all(v > 0 for v in vals.values()):
+            problems.append("/camera: attributes MUST be positive")
+        elif not vals["f_number_1"] > vals["f_number_2"]:
+            problems.append("/camera: f_number_1 (image 1, the smaller aperture) MUST exceed "
                             "f_number_2")
     reg = groups.get("regularization", {})
-    if "kernel_size" in reg and k is not None and int(reg["kernel_size"]) != k:
-        problems.append(f"/regularization kernel_size {int(reg['kernel_size'])} != /h3 size {k}")
-    problems += [f"/regularization {n} must be >= 0" for n in ("lambda_smooth", "lambda_tail")
-                 if n in reg and not float(reg[n]) >= 0]
-    if not problems and _text(attrs["table_id"]) != table_id(depth, h3, d["h1"], d["h2"]):
-        problems.append("table_id does not match the sha256 of /depth_m, /h3, /h1, /h2 "
-                        "(data changed after writing)")
-    return problems
+    for n in ("kernel_size", "lambda_smooth", "lambda_tail"):
+        if n in reg and _number(reg[n]) is None:
+            problems.append(f"/regularization: {n} MUST be a number")
+    if _number(reg.get("kernel_size")) is not None and k is not None and int(reg["kernel_size"]) != k:
+        problems.append(f"/regularization: kernel_size {int(reg['kernel_size'])} != /h3 "
+                        f"kernel size {k}")
+    problems += [f"/regularization: {n} MUST be >= 0" for n in ("lambda_smooth", "lambda_tail")
+                 if _number(reg.get(n)) is not None and not _number(reg[n]) >= 0]
+    return groups
+
+
+def _inspect(f, path: str) -> tuple[list[str], TableFile | None]:
+    """The checklist of docs/table-format.md sec. 8, in order, on an open file; with the
+    contents read on the way."""
+    attrs = {a: _attr(v) for a, v in f.attrs.items()}
+    fatal = version_problem(attrs)
+    if fatal:
+        return [fatal], None
+    problems = _root_problems(attrs)
+    d = _read_datasets(f, problems)
+    k = _dataset_problems(f, d, problems)
+    groups = _group_problems(f, k, problems)
+    if not problems and _text(attrs["table_id"]) != table_id(d["depth_m"], d["h3"], d["h1"],
+                                                             d["h2"]):
+        problems.append("root attribute table_id does not match the sha256 of /depth_m, /h3, "
+                        "/h1, /h2 (data changed after writing)")
+    return problems, TableFile(path, attrs, d, groups)
+
+
+def _open(path):
+    """(open h5py.File, None) or (None, the reason it cannot be opened)."""
+    try:
+        return h5py.File(path, "r"), None
+    except (FileNotFoundError, OSError) as e:
+        return None, f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).splitlines()[0]})"
+
+
+def check_table(source) -> list[str]:
+    """Every MUST of docs/table-format.md that a table violates (empty list: valid).
+
+    The one validator of the format: ``dfdcal validate``, ``load_table`` and dfdcal's
+    writer all run it. Checks, in the order of the checklist (sec. 8): format and major
+    version (nothing else when they fail), root attributes, dataset filters, Fletcher-32
+    checksums, dataset dtypes/shapes, strictly increasing depths, unit-sum odd square
+    kernels, residuals, the /camera (f_number_1 > f_number_2), /regularization and
+    /provenance attributes, and the table_id. Never raises for a bad file.
+
+    Parameters
+    ----------
+    source : path or h5py.File
+        A file name, or a file already open for reading.
+    """
+    if isinstance(source, h5py.File):
+        return _inspect(source, source.filename)[0]
+    f, problem = _open(source)
+    if f is None:
+        return [problem]
+    with f:
+        return _inspect(f, str(source))[0]
+
+
+def read_table_file(path) -> TableFile:
+    """The contents of a table file as stored, after ``check_table`` found no problem;
+    raises ``TableError`` (naming the file and every problem) otherwise."""
+    path = str(path)
+    f, problem = _open(path)
+    if f is None:
+        raise TableError(path, [problem])
+    with f:
+        problems, contents = _inspect(f, path)
+    if problems:
+        raise TableError(path, problems)
+    return contents
 
 
 def load_table(path) -> Table:
     """Open and validate a dfdcal h3 table (docs/table-format.md, version 1.x).
 
-    Applies the same MUSTs as ``dfdcal validate``: format and major version, root attributes,
-    dataset dtypes/shapes/filters, Fletcher-32 checksums, strictly increasing depths,
-    unit-sum odd square kernels, camera attributes (f_number_1 > f_number_2), the
-    /regularization and /provenance attributes and the table_id. Raises ``TableError``
-    with one line naming the file and every violation.
+    Applies ``check_table``, the checks of ``dfdcal validate``; raises ``TableError`` with
+    one line naming the file and every violation.
     """
-    path = str(path)
-    try:
-        f = h5py.File(path, "r")
-    except (OSError, FileNotFoundError) as e:
-        raise TableError(f"{path}: not a readable HDF5 table ({str(e).splitlines()[0]})") from None
-    with f:
-        attrs = {k: (_text(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}
-        fatal = _version_problem(attrs)
-        if fatal:
-            raise TableError(f"{path}: {fatal}")
-        problems: list[str] = []
-        d = _read_datasets(f, problems)
-        problems += _table_problems(f, attrs, d)
-        if problems:
-            raise TableError(f"{path}: " + "; ".join(problems))
-        cam = {n: float(f["camera"].attrs[n]) for n in _CAMERA}
+    t = read_table_file(path)
 
     def frozen(a):
         if a is None:
@@ -307,11 +436,14 @@ def load_table(path) -> Table:
         a.flags.writeable = False
         return a
 
-    return Table(path=path, format_version=attrs["format_version"],
-                 table_id=attrs["table_id"], camera=TableCamera(**cam),
-                 depth_m=frozen(d["depth_m"]), h3=frozen(d["h3"]), h1=frozen(d["h1"]),
-                 h2=frozen(d["h2"]), residual=frozen(d["residual"]),
-                 depth_sigma_m=frozen(d.get("depth_sigma_m")), attrs=attrs)
+    cam = t.groups["camera"]
+    return Table(path=t.path, format_version=t.attrs["format_version"],
+                 table_id=t.attrs["table_id"],
+                 camera=TableCamera(**{n: float(cam[n]) for n in _CAMERA}),
+                 depth_m=frozen(t.data["depth_m"]), h3=frozen(t.data["h3"]),
+                 h1=frozen(t.data["h1"]), h2=frozen(t.data["h2"]),
+                 residual=frozen(t.data["residual"]),
+                 depth_sigma_m=frozen(t.data.get("depth_sigma_m")), attrs=t.attrs)
 
 
 # --------------------------------------------------------------------------- cost volume
@@ -567,7 +699,7 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 
 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
-                   method: str = DEFAULT_METHOD, *, threshold: float = DEFAULT_THRESHOLD,
+                   method: str = DEFAULT_COST_METHOD, *, threshold: float = DEFAULT_THRESHOLD,
                    contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
                    tile: int | None = None, threads: int | None = None,
                    rank_tol: float | None = None, progress=None) -> DepthResult:
@@ -584,7 +716,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         N, the side of the image-1 window centred on each output pixel (N > k). Default
         ``default_window``. Even N centres the window half a pixel up-left.
     method : "ratio" | "equalize"
-        Cost criterion (module docstring); ``DEFAULT_METHOD`` = "equalize".
+        Cost criterion (module docstring); ``DEFAULT_COST_METHOD`` = "equalize".
     threshold : float
         Depth is NaN where confidence < threshold.
     contrast, sharpness : float
@@ -598,8 +730,9 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     rank_tol : float, optional
         Convolve with a truncated-SVD basis of the kernels (relative Frobenius error
         <= rank_tol) instead of every kernel; None (default) = the exact kernels.
-    progress : callable(done, total), optional
-        Called after each tile.
+    progress : callable(done, total, what), optional
+        Called after each tile with the tiles done, their number and "tiles" (the
+        convention of dfdcal.progress).
     """
     kern1, kern2 = table.kernels(method)
     n = int(window if window is not None else default_window(table, method))
@@ -637,7 +770,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     with ThreadPoolExecutor(threads) as pool:
         for t, _ in enumerate(pool.map(run, tiles)):
             if progress is not None:
-                progress(t + 1, len(tiles))
+                progress(t + 1, len(tiles), "tiles")
 
     conf = np.nan_to_num(out["confidence"], nan=0.0)
     inv = 1.0 / table.depth_m

@@ -29,12 +29,12 @@ from pathlib import Path
 import yaml
 
 from dfdcal.errors import InputError
-from dfdcal.optics.camera import Camera, OpticsError
+from dfdcal.io import camera as camera_codec
 from dfdcal.io.response import parse_response
+from dfdcal.optics.camera import Camera, OpticsError
 
-_CAMERA_KEYS = {"focal_length_mm", "focus_distance_m", "pixel_pitch_um", "response",
-                "black_level", "white_level"}
-_CAMERA_REQUIRED = {"focal_length_mm", "focus_distance_m", "pixel_pitch_um"}
+_CAMERA_REQUIRED = {key for key, _ in camera_codec.MANIFEST_KEYS}
+_CAMERA_KEYS = _CAMERA_REQUIRED | {"response", "black_level", "white_level"}
 _TOP_KEYS = {"camera", "target", "captures"}
 _CAPTURE_KEYS = {"images", "distance_m", "f_number", "roi", "name"}
 
@@ -90,9 +90,8 @@ def _parse_camera(d, where: str, f_numbers: tuple[float, float]):
     missing = sorted(_CAMERA_REQUIRED - set(d))
     if missing:
         raise InputError(f"{where}: camera is missing {', '.join(missing)}")
-    F = _number(d["focal_length_mm"], f"{where}: camera.focal_length_mm") * 1e-3
-    Df = _number(d["focus_distance_m"], f"{where}: camera.focus_distance_m")
-    pitch = _number(d["pixel_pitch_um"], f"{where}: camera.pixel_pitch_um") * 1e-6
+    lengths = {key: _number(d[key], f"{where}: camera.{key}")
+               for key, _ in camera_codec.MANIFEST_KEYS}
     response = str(d.get("response", "linear"))
     try:
         parse_response(response)
@@ -103,7 +102,7 @@ def _parse_camera(d, where: str, f_numbers: tuple[float, float]):
     if white <= black:
         raise InputError(f"{where}: camera.white_level ({white}) must exceed black_level ({black})")
     try:
-        cam = Camera(F, Df, pitch, f_numbers)
+        cam = camera_codec.from_manifest(lengths, f_numbers)
     except OpticsError as e:
         raise InputError(f"{where}: camera: {e}") from None
     return cam, response, black, white
@@ -185,9 +184,7 @@ def dump_manifest(path, camera: Camera, captures, target=None, response: str = "
     path = Path(path)
     doc = {
         "camera": {
-            "focal_length_mm": round(camera.focal_length_m * 1e3, 9),
-            "focus_distance_m": camera.focus_distance_m,
-            "pixel_pitch_um": round(camera.pixel_pitch_m * 1e6, 9),
+            **camera_codec.to_manifest(camera),
             "response": response,
             "black_level": black_level,
             "white_level": white_level,

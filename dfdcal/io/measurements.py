@@ -23,8 +23,10 @@ import h5py
 import numpy as np
 
 from dfdcal import __version__
-from dfdcal.io.atomic import atomic_path
 from dfdcal.errors import InputError
+from dfdcal.io import camera as camera_codec
+from dfdcal.io.atomic import atomic_path
+from dfdcal.io.format import check_version
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-measurements"
@@ -73,11 +75,9 @@ class MeasurementSet:
 
 
 def _camera_json(ms: MeasurementSet) -> str:
-    c = ms.camera
-    return json.dumps({"focal_length_m": c.focal_length_m, "focus_distance_m": c.focus_distance_m,
-                       "pixel_pitch_m": c.pixel_pitch_m, "f_numbers": list(c.f_numbers),
-                       "response": ms.response, "black_level": ms.black_level,
-                       "white_level": ms.white_level})
+    return json.dumps(camera_codec.to_dict(ms.camera, f_numbers="list")
+                      | {"response": ms.response, "black_level": ms.black_level,
+                         "white_level": ms.white_level})
 
 
 def write_measurements(path, ms: MeasurementSet) -> None:
@@ -111,17 +111,10 @@ def read_measurements(path) -> MeasurementSet:
         raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
                          "pass the file written by `dfdcal measure`") from None
     with f:
-        if f.attrs.get("format") != FORMAT:
-            raise InputError(f"{path}: attribute format is {f.attrs.get('format')!r}, "
-                             f"expected {FORMAT!r}; pass the file written by `dfdcal measure`")
-        major = str(f.attrs.get("format_version", "")).split(".")[0]
-        if major != FORMAT_VERSION.split(".")[0]:
-            raise InputError(f"{path}: format_version {f.attrs.get('format_version')!r} is not "
-                             f"supported (this dfdcal reads {FORMAT_VERSION}); upgrade dfdcal")
+        check_version(path, f.attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
         cam = json.loads(f.attrs["camera"])
         ms = MeasurementSet(
-            camera=Camera(cam["focal_length_m"], cam["focus_distance_m"], cam["pixel_pitch_m"],
-                          tuple(cam["f_numbers"])),
+            camera=camera_codec.from_dict(cam),
             response=cam.get("response", "linear"), black_level=cam.get("black_level", 0.0),
             white_level=cam.get("white_level", 65535.0), chart_id=str(f.attrs.get("chart_id", "")))
         for name, g in f["captures"].items():

@@ -30,7 +30,6 @@ of the edges of every setting.
 
 from __future__ import annotations
 
-import datetime
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -40,10 +39,12 @@ import h5py
 import numpy as np
 
 from dfdcal import __version__
-from dfdcal.io.atomic import atomic_path
 from dfdcal.errors import InputError
-from dfdcal.optics.families import MeasuredLens, get_family, make_lens
+from dfdcal.io import camera as camera_codec
+from dfdcal.io.atomic import atomic_path
+from dfdcal.io.format import check_version, utc_now
 from dfdcal.optics.camera import Camera
+from dfdcal.optics.families import MeasuredLens, get_family, make_lens
 
 FORMAT = "dfdcal-psf"
 FORMAT_VERSION = "1.0"
@@ -93,11 +94,6 @@ class PSFRecord:
     measured: MeasuredTable | None = None
 
 
-def _camera_json(c: Camera) -> str:
-    return json.dumps({"focal_length_m": c.focal_length_m, "focus_distance_m": c.focus_distance_m,
-                       "pixel_pitch_m": c.pixel_pitch_m, "f_numbers": list(c.f_numbers)})
-
-
 def _strings(values):
     return np.array([str(v) for v in values], dtype=h5py.string_dtype())
 
@@ -109,10 +105,10 @@ def write_psf_file(path, rec: PSFRecord, measurements_path=None, command_line: s
         f.attrs.update(
             format=FORMAT, format_version=FORMAT_VERSION, dfdcal_version=__version__,
             family=rec.family, chosen_by=rec.chosen_by, param_names=json.dumps(list(rec.param_names)),
-            family_config=json.dumps(rec.family_config), nominal_camera=_camera_json(rec.nominal_camera),
+            family_config=json.dumps(rec.family_config), nominal_camera=json.dumps(camera_codec.to_dict(rec.nominal_camera, f_numbers="list")),
             measurements_sha256=sha, measurements_path=str(measurements_path or ""),
             command_line=command_line, warnings=json.dumps(rec.warnings),
-            created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+            created_utc=utc_now())
         m = f.create_dataset("map", data=np.asarray(rec.map_theta, float))
         m.attrs.update(noise_scale=rec.noise_scale, log_likelihood=rec.log_likelihood,
                        log_posterior=rec.log_posterior)
@@ -166,9 +162,7 @@ class PSFFile:
             self.chosen_by = str(a.get("chosen_by", ""))
             self.param_names = tuple(json.loads(a["param_names"]))
             self.family_config = json.loads(a["family_config"])
-            cam = json.loads(a["nominal_camera"])
-            self.nominal_camera = Camera(cam["focal_length_m"], cam["focus_distance_m"],
-                                         cam["pixel_pitch_m"], tuple(cam["f_numbers"]))
+            self.nominal_camera = camera_codec.from_dict(json.loads(a["nominal_camera"]))
             self.measurements_sha256 = str(a["measurements_sha256"])
             self.command_line = str(a["command_line"])
             self.dfdcal_version = str(a["dfdcal_version"])
@@ -231,14 +225,9 @@ def read_psf_file(path) -> PSFFile:
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
-            fmt, ver = f.attrs.get("format"), str(f.attrs.get("format_version", ""))
+            attrs = dict(f.attrs)
     except (FileNotFoundError, OSError) as e:
         raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
                          "pass the psf.h5 written by `dfdcal fit`") from None
-    if fmt != FORMAT:
-        raise InputError(f"{path}: attribute format is {fmt!r}, expected {FORMAT!r}; "
-                         "pass the psf.h5 written by `dfdcal fit`")
-    if ver.split(".")[0] != FORMAT_VERSION.split(".")[0]:
-        raise InputError(f"{path}: format_version {ver!r} is not supported (this dfdcal reads "
-                         f"{FORMAT_VERSION}); upgrade dfdcal")
+    check_version(path, attrs, FORMAT, FORMAT_VERSION, "dfdcal fit")
     return PSFFile(path)

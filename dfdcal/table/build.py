@@ -49,7 +49,7 @@ import numpy as np
 from scipy import linalg, signal
 
 from dfdcal.optics.camera import inverse_spaced
-from dfdcal.io.table import Table
+from dfdcal.io.table import TableData as Table
 
 #: Defaults chosen by the depth error on a simulated slanted scene, not by the residual
 #: (benchmarks/h3_regularization.py, docs/h3-regularization.md).

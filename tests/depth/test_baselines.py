@@ -1,7 +1,5 @@
 """Constrained inverse filtering, eq. (41)-(62) (dfdcal.depth.baselines)."""
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,8 +7,7 @@ import pytest
 import dfdcal.depth.baselines as baselines
 import dfdcal.depth.runtime as runtime
 
-sys.path.insert(0, str(Path(__file__).parent))
-import _tables as T  # noqa: E402
+import _tables as T
 
 
 @pytest.fixture(scope="module")

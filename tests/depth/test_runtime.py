@@ -14,8 +14,8 @@ import pytest
 import dfdcal.depth.runtime as runtime
 import dfdcal.io.table as tableio
 
-sys.path.insert(0, str(Path(__file__).parent))
-import _tables as T  # noqa: E402
+import _tables as T
+from _paths import REFERENCE_TABLE
 
 RUNTIME_PY = Path(runtime.__file__)
 
@@ -147,7 +147,7 @@ def test_load_rejects_flipped_byte(table_path, tmp_path):
 
 
 def test_loads_the_shipped_reference_table():
-    path = Path(__file__).parents[1] / "tables" / "reference.h5"
+    path = REFERENCE_TABLE
     if not path.exists():
         pytest.skip("tables/reference.h5 not built yet")
     t = runtime.load_table(path)
@@ -163,7 +163,7 @@ def test_load_rejects_non_hdf5(tmp_path):
 
 # --------------------------------------------------------------------------- eq. (72)
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_fast_cost_equals_literal_eq72(table, slanted, method):
     i1, i2, _ = slanted
     i1, i2 = i1[:64, 60:130], i2[:64, 60:130]
@@ -179,7 +179,7 @@ def test_fast_cost_equals_literal_eq72(table, slanted, method):
         assert fast.cost[y, x] == pytest.approx(c.min(), rel=1e-8, abs=1e-14)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_fast_argmin_identical_to_literal(table, slanted, method):
     """The integer argmin of the fast cost volume equals the literal one at every pixel of a crop."""
     i1, i2, _ = slanted
@@ -197,7 +197,7 @@ def test_fast_argmin_identical_to_literal(table, slanted, method):
     np.testing.assert_allclose(cost.reshape(table.entries, -1).T, ref, rtol=1e-8, atol=1e-14)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_tiled_equals_untiled(table, slanted, method):
     i1, i2, _ = slanted
     whole = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method, tile=10_000)
@@ -211,7 +211,7 @@ def test_tiled_equals_untiled(table, slanted, method):
     np.testing.assert_array_equal(whole.at_end, tiled.at_end)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_low_rank_basis_keeps_the_argmin(table, slanted, method):
     """A truncated SVD basis of the kernels (error <= 1e-6) changes the cost by ~1e-6
     relative and leaves the argmin unchanged."""
@@ -230,7 +230,7 @@ def test_threads_do_not_change_the_result(table, slanted):
     np.testing.assert_array_equal(a.index, b.index)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_gain_invariance(table, slanted, method):
     """Image 2 scaled by 2.4 (exposure, vignetting) gives the same depth; the gain scales."""
     i1, i2, _ = slanted
@@ -251,7 +251,7 @@ def test_gain_estimates_the_aperture_brightness_ratio(table, slanted):
 
 # --------------------------------------------------------------------------- accuracy
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_slanted_plane_depth_accuracy(table, slanted, method):
     """Noisy slanted plane: rms depth error well below one table step (sub-entry
     interpolation works), most of the valid pixels confident."""

@@ -6,20 +6,20 @@ import re
 import shlex
 import shutil
 import subprocess
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
 import dfdcal.table.build as h3
+import dfdcal.depth.runtime as runtime
 import dfdcal.io.table as tableio
 from dfdcal.cli import main
 from dfdcal.errors import InputError
 from dfdcal.optics.lens import ThinLens
 from dfdcal.optics.camera import REFERENCE_CAMERA
+from _paths import REFERENCE_TABLE, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 LENS = ThinLens(REFERENCE_CAMERA, 0.5)
 
 
@@ -142,7 +142,7 @@ def test_data_violations_are_listed(table, path, tmp_path):
 def test_identical_builds_give_identical_ids_and_files_differ_only_in_time(table, tmp_path):
     again = h3.build_table(LENS, 0.90, 0.95, entries=5, kernel_size=15)
     assert again.table_id == table.table_id
-    assert again.table_id == tableio.table_id(again.depth_m, again.h3, again.h1, again.h2)
+    assert again.table_id == runtime.table_id(again.depth_m, again.h3, again.h1, again.h2)
 
 
 def test_cli_build_inspect_validate(tmp_path, capsys):
@@ -226,7 +226,7 @@ def test_the_c_reader_checks_the_musts_and_prints_kernel_sums(table, path, tmp_p
 
 # --- the shipped reference table -------------------------------------------------------------
 
-REFERENCE = ROOT / "tables" / "reference.h5"
+REFERENCE = REFERENCE_TABLE
 
 
 @pytest.mark.skipif(not REFERENCE.exists(), reason="tables/reference.h5 not built yet")
