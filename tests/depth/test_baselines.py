@@ -1,12 +1,10 @@
 """Constrained inverse filtering, eq. (41)-(62) (dfdcal.depth.baselines)."""
 
-
 import numpy as np
 import pytest
 
 import dfdcal.depth.baselines as baselines
 import dfdcal.depth.runtime as runtime
-
 import _tables as T
 
 

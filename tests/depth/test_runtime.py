@@ -161,6 +161,84 @@ def test_load_rejects_non_hdf5(tmp_path):
         runtime.load_table(p)
 
 
+
+def _rewrite_unfiltered(f, name="residual"):
+    data = f[name][()]
+    del f[name]
+    f.create_dataset(name, data=data)
+
+
+def _scale_entry(f, name="h3", entry=2, factor=1.01):
+    data = f[name][()]
+    data[entry] *= factor
+    del f[name]
+    tableio._dataset(f, name, data, data.dtype)
+
+
+def _edit(edit):
+    def apply(path):
+        with h5py.File(path, "a") as f:
+            edit(f)
+    return apply
+
+
+#: Broken tables for the agreement of the two entry points: each edit makes one MUST fail.
+BROKEN = {
+    "newer major version": _edit(lambda f: f.attrs.__setitem__("format_version", "2.0")),
+    "no format_version": _edit(lambda f: f.attrs.__delitem__("format_version")),
+    "missing h1": _edit(lambda f: f.__delitem__("h1")),
+    "flipped byte": _flip_byte,
+    "unfiltered dataset": _edit(_rewrite_unfiltered),
+    "kernel not summing to 1": _edit(_scale_entry),
+    "camera attribute not a number": _edit(lambda f: f["camera"].attrs.__setitem__(
+        "pixel_pitch_m", "12 um")),
+    "missing provenance": _edit(lambda f: f.__delitem__("provenance")),
+    "stale table_id": _edit(lambda f: f.attrs.__setitem__("table_id", "0" * 64)),
+    "not HDF5": lambda p: p.write_text("hello"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_dfdcal_validate_and_load_table_agree(name, table_path, tmp_path, capsys):
+    """One checker behind both entry points: each broken table is rejected by `dfdcal
+    validate` (exit 1) and by load_table (TableError) with the same problems, first first."""
+    from dfdcal.cli import main
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(table_path, bad)
+    BROKEN[name](bad)
+    with pytest.raises(runtime.TableError) as e:
+        runtime.load_table(bad)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["validate", str(bad)])
+    lines = capsys.readouterr().out.splitlines()
+    assert exit_.value.code == 1
+    problems = e.value.problems
+    assert problems and problems == runtime.check_table(bad) == tableio.validate(bad)
+    assert lines[0] == f"{bad}: {problems[0]}"
+    assert lines[:-1] == [f"{bad}: {p}" for p in problems]
+    assert str(e.value).startswith(f"{bad}: {problems[0]}")
+
+
+def test_check_table_takes_an_open_file(table_path):
+    with h5py.File(table_path, "r") as f:
+        assert runtime.check_table(f) == []
+
+
+def test_writer_refuses_a_table_that_breaks_the_spec(tmp_path):
+    import dataclasses
+
+    from dfdcal.errors import InputError
+
+    t = T.table_object()
+    bad = dataclasses.replace(t, depth_m=t.depth_m[::-1].copy())
+    out = tmp_path / "bad.h5"
+    with pytest.raises(InputError, match="strictly increasing"):
+        tableio.write_table(out, bad)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
 # --------------------------------------------------------------------------- eq. (72)
 
 @pytest.mark.parametrize("method", runtime.COST_METHODS)
