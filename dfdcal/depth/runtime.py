@@ -2,10 +2,12 @@
 
 This module depends on numpy and h5py only (``scipy.fft`` is used when installed, for
 speed) and imports nothing else from dfdcal, so it can be copied into another project
-alone. It reads a table in the format of docs/table-format.md (version 1.x) and turns a
-pair of linear images into a depth map:
+alone. It is the reader and THE validator of the table format of docs/table-format.md
+(version 1.x; ``check_table`` is what ``dfdcal validate`` and dfdcal's writer run too), and
+turns a pair of linear images into a depth map:
 
-    table = load_table("table.h5")
+    check_table("table.h5")                             # [] or every violated MUST
+    table = load_table("table.h5")                      # same checks, TableError
     result = estimate_depth(table, image1, image2)      # image 1 = smaller aperture
     result.depth          # metres, NaN where no confident estimate
 
@@ -239,7 +241,7 @@ def _read_datasets(f, problems) -> dict:
     data = {}
     for name, obj in sets.items():
         try:
-            data[name] = obj[()]
+            data[name] = np.asarray(obj[()])   # scalar datasets too
         except OSError as e:
             problems.append(f"/{name}: cannot be read, its Fletcher-32 checksum or compressed "
                             f"data is corrupted ({str(e).splitlines()[0]}); rebuild the table")

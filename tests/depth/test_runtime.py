@@ -195,6 +195,9 @@ BROKEN = {
     "missing provenance": _edit(lambda f: f.__delitem__("provenance")),
     "stale table_id": _edit(lambda f: f.attrs.__setitem__("table_id", "0" * 64)),
     "not HDF5": lambda p: p.write_text("hello"),
+    "h3 a group": _edit(lambda f: (f.__delitem__("h3"), f.create_group("h3"))),
+    "residual text": _edit(lambda f: (f.__delitem__("residual"),
+                                      f.create_dataset("residual", data="none"))),
 }
 
 
