@@ -14,8 +14,8 @@ import pytest
 import dfdcal.depth.runtime as runtime
 import dfdcal.io.table as tableio
 
-sys.path.insert(0, str(Path(__file__).parent))
-import _tables as T  # noqa: E402
+import _tables as T
+from _paths import REFERENCE_TABLE
 
 RUNTIME_PY = Path(runtime.__file__)
 
@@ -147,7 +147,7 @@ def test_load_rejects_flipped_byte(table_path, tmp_path):
 
 
 def test_loads_the_shipped_reference_table():
-    path = Path(__file__).parents[1] / "tables" / "reference.h5"
+    path = REFERENCE_TABLE
     if not path.exists():
         pytest.skip("tables/reference.h5 not built yet")
     t = runtime.load_table(path)
@@ -161,9 +161,90 @@ def test_load_rejects_non_hdf5(tmp_path):
         runtime.load_table(p)
 
 
+
+def _rewrite_unfiltered(f, name="residual"):
+    data = f[name][()]
+    del f[name]
+    f.create_dataset(name, data=data)
+
+
+def _scale_entry(f, name="h3", entry=2, factor=1.01):
+    data = f[name][()]
+    data[entry] *= factor
+    del f[name]
+    tableio._dataset(f, name, data, data.dtype)
+
+
+def _edit(edit):
+    def apply(path):
+        with h5py.File(path, "a") as f:
+            edit(f)
+    return apply
+
+
+#: Broken tables for the agreement of the two entry points: each edit makes one MUST fail.
+BROKEN = {
+    "newer major version": _edit(lambda f: f.attrs.__setitem__("format_version", "2.0")),
+    "no format_version": _edit(lambda f: f.attrs.__delitem__("format_version")),
+    "missing h1": _edit(lambda f: f.__delitem__("h1")),
+    "flipped byte": _flip_byte,
+    "unfiltered dataset": _edit(_rewrite_unfiltered),
+    "kernel not summing to 1": _edit(_scale_entry),
+    "camera attribute not a number": _edit(lambda f: f["camera"].attrs.__setitem__(
+        "pixel_pitch_m", "12 um")),
+    "missing provenance": _edit(lambda f: f.__delitem__("provenance")),
+    "stale table_id": _edit(lambda f: f.attrs.__setitem__("table_id", "0" * 64)),
+    "not HDF5": lambda p: p.write_text("hello"),
+    "h3 a group": _edit(lambda f: (f.__delitem__("h3"), f.create_group("h3"))),
+    "residual text": _edit(lambda f: (f.__delitem__("residual"),
+                                      f.create_dataset("residual", data="none"))),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_dfdcal_validate_and_load_table_agree(name, table_path, tmp_path, capsys):
+    """One checker behind both entry points: each broken table is rejected by `dfdcal
+    validate` (exit 1) and by load_table (TableError) with the same problems, first first."""
+    from dfdcal.cli import main
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(table_path, bad)
+    BROKEN[name](bad)
+    with pytest.raises(runtime.TableError) as e:
+        runtime.load_table(bad)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["validate", str(bad)])
+    lines = capsys.readouterr().out.splitlines()
+    assert exit_.value.code == 1
+    problems = e.value.problems
+    assert problems and problems == runtime.check_table(bad) == tableio.validate(bad)
+    assert lines[0] == f"{bad}: {problems[0]}"
+    assert lines[:-1] == [f"{bad}: {p}" for p in problems]
+    assert str(e.value).startswith(f"{bad}: {problems[0]}")
+
+
+def test_check_table_takes_an_open_file(table_path):
+    with h5py.File(table_path, "r") as f:
+        assert runtime.check_table(f) == []
+
+
+def test_writer_refuses_a_table_that_breaks_the_spec(tmp_path):
+    import dataclasses
+
+    from dfdcal.errors import InputError
+
+    t = T.table_object()
+    bad = dataclasses.replace(t, depth_m=t.depth_m[::-1].copy())
+    out = tmp_path / "bad.h5"
+    with pytest.raises(InputError, match="strictly increasing"):
+        tableio.write_table(out, bad)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
 # --------------------------------------------------------------------------- eq. (72)
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_fast_cost_equals_literal_eq72(table, slanted, method):
     i1, i2, _ = slanted
     i1, i2 = i1[:64, 60:130], i2[:64, 60:130]
@@ -179,7 +260,7 @@ def test_fast_cost_equals_literal_eq72(table, slanted, method):
         assert fast.cost[y, x] == pytest.approx(c.min(), rel=1e-8, abs=1e-14)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_fast_argmin_identical_to_literal(table, slanted, method):
     """The integer argmin of the fast cost volume equals the literal one at every pixel of a crop."""
     i1, i2, _ = slanted
@@ -197,7 +278,7 @@ def test_fast_argmin_identical_to_literal(table, slanted, method):
     np.testing.assert_allclose(cost.reshape(table.entries, -1).T, ref, rtol=1e-8, atol=1e-14)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_tiled_equals_untiled(table, slanted, method):
     i1, i2, _ = slanted
     whole = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method, tile=10_000)
@@ -211,7 +292,7 @@ def test_tiled_equals_untiled(table, slanted, method):
     np.testing.assert_array_equal(whole.at_end, tiled.at_end)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_low_rank_basis_keeps_the_argmin(table, slanted, method):
     """A truncated SVD basis of the kernels (error <= 1e-6) changes the cost by ~1e-6
     relative and leaves the argmin unchanged."""
@@ -230,7 +311,7 @@ def test_threads_do_not_change_the_result(table, slanted):
     np.testing.assert_array_equal(a.index, b.index)
 
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_gain_invariance(table, slanted, method):
     """Image 2 scaled by 2.4 (exposure, vignetting) gives the same depth; the gain scales."""
     i1, i2, _ = slanted
@@ -251,7 +332,7 @@ def test_gain_estimates_the_aperture_brightness_ratio(table, slanted):
 
 # --------------------------------------------------------------------------- accuracy
 
-@pytest.mark.parametrize("method", runtime.METHODS)
+@pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_slanted_plane_depth_accuracy(table, slanted, method):
     """Noisy slanted plane: rms depth error well below one table step (sub-entry
     interpolation works), most of the valid pixels confident."""
