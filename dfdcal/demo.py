@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -96,15 +97,15 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
     import tifffile
+    from tqdm import tqdm
 
     from dfdcal.depth.run import run_depth, write_preview
     from dfdcal.fit.run import fit_file
-    from dfdcal.table.build import build_table, open_source
     from dfdcal.io.images import write_float_map
     from dfdcal.io.measurements import write_measurements
     from dfdcal.measure.edge import measure_manifest
-    from dfdcal.io.table import write_table
     from dfdcal.measure.chart import design_for_camera, write_chart
+    from dfdcal.table.request import TableRequest, build_table_file
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -146,12 +147,11 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
 
     tables = {}
     for label, path in fits.items():
-        src = open_source(str(path))
-        table = build_table(src.lens, near, far, source_sha256=src.source_sha256,
-                            provenance={"family": src.family, "command_line":
-                                        f"dfdcal build-table {path.name} -o table_{label}.h5 "
-                                        f"--near {near} --far {far}"}, progress=progress)
-        tables[label] = write_table(out / f"table_{label}.h5", table)
+        tables[label] = out / f"table_{label}.h5"
+        bar = tqdm(desc="h3 entries", unit="entry", file=sys.stderr, disable=not progress)
+        build_table_file(TableRequest(str(path), str(tables[label]), near, far),
+                         progress=lambda d, n, w: (setattr(bar, "total", n), bar.update(d - bar.n)))
+        bar.close()
     t = _stage(report, "build tables", log, t)
 
     bands = edges_scene(image_shape, near, far, seed)[4]

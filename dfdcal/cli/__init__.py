@@ -192,35 +192,25 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
     """Build a versioned h3 table (eq. 81) from SOURCE: a psf.h5 written by `dfdcal fit`, or
     `reference` for the built-in reference camera with a thin-lens PSF."""
     import numpy as np
+    from tqdm import tqdm
 
-    from dfdcal.table import build as h3
-    from dfdcal.io.table import write_table
+    from dfdcal.table.request import TableRequest, build_table_file
 
-    if auto_lambda and lambda_smooth is not None:
-        raise InputError("--auto-lambda chooses lambda_smooth: do not give --lambda-smooth too")
-    if kernel_size is not None and (kernel_size < 3 or kernel_size % 2 == 0):
-        raise InputError(f"--kernel-size {kernel_size}: must be odd and >= 3 (a kernel has a "
-                         f"centre pixel); try {max(3, kernel_size + 1 - kernel_size % 2)}")
-    src = h3.open_source(source)
-    d = h3.Regularization()
-    reg = h3.Regularization(d.lambda_smooth if lambda_smooth is None else lambda_smooth,
-                            d.lambda_tail if lambda_tail is None else lambda_tail,
-                            d.tail_power if tail_power is None else tail_power, method or d.method)
+    request = TableRequest(source, output, near, far, entries, spacing, kernel_size,
+                           lambda_smooth, lambda_tail, tail_power, method, auto_lambda,
+                           posterior_samples, seed)
+    bars = []
+
+    def progress(done, total, what):  # the bar appears once the inputs are validated
+        if not bars:
+            bars.append(tqdm(total=total, desc="h3 entries", unit="entry", file=sys.stderr))
+        bars[0].update(done - bars[0].n)
+
     try:
-        post = src.posterior(posterior_samples, seed) if posterior_samples > 0 and src.posterior else None
-        if posterior_samples > 0 and post is None:
-            raise InputError(f"{source}: has no posterior samples; omit --posterior-samples")
-        table = h3.build_table(src.lens, near, far, entries, spacing, kernel_size, reg,
-                               auto_lambda=auto_lambda, posterior_lenses=post, source_sha256=src.source_sha256,
-                               provenance={"family": src.family}, progress=True)
-    except ValueError as e:
-        if isinstance(e, (InputError, OpticsError)):
-            raise
-        raise InputError(f"build-table: {e}") from None
-    table.provenance["command_line"] = _command_line(click.get_current_context(), {
-        "kernel_size": table.kernel_size, "method": reg.method, "lambda_tail": reg.lambda_tail,
-        "tail_power": reg.tail_power, "lambda_smooth": None if auto_lambda else reg.lambda_smooth})
-    write_table(output, table)
+        table = build_table_file(request, progress=progress)
+    finally:
+        for b in bars:
+            b.close()
     if auto_lambda:
         click.echo(table.regularization["auto"])
     click.echo(f"wrote {output}: {len(table.depth_m)} entries, k = {table.kernel_size}, "
@@ -233,15 +223,16 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
               help="Write a PNG montage of kernels across the range.")
 def inspect(table, plot):
     """Human summary of an h3 table: camera, range, K, k, residuals, kernel statistics."""
-    from dfdcal.table import build as h3
     from dfdcal.io.table import read_table, warnings
+    from dfdcal.table.summary import summarize
 
     t = read_table(table)
-    click.echo(h3.summarize(t))
+    click.echo(summarize(t))
     for w in warnings(t):
         click.echo(f"note: {w}")
     if plot:
-        h3.plot_montage(t, plot)
+        from dfdcal.plots.table import plot_montage
+        plot_montage(t, plot)
         click.echo(f"wrote {plot}")
 
 

@@ -1,0 +1,110 @@
+"""`dfdcal build-table` as a library call: a request, its defaults, provenance and the file.
+
+``TableRequest`` is one build-table invocation (SOURCE, output and every option, None for
+"the default"); ``build_table_file`` opens the source, resolves the defaults, builds the
+table, records the command that rebuilds it and writes it. The CLI command and the demo
+both call it, so a table records the same command line however it was made.
+"""
+
+from __future__ import annotations
+
+import shlex
+from dataclasses import dataclass
+
+from dfdcal.errors import InputError
+from dfdcal.io.table import Table, write_table
+from dfdcal.optics.camera import OpticsError
+from dfdcal.progress import Progress
+from dfdcal.table.build import DEFAULT_ENTRIES, DEFAULT_SPACING, build_table
+from dfdcal.table.regularization import Regularization
+from dfdcal.table.solvers import MIN_KERNEL_SIZE
+from dfdcal.table.source import open_source
+
+
+@dataclass(frozen=True)
+class TableRequest:
+    """One `dfdcal build-table` invocation; None means the documented default.
+
+    ``source`` is a psf.h5 path or "reference" (dfdcal.table.source), ``output`` the table
+    file to write; the other fields are the command's options (``method`` is the solver,
+    dfdcal.table.solvers.SOLVERS). InputError for contradictory options."""
+
+    source: str
+    output: str
+    near_m: float
+    far_m: float
+    entries: int = DEFAULT_ENTRIES
+    spacing: str = DEFAULT_SPACING
+    kernel_size: int | None = None
+    lambda_smooth: float | None = None
+    lambda_tail: float | None = None
+    tail_power: float | None = None
+    method: str | None = None
+    auto_lambda: bool = False
+    posterior_samples: int = 0
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.auto_lambda and self.lambda_smooth is not None:
+            raise InputError("--auto-lambda chooses lambda_smooth: do not give --lambda-smooth too")
+        k = self.kernel_size
+        if k is not None and (k < MIN_KERNEL_SIZE or k % 2 == 0):
+            raise InputError(f"--kernel-size {k}: must be odd and >= {MIN_KERNEL_SIZE} (a kernel "
+                             f"has a centre pixel); try {max(MIN_KERNEL_SIZE, k + 1 - k % 2)}")
+
+    def regularization(self) -> Regularization:
+        """The requested trade-offs of eq. (81), defaults filled in (ValueError if invalid)."""
+        d = Regularization()
+        return Regularization(d.lambda_smooth if self.lambda_smooth is None else self.lambda_smooth,
+                              d.lambda_tail if self.lambda_tail is None else self.lambda_tail,
+                              d.tail_power if self.tail_power is None else self.tail_power,
+                              self.method or d.method)
+
+    def command_line(self, kernel_size: int, reg: Regularization) -> str:
+        """The shell line that rebuilds the table: every option spelled out with its resolved
+        value (``kernel_size`` and ``reg`` as built), so it rebuilds the same table even if
+        the defaults change. With --auto-lambda the chosen lambda_smooth is not given (the
+        L-curve chooses it again)."""
+        options = (("--output", self.output), ("--near", float(self.near_m)),
+                   ("--far", float(self.far_m)), ("--entries", int(self.entries)),
+                   ("--spacing", self.spacing), ("--kernel-size", int(kernel_size)),
+                   ("--lambda-smooth", None if self.auto_lambda else reg.lambda_smooth),
+                   ("--lambda-tail", reg.lambda_tail), ("--tail-power", reg.tail_power),
+                   ("--method", reg.method), ("--auto-lambda", bool(self.auto_lambda)),
+                   ("--posterior-samples", int(self.posterior_samples)), ("--seed", int(self.seed)))
+        parts = ["dfdcal", "build-table", str(self.source)]
+        for name, value in options:
+            if value is True:
+                parts.append(name)
+            elif value is not None and value is not False:
+                parts += [name, str(value)]
+        return " ".join(shlex.quote(p) for p in parts)
+
+
+def build_table_file(request: TableRequest, progress: Progress | None = None) -> Table:
+    """Build the table ``request`` asks for (eq. 81 per entry, dfdcal.table.build), record
+    its provenance and write it to ``request.output`` (dfdcal.io.table); returns the table.
+
+    The /provenance ``command_line`` is ``request.command_line``; ``family`` and
+    ``source_sha256`` come from the source. ``progress(done, total, what)`` is called per
+    entry. Invalid options and a source without posterior samples raise InputError; a range
+    across the focus distance raises OpticsError; nothing is written then."""
+    src = open_source(request.source)
+    reg = request.regularization()
+    n_post = request.posterior_samples
+    try:
+        post = src.posterior(n_post, request.seed) if n_post > 0 and src.posterior else None
+        if n_post > 0 and post is None:
+            raise InputError(f"{request.source}: has no posterior samples; omit --posterior-samples")
+        table = build_table(src.lens, request.near_m, request.far_m, request.entries,
+                            request.spacing, request.kernel_size, reg,
+                            auto_lambda=request.auto_lambda, posterior_lenses=post,
+                            source_sha256=src.source_sha256, provenance={"family": src.family},
+                            progress=progress)
+    except ValueError as e:
+        if isinstance(e, (InputError, OpticsError)):
+            raise
+        raise InputError(f"build-table: {e}") from None
+    table.provenance["command_line"] = request.command_line(table.kernel_size, reg)
+    write_table(request.output, table)
+    return table
