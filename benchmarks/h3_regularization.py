@@ -25,7 +25,11 @@ from scipy import ndimage, signal
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import dfdcal.table.build as h3  # noqa: E402
+from dfdcal.table.build import build_table, default_kernel_size, depth_grid  # noqa: E402
+from dfdcal.table.regularization import (DEFAULT_TAIL_POWER, Regularization,  # noqa: E402
+                                         choose_lambda_lcurve)
+from dfdcal.table.sampling import psf_pair, psf_size  # noqa: E402
+from dfdcal.table.solvers import SOLVERS, ratio_from_psfs  # noqa: E402
 import dfdcal.simulate.campaign as simulate  # noqa: E402
 from dfdcal.optics.lens import RimLens, ThinLens  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
@@ -115,9 +119,9 @@ class Case:
 
     def __init__(self, name, lens, seeds=SEEDS):
         self.name, self.lens = name, lens
-        self.depths = h3.depth_grid(NEAR, FAR, ENTRIES, "inverse")
-        self.m = h3.psf_size(lens, self.depths)
-        self.pairs = [h3.psf_pair(lens, d, self.m) for d in self.depths]
+        self.depths = depth_grid(NEAR, FAR, ENTRIES, "inverse")
+        self.m = psf_size(lens, self.depths)
+        self.pairs = [psf_pair(lens, d, self.m) for d in self.depths]
         self.scenes = []
         for seed in seeds:
             radiance, depth, _, truth = simulate.scene_truth("slanted", SHAPE, seed, NEAR, FAR)
@@ -135,7 +139,7 @@ class Case:
         return np.concatenate(est), np.concatenate(truth)
 
     def evaluate(self, k, reg, window=WINDOW):
-        ents = [h3.ratio_from_psfs(h1, h2, k, reg, d) for (h1, h2), d in zip(self.pairs, self.depths)]
+        ents = [ratio_from_psfs(h1, h2, k, reg, d) for (h1, h2), d in zip(self.pairs, self.depths)]
         return (ents, *self.estimate(np.stack([e.h3 for e in ents]).astype(np.float32), window))
 
 
@@ -156,7 +160,7 @@ def plateau(errs: dict, prefer=None):
 
 def canonical(reg):
     """The tail power does not matter without a tail penalty: one spelling per setting."""
-    return replace(reg, tail_power=h3.DEFAULT_TAIL_POWER) if reg.lambda_tail == 0 else reg
+    return replace(reg, tail_power=DEFAULT_TAIL_POWER) if reg.lambda_tail == 0 else reg
 
 
 def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.md"):
@@ -187,8 +191,8 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
              "tail_power": [1.0, 2.0, 4.0]}
     optimum = {}
     for method in ("lift", "radial"):
-        best_k = h3.default_kernel_size(main_case.lens, NEAR, FAR)
-        best = h3.Regularization(1e-3, 1e-2, 2.0, method)
+        best_k = default_kernel_size(main_case.lens, NEAR, FAR)
+        best = Regularization(1e-3, 1e-2, 2.0, method)
         for _ in range(2):
             for name, values in tqdm(space.items(), desc=f"search {method}", file=sys.stderr):
                 if name == "k":
@@ -204,7 +208,7 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
     # are re-evaluated on new scenes and the default is the best there.
     holdout = Case(main_case.name, main_case.lens, HOLDOUT_SEEDS)
     cands = []
-    for method in h3.METHODS:
+    for method in SOLVERS:
         mine = sorted((r for r in rows if r[0] == main_case.name and r[2].method == method),
                       key=lambda r: r[3][0])
         top = [(r[1], r[2]) for r in mine[:3]] + ([optimum[method]] if method in optimum else [])
@@ -221,9 +225,9 @@ def main(out=Path(__file__).resolve().parents[1] / "docs" / "h3-regularization.m
     rim = {c: run(*c, cases[1]) for c in ties}
     rim_ties = [c for c in ties if rim[c] <= (1 + TIE) * min(rim.values())]
     best_k, best = max(rim_ties, key=lambda c: (c[1].lambda_smooth, c[1].lambda_tail))
-    for method in h3.METHODS:
+    for method in SOLVERS:
         run(best_k, replace(best, method=method), cases[1])
-    auto = h3.choose_lambda_lcurve(main_case.lens, main_case.depths, best_k, best.lambda_tail,
+    auto = choose_lambda_lcurve(main_case.lens, main_case.depths, best_k, best.lambda_tail,
                                    best.tail_power)
     run(best_k, replace(best, lambda_smooth=auto.lambda_smooth))
     run(best_k, best)
@@ -254,7 +258,7 @@ def runtime_check(lens, k, reg, seed=7, shape=(480, 640)):
 
     import dfdcal.depth.runtime as runtime
     import dfdcal.io.table as tableio
-    table = h3.build_table(lens, NEAR, FAR, ENTRIES, kernel_size=k, reg=reg)
+    table = build_table(lens, NEAR, FAR, ENTRIES, kernel_size=k, reg=reg)
     radiance, depth, _, truth = simulate.scene_truth("slanted", shape, seed, NEAR, FAR)
     i1, i2 = simulate.simulate_pair(radiance, depth, lens, simulate.Sensor(),
                                     np.random.default_rng(seed), N_FRAMES)

@@ -264,7 +264,7 @@ def test_cli_builds_from_a_fitted_psf_file_with_posterior(tmp_path, capsys):
     assert t.source_sha256 == sha256_file(psf)
     assert t.provenance["family"] == "pillbox-gauss"
     assert t.depth_sigma_m is not None and np.all(t.depth_sigma_m > 0)
-    assert "depth sigma (posterior)" in __import__("dfdcal.table.build", fromlist=["x"]).summarize(t)
+    assert "depth sigma (posterior)" in __import__("dfdcal.table.summary", fromlist=["x"]).summarize(t)
 
 
 def test_cli_auto_lambda_prints_its_choice_and_stores_it(tmp_path, capsys):
