@@ -3,10 +3,10 @@
     python benchmarks/measure_accuracy.py [--seeds 4] [--out docs/measure-accuracy.md]
 
 Sweeps blur radius, PSF family, edge angle and noise on exact edge images
-(dfdcal.measure.edge_image exposed by dfdcal.simulate.campaign.expose: shot + read noise, 16 bit,
-4 frames), then runs the whole pipeline (chart detection + measurement) on a simulated
-calibration set of the shipped chart at the reference camera's 11 calibration distances and
-both f-numbers. Prints the tables and writes them into the markdown page.
+(dfdcal.simulate.edges.edge_image exposed by dfdcal.simulate.campaign.expose: shot + read
+noise, 16 bit, 4 frames), then runs the whole pipeline (chart detection + measurement) on a
+simulated calibration set of the shipped chart at the reference camera's 11 calibration
+distances and both f-numbers. Prints the tables and writes them into the markdown page.
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from dfdcal.optics.lens import ThinLens
-from dfdcal.measure.edge import edge_image, lsf_mtf, measure_edge, measure_manifest
+from dfdcal.measure.capture import measure_manifest
+from dfdcal.measure.edge import lsf_mtf, measure_edge
+from dfdcal.simulate.edges import edge_image
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, plan_range
 from dfdcal.optics.psf import Gaussian, Mixture, Pillbox, Ring, pillbox_gauss
 from dfdcal.simulate.campaign import Sensor, expose, simulate_calibration
@@ -139,7 +141,7 @@ def pipeline():
     with tempfile.TemporaryDirectory() as tmp:
         man = simulate_calibration(tmp, chart, lens, dists, n_frames=4, seed=11, vignetting=0.1,
                                    progress=True)
-        res = measure_manifest(man, progress=True)
+        res = measure_manifest(man)
     for cm, rep in zip(res.measurements.captures, res.reports):
         psf = lens.psf(cm.distance_m, cm.f_number)
         R = abs(REFERENCE_CAMERA.blur_radius_px(cm.distance_m, cm.f_number))

@@ -16,6 +16,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -92,6 +94,29 @@ def _stage(report, name, log, t0):
     return time.perf_counter()
 
 
+@contextlib.contextmanager
+def _progress_bar(enabled: bool, desc: str, unit: str):
+    """(progress callback, log) for a stage: a tqdm bar on stderr and messages written
+    above it, or (None, None) when ``enabled`` is False."""
+    if not enabled:
+        yield None, None
+        return
+    from tqdm import tqdm
+
+    bars = []
+
+    def progress(done, total, what):
+        if not bars:
+            bars.append(tqdm(total=total, desc=desc, unit=unit, file=sys.stderr))
+        bars[0].update(done - bars[0].n)
+
+    try:
+        yield progress, lambda m: tqdm.write(m, file=sys.stderr)
+    finally:
+        for b in bars:
+            b.close()
+
+
 def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
@@ -102,9 +127,11 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     from dfdcal.table.build import build_table, open_source
     from dfdcal.io.images import write_float_map
     from dfdcal.io.measurements import write_measurements
-    from dfdcal.measure.edge import measure_manifest
+    from dfdcal.measure.capture import measure_manifest
     from dfdcal.io.table import write_table
     from dfdcal.measure.chart import design_for_camera, write_chart
+    from dfdcal.plots.chart import write_chart_pdf
+    from dfdcal.plots.measure import plot_captures
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -118,7 +145,8 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     log(f"dfdcal demo: reference camera {cam.focal_length_m * 1e3:g} mm, focus "
         f"{cam.focus_distance_m:g} m, f/{cam.f_numbers[0]:g} and f/{cam.f_numbers[1]:g}, "
         f"range {near}-{far} m; simulated lens: {lens.family} (outside the fitted families)")
-    write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
+    chart = write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
+    write_chart_pdf(out / "chart" / chart["pdf"], chart)
     plan = plan_range(cam, near, far)
     manifest = simulate_calibration(out / "captures", out / "chart" / "chart.yaml", lens,
                                     plan.calibration_distances_m, sensor=sensor, n_frames=4,
@@ -126,8 +154,9 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
                                     vignetting=vignetting)
     t = _stage(report, "simulate calibration", log, t)
 
-    meas = measure_manifest(manifest, plots_dir=out / "plots" / "measure", progress=progress,
-                            log=lambda m: None)
+    with _progress_bar(progress, "measure captures", "capture") as (bar, notes):
+        meas = measure_manifest(manifest, keep_images=True, progress=bar, log=notes)
+    plot_captures(out / "plots" / "measure", meas)
     write_measurements(out / "measurements.h5", meas.measurements)
     t = _stage(report, "measure", log, t)
 

@@ -352,11 +352,15 @@ def target(out_dir, width_mm, height_mm, dpi, slant_deg, max_blur_px, focal_leng
     largest blur (the near end of the calibration distances, at the larger aperture). The
     chart must be fully in view there; the command prints its size in pixels.
     """
+    from pathlib import Path
+
     from dfdcal.measure.chart import design_for_camera, write_chart
+    from dfdcal.plots.chart import write_chart_pdf
 
     cam = make_camera(focal_length_mm, focus_m, f1, f2, pixel_um)
     design = design_for_camera(cam, near, far, width_mm, height_mm, slant_deg, dpi, max_blur_px)
     spec = write_chart(out_dir, design)
+    write_chart_pdf(Path(out_dir) / spec["pdf"], spec)
     w, h = spec["size_px_at_intended_distance"]
     click.echo(f"wrote chart.pdf, chart.png, chart.yaml to {out_dir}: {spec['chart_id']}, "
                f"{len(spec['rectangles'])} rectangles, {len(spec['edges'])} edges, markers "
@@ -378,11 +382,29 @@ def target(out_dir, width_mm, height_mm, dpi, slant_deg, max_blur_px, focal_leng
               show_default=True, help="Colour frames: luminance or one channel.")
 def measure(manifest, output, plots_dir, skip_bad, channel):
     """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5."""
-    from dfdcal.io.measurements import write_measurements
-    from dfdcal.measure.edge import measure_manifest
+    from tqdm import tqdm
 
-    res = measure_manifest(manifest, channel, plots_dir, skip_bad, progress=True,
-                           log=lambda m: click.echo(m, err=True))
+    from dfdcal.io.measurements import write_measurements
+    from dfdcal.measure.capture import measure_manifest
+
+    bars = []
+
+    def progress(done, total, what):    # the bar appears once the manifest is read
+        if not bars:
+            bars.append(tqdm(total=total, desc="measure captures", unit="capture",
+                             file=sys.stderr))
+        bars[0].update(done - bars[0].n)
+
+    try:
+        res = measure_manifest(manifest, channel, skip_bad, keep_images=plots_dir is not None,
+                               progress=progress, log=lambda m: tqdm.write(m, file=sys.stderr))
+    finally:
+        for b in bars:
+            b.close()
+    if plots_dir is not None:
+        from dfdcal.plots.measure import plot_captures
+
+        plot_captures(plots_dir, res)
     write_measurements(output, res.measurements)
     click.echo(res.table())
     click.echo(f"wrote {output}")

@@ -1,4 +1,4 @@
-"""Slanted-edge measurement: captures -> linear images -> ESF -> LSF -> MTF per edge.
+"""The slanted-edge method on one edge of a linear image: ESF -> LSF -> MTF, with quality flags.
 
 The method follows ISO 12233 slanted-edge practice (as in sfrmat and MTF Mapper) and the
 LSF measurement of Lei & Tiziani (1988; ref. [18] of Ens & Lawrence), sized for *defocus*
@@ -8,7 +8,7 @@ rather than for sharp lenses:
    edges, by transposing) the centroid of the row derivative, weighted by a Hamming window
    centred on the current estimate (ISO 12233:2014), gives the edge position. A line, or a
    quadratic when its curvature is significant (lens distortion), is fitted with outlier
-   rejection; three passes re-centre the windows.
+   rejection; three passes re-centre the windows (:mod:`dfdcal.measure.strip`).
 2. **ESF.** Every pixel centre is projected onto the local edge normal (distance to the
    fitted curve, positive on the light side) and binned at 1/4 px (4x oversampling). The
    bin mean is the ESF convolved with a 1/4-px box.
@@ -42,15 +42,14 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
-from dfdcal.errors import InputError
-from dfdcal.io.measurements import EdgeMeasurement, MeasurementSet
+from dfdcal.io.measurements import EdgeMeasurement
+from dfdcal.measure.strip import EdgeFit, Strip, extract_strip, fit_edge
 
-#: ESF oversampling factor along the edge normal (ISO 12233).
-OVERSAMPLE = 4
-BIN_PX = 1.0 / OVERSAMPLE
+#: ESF bins per pixel along the edge normal (ISO 12233's 4x oversampling).
+ESF_OVERSAMPLE = 4
+BIN_PX = 1.0 / ESF_OVERSAMPLE
 #: LSF correction filter: cancels the second moment of the bin box and the difference box.
 CORRECTION = np.array([-1.0 / 12.0, 7.0 / 6.0, -1.0 / 12.0])
 #: Fraction of the edge step below/above which the ESF counts as settled (window support).
@@ -87,135 +86,6 @@ def tukey(x, flat, end):
     t = np.clip((ax - flat) / max(end - flat, 1e-9), 0.0, 1.0)
     return 0.5 * (1.0 + np.cos(np.pi * t))
 
-
-@dataclass
-class Strip:
-    """Pixels across an edge, in the working frame where the edge is near-vertical:
-    ``values[i, j]`` is the pixel at row ``rows[i]``, column ``cols[i, j]``; only rows whose
-    whole strip lies inside the image (and the box) are kept."""
-
-    rows: np.ndarray
-    cols: np.ndarray
-    values: np.ndarray
-    var: np.ndarray | None
-    clipped: np.ndarray
-    transposed: bool
-
-
-def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
-    """Sheared strip of pixels within ``half_width_px`` (normal distance) of segment p0-p1.
-
-    ``p0``, ``p1`` are (x, y) image px; ``box`` = (x, y, w, h) limits the pixels used.
-    Near-horizontal edges are handled by transposing, so rows always cross the edge.
-    """
-    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
-    transposed = abs(p1[0] - p0[0]) > abs(p1[1] - p0[1])
-    if transposed:
-        img, p0, p1 = img.T, p0[::-1], p1[::-1]
-        var = None if var is None else var.T
-        clipped = clipped.T
-        if box is not None:
-            box = (box[1], box[0], box[3], box[2])
-    if p0[1] > p1[1]:
-        p0, p1 = p1, p0
-    h, w = img.shape
-    x_lo, y_lo, x_hi, y_hi = 0, 0, w - 1, h - 1
-    if box is not None:
-        x_lo, y_lo = max(0, box[0]), max(0, box[1])
-        x_hi, y_hi = min(w - 1, box[0] + box[2] - 1), min(h - 1, box[1] + box[3] - 1)
-    slope = (p1[0] - p0[0]) / (p1[1] - p0[1])
-    rows = np.arange(max(int(np.ceil(p0[1])), y_lo), min(int(np.floor(p1[1])), y_hi) + 1)
-    half_cols = int(np.ceil(half_width_px * np.hypot(1.0, slope))) + 1
-    centre = np.rint(p0[0] + (rows - p0[1]) * slope).astype(int)
-    cols = centre[:, None] + np.arange(-half_cols, half_cols + 1)[None, :]
-    complete = (cols[:, 0] >= x_lo) & (cols[:, -1] <= x_hi)   # rows crossing the whole strip
-    rows, cols = rows[complete], cols[complete]
-    rr = rows[:, None]
-    return Strip(rows, cols, img[rr, cols], None if var is None else var[rr, cols],
-                 clipped[rr, cols], transposed)
-
-
-def _row_centroids(strip: Strip, line, half_cols):
-    """Hamming-weighted centroid of each row's derivative around ``line(rows)``, and the
-    variance of each centroid propagated from the pixel noise (NaN if unknown)."""
-    v = strip.values
-    d = np.diff(v, axis=1)
-    x = strip.cols[:, :-1] + 0.5
-    sign = np.sign(np.nansum(d))
-    d = d * (sign if sign != 0 else 1.0)
-    c0 = line(strip.rows)[:, None]
-    u = (x - c0) / half_cols
-    w = np.where(np.abs(u) <= 1, 0.54 + 0.46 * np.cos(np.pi * u), 0.0)
-    wd = np.where(np.isfinite(d), w * d, 0.0)
-    s = np.where(wd.sum(axis=1) > 0, wd.sum(axis=1), np.nan)   # NaN: no edge in this row
-    cen = (wd * x).sum(axis=1) / s
-    if strip.var is None:
-        return cen, np.full(cen.shape, np.nan)
-    # d_j = v_{j+1} - v_j: centroid = sum(g_j d_j) / S with g_j = w_j (x_j - cen)
-    g = np.where(np.isfinite(d), w * (x - cen[:, None]), 0.0)
-    coef = np.zeros(v.shape)
-    coef[:, 1:] += g
-    coef[:, :-1] -= g
-    cvar = np.nansum(coef**2 * strip.var, axis=1) / s**2
-    return cen, cvar
-
-
-@dataclass
-class EdgeFit:
-    coef: np.ndarray          # polynomial in t = (row - row_mid) / row_half, highest first
-    row_mid: float
-    row_half: float
-    residual_rms_px: float
-    expected_rms_px: float
-    n_rows: int
-
-    def x(self, rows):
-        return np.polyval(self.coef, (np.asarray(rows, float) - self.row_mid) / self.row_half)
-
-    def slope(self, rows):
-        return np.polyval(np.polyder(self.coef), (np.asarray(rows, float) - self.row_mid)
-                          / self.row_half) / self.row_half
-
-
-def _robust_polyfit(t, y, deg):
-    """Polynomial fit, dropping points beyond 4 MAD (rows disturbed by dust or a defect)."""
-    keep = np.isfinite(y)
-    for _ in range(3):
-        c = np.polyfit(t[keep], y[keep], deg)
-        r = y - np.polyval(c, t)
-        mad = 1.4826 * np.median(np.abs(r[keep]))
-        new = np.isfinite(y) & (np.abs(r) <= max(4 * mad, 1e-6))
-        if new.sum() < deg + 3 or np.array_equal(new, keep):
-            break
-        keep = new
-    return c, keep
-
-
-def fit_edge(strip: Strip, line0) -> EdgeFit:
-    """Edge position per row (derivative centroid) and a polynomial fit of degree 1 or 2;
-    the quadratic is kept only when its coefficient exceeds 3 sigma (a curved edge)."""
-    rows = strip.rows.astype(float)
-    half_cols = (strip.cols.shape[1] - 1) / 2.0
-    row_mid, row_half = 0.5 * (rows[0] + rows[-1]), max(0.5 * (rows[-1] - rows[0]), 1.0)
-    t = (rows - row_mid) / row_half
-    line = line0
-    for _ in range(3):
-        cen, cvar = _row_centroids(strip, line, half_cols)
-        c, keep = _robust_polyfit(t, cen, 1)
-        c2, keep2 = _robust_polyfit(t, cen, 2)
-        r2 = cen[keep2] - np.polyval(c2, t[keep2])
-        # sigma of the quadratic coefficient from the residual scatter
-        A = np.vander(t[keep2], 3)
-        cov = np.linalg.pinv(A.T @ A) * np.mean(r2**2)
-        if abs(c2[0]) > 3.0 * np.sqrt(cov[0, 0]):
-            c, keep = c2, keep2
-        line = EdgeFit(np.asarray(c), row_mid, row_half, 0.0, 0.0, 0).x
-    res = cen[keep] - np.polyval(c, t[keep])
-    expected = float(np.sqrt(np.nanmean(cvar[keep]))) if np.isfinite(cvar).any() else np.nan
-    return EdgeFit(np.asarray(c), row_mid, row_half, float(np.sqrt(np.mean(res**2))), expected,
-                   int(keep.sum()))
-
-
 @dataclass
 class EdgeAnalysis:
     """Everything measured on one edge (the arrays go to measurements.h5)."""
@@ -248,7 +118,7 @@ def _bin(d, values, var, half_width):
 def _support(x, e, noise):
     """Half-width where the normalized ESF has settled: outermost |x| of the rise from
     max(ESF_TAIL, 3 noise) to 1 - that (searched outwards from the edge)."""
-    k = np.ones(OVERSAMPLE) / OVERSAMPLE
+    k = np.ones(ESF_OVERSAMPLE) / ESF_OVERSAMPLE
     es = np.convolve(e, k, mode="same")
     tail = max(ESF_TAIL, 3.0 * noise)
     left = np.where((x < 0) & (es <= tail))[0]
@@ -311,7 +181,7 @@ def _window_and_plateaus(bins: _Binned, half_width_px):
     outer = np.abs(x) > 0.75 * half_width_px
     dark, light = outer & (x < 0), outer & (x > 0)
     D, L = _plateau(x, esf, dark), _plateau(x, esf, light)
-    noise = float(np.sqrt(np.median(bins.var))) / abs(float(np.mean(L - D))) * 2.0 / OVERSAMPLE
+    noise = float(np.sqrt(np.median(bins.var))) / abs(float(np.mean(L - D))) * 2.0 / ESF_OVERSAMPLE
     for _ in range(3):
         a = WINDOW_SCALE * _support(x, (esf - D) / (L - D), noise) + WINDOW_PAD_PX
         dark = x < -a if (x < -a).sum() >= 4 else (outer & (x < 0))
@@ -445,262 +315,3 @@ def _unmeasured(reason, centre, transposed) -> EdgeAnalysis:
                         "horizontal" if transposed else "vertical", False, reason)
     return EdgeAnalysis(m, float("nan"), float("nan"))
 
-
-# --------------------------------------------------------------------------- captures
-
-
-@dataclass
-class CaptureImage:
-    """Averaged linear frames of one capture, with the per-pixel noise variance of the mean."""
-
-    mean: np.ndarray
-    var: np.ndarray | None      # None for a single frame (then estimated per edge)
-    clipped: np.ndarray          # any frame at or above the white level
-    n_frames: int
-
-
-def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
-                 channel="luma") -> CaptureImage:
-    """Read, check, linearize and average the frames of one capture."""
-    from dfdcal.io.images import read_frame
-    from dfdcal.io.response import linearize
-
-    frames, clipped, shape = [], None, None
-    for f in files:
-        raw = read_frame(f, channel)
-        if shape is None:
-            shape = raw.shape
-        elif raw.shape != shape:
-            raise InputError(f"{f}: frame is {raw.shape[1]}x{raw.shape[0]} px, the capture's first "
-                             f"frame {files[0]} is {shape[1]}x{shape[0]}; all frames of a capture "
-                             "must have the same size")
-        if raw.max() <= black_level:
-            raise InputError(f"{f}: frame is all black (max {raw.max():g} DN <= black_level "
-                             f"{black_level:g}); check the exposure or remove the file")
-        c = raw >= white_level
-        clipped = c if clipped is None else clipped | c
-        frames.append(linearize(raw, response, black_level, white_level))
-    stack = np.asarray(frames)
-    n = len(frames)
-    var = None
-    if n > 1:
-        # floor: quantization noise of one DN (1/12 DN^2), so that pixels that never change
-        # (a dark level clipped at 0 DN) still carry an honest, non-zero uncertainty
-        q2 = 1.0 / 12.0 / (white_level - black_level) ** 2
-        var = np.maximum(stack.var(axis=0, ddof=1), q2) / n
-    return CaptureImage(stack.mean(axis=0), var, clipped, n)
-
-
-def roi_edge_line(img, roi):
-    """Initial line of the one straight edge inside ``roi`` = (x, y, w, h): direction from
-    the doubled-angle mean of the gradient, position from the gradient-energy centroid.
-    Returns (p0, p1, half_width_px): the edge clipped to the box and the normal half-width
-    that keeps every row's strip inside the box."""
-    x, y, w, h = roi
-    sub = img[y:y + h, x:x + w].astype(np.float32)
-    if sub.shape != (h, w) or min(h, w) < 16:
-        raise InputError(f"roi {list(roi)} is not inside the {img.shape[1]}x{img.shape[0]} image "
-                         "or smaller than 16 px")
-    gy, gx = np.gradient(cv2.GaussianBlur(sub, (0, 0), 1.0))
-    e = gx**2 + gy**2
-    theta = 0.5 * np.arctan2(2 * np.sum(gx * gy), np.sum(gx**2 - gy**2))   # normal direction
-    yy, xx = np.mgrid[:h, :w]
-    c = np.array([np.sum(e * xx), np.sum(e * yy)]) / np.sum(e)
-    n = np.array([np.cos(theta), np.sin(theta)])
-    u = np.array([-n[1], n[0]])
-    # extent of the line inside the box, 2 px from its sides
-    lo, hi = -np.inf, np.inf
-    for k in range(2):
-        if abs(u[k]) > 1e-9:
-            t0, t1 = (2 - c[k]) / u[k], ((w, h)[k] - 3 - c[k]) / u[k]
-            lo, hi = max(lo, min(t0, t1)), min(hi, max(t0, t1))
-    p0, p1 = c + lo * u, c + hi * u
-    # normal half-width such that each row/column across the edge stays in the box
-    vertical = abs(u[1]) >= abs(u[0])
-    k = 0 if vertical else 1
-    span = min(min(p0[k], p1[k]), (w, h)[k] - 1 - max(p0[k], p1[k]))
-    half = span * abs(n[k]) - 2.0
-    off = np.array([x, y], float)
-    return p0 + off, p1 + off, half
-
-
-@dataclass
-class CaptureReport:
-    name: str
-    distance_m: float
-    f_number: float
-    n_used: int
-    n_rejected: int
-    rms_width_px: float          # median over used edges
-    mtf50: float                 # median over used edges
-    located_by: str
-    notes: list[str] = field(default_factory=list)
-
-
-def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
-    """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
-    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
-    Returns (CaptureMeasurement, CaptureReport, detection or None)."""
-    from dfdcal.io.measurements import CaptureMeasurement
-
-    analyses, det = [], None
-    if cap.roi is not None:
-        p0, p1, half = roi_edge_line(image.mean, cap.roi)
-        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half, cap.roi))
-        located = f"roi {list(cap.roi)}"
-    else:
-        from dfdcal.measure.chart import ChartNotFound, detect_chart
-
-        try:
-            scale = None if camera is None else float(
-                camera.magnification(cap.distance_m) / camera.pixel_pitch_m * 1e-3)
-            det = detect_chart(image.mean, chart, scale)
-        except ChartNotFound as e:
-            raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
-        located = "; ".join([f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
-                             f"markers {det.marker_ids or 'none decoded'}, corner rms "
-                             f"{det.reprojection_rms_px:.2f} px", *det.notes])
-        for edge in chart["edges"]:
-            p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
-            mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
-            W = chart["roi_half_width_mm"]
-            q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
-            half = float(np.linalg.norm(q[1] - q[0]))
-            analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half))
-    edges = [a.measurement for a in analyses]
-    used = [a for a in analyses if a.measurement.used]
-    notes = [f"edge {k}: rejected: {a.measurement.reject_reason}"
-             for k, a in enumerate(analyses) if not a.measurement.used]
-    notes += [f"edge {k}: warning: {w}" for k, a in enumerate(analyses) for w in a.warnings]
-    med = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
-    report = CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
-                           len(analyses) - len(used), med([a.rms_width_px for a in used]),
-                           med([a.mtf50 for a in used]), located, notes)
-    cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
-                            [str(p) for p in cap.images], edges)
-    return cm, report, det
-
-
-@dataclass
-class MeasureResult:
-    measurements: MeasurementSet
-    reports: list[CaptureReport]
-    skipped: list[tuple[str, str]]
-
-    def table(self) -> str:
-        """The summary printed at the end of `dfdcal measure`."""
-        lines = [f"{'capture':<24} {'D [m]':>7} {'f':>5} {'used':>5} {'rej':>4} "
-                 f"{'LSF rms [px]':>12} {'MTF50 [cy/px]':>13}"]
-        for r in self.reports:
-            lines.append(f"{r.name:<24} {r.distance_m:7.4f} {r.f_number:5.2g} {r.n_used:5d} "
-                         f"{r.n_rejected:4d} {r.rms_width_px:12.3f} {r.mtf50:13.4f}")
-        for name, why in self.skipped:
-            lines.append(f"{name:<24} skipped: {why}")
-        return "\n".join(lines)
-
-
-def measure_manifest(manifest_path, channel="luma", plots_dir=None, skip_bad=False,
-                     progress=True, log=None) -> MeasureResult:
-    """`dfdcal measure`: every capture of a manifest -> MeasurementSet (not yet written).
-
-    A capture that cannot be measured (unreadable or inconsistent frames, chart not found)
-    raises InputError naming the file, unless ``skip_bad``: then it is reported and left out.
-    """
-    import sys
-
-    from tqdm import tqdm
-
-    from dfdcal.io.manifest import load_manifest
-
-    man = load_manifest(manifest_path)
-    chart = None
-    if man.target is not None:
-        from dfdcal.measure.chart import load_spec
-        chart = load_spec(man.target)
-    ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
-                        chart["chart_id"] if chart else "")
-    if log and progress:
-        log = lambda m: tqdm.write(m, file=sys.stderr)  # noqa: E731  (keeps the bar intact)
-    reports, skipped = [], []
-    for cap in tqdm(man.captures, desc="measure captures", unit="capture", file=sys.stderr,
-                    disable=not progress):
-        try:
-            image = load_capture(cap.images, man.response, man.black_level, man.white_level,
-                                 channel)
-            cm, rep, det = measure_capture(cap, image, chart, man.camera)
-        except InputError as e:
-            if not skip_bad:
-                raise
-            skipped.append((cap.name, str(e)))
-            if log:
-                log(f"skipped {cap.name}: {e}")
-            continue
-        ms.captures.append(cm)
-        reports.append(rep)
-        if log:
-            for note in rep.notes:
-                log(f"{cap.name}: {note}")
-        if plots_dir is not None:
-            plot_capture(plots_dir, cap.name, image.mean, cm, det)
-    if not ms.captures:
-        raise InputError(f"{manifest_path}: no capture could be measured "
-                         f"({len(skipped)} skipped); nothing written")
-    return MeasureResult(ms, reports, skipped)
-
-
-def plot_capture(plots_dir, name, img, cm, det=None) -> None:
-    """<plots_dir>/<name>.png: the capture with its edge regions, and ESF, LSF, MTF per edge."""
-    import matplotlib
-    matplotlib.use("Agg")
-    from pathlib import Path
-
-    from matplotlib.figure import Figure
-
-    from dfdcal.io.atomic import atomic_path
-
-    fig = Figure(figsize=(11, 8))
-    ax = fig.add_subplot(2, 2, 1)
-    ax.imshow(img, cmap="gray")
-    ax.set_title(f"{name}: {cm.distance_m:g} m, f/{cm.f_number:g}")
-    for k, e in enumerate(cm.edges):
-        ax.text(*e.center_xy_px, str(k), color="lime" if e.used else "red", fontsize=9,
-                ha="center", va="center")
-    axes = [fig.add_subplot(2, 2, i) for i in (2, 3, 4)]
-    for k, e in enumerate(cm.edges):
-        if not e.x_px.size:
-            continue
-        style = dict(lw=0.8, alpha=1.0 if e.used else 0.3, label=f"{k}{'' if e.used else ' (rej)'}")
-        axes[0].plot(e.x_px, e.esf, **style)
-        axes[1].plot(e.x_px, e.lsf, **style)
-        axes[2].plot(e.freq_cy_per_px, e.mtf, **style)
-    for a, t, xl in zip(axes, ("ESF", "LSF (unit area)", "MTF"),
-                        ("px from edge", "px from edge", "cycles/pixel")):
-        a.set_title(t)
-        a.set_xlabel(xl)
-        a.grid(alpha=0.3)
-    axes[2].set_xlim(0, 0.5)
-    axes[2].legend(fontsize=6, ncol=2)
-    fig.tight_layout()
-    out = Path(plots_dir) / f"{name}.png"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=80)
-
-
-# --------------------------------------------------------------------------- test images
-
-
-def edge_image(shape, psf, normal_angle_deg, centre_xy, lo=0.1, hi=0.9):
-    """Exact image of a straight edge (dark ``lo`` behind, light ``hi`` ahead of the normal)
-    blurred by ``psf`` with the pixel aperture: each pixel is the ESF, the integral of
-    ``psf.lsf`` along the normal, at its centre's signed distance from the edge line.
-    For tests and benchmarks, independent of any chart rendering."""
-    th = np.radians(normal_angle_deg)
-    half = psf.support_px() + 10.0
-    u = np.arange(-half, half + 1e-9, 1.0 / 64.0)
-    lsf = psf.lsf(u, th)
-    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (lsf[1:] + lsf[:-1])) / 64.0])
-    cdf /= cdf[-1]
-    y, x = np.mgrid[:shape[0], :shape[1]]
-    dist = (x - centre_xy[0]) * np.cos(th) + (y - centre_xy[1]) * np.sin(th)
-    return lo + (hi - lo) * np.interp(dist, u, cdf, left=0.0, right=1.0)

@@ -369,7 +369,7 @@ def expose(irradiance, f_number: float, sensor: Sensor, rng: np.random.Generator
 def read_chart_spec(chart_yaml) -> tuple[Path, tuple[float, float], dict]:
     """(png path, (width_mm, height_mm), spec) of a chart.yaml written by `dfdcal target`
     (read and checked by dfdcal.measure.chart, the one place that knows the chart format)."""
-    from dfdcal.measure.chart import load_spec
+    from dfdcal.io.chartspec import load_spec
 
     spec = load_spec(chart_yaml)
     return (Path(spec["_dir"]) / spec["png"], (float(spec["width_mm"]), float(spec["height_mm"])),

@@ -1,0 +1,220 @@
+"""Captures -> edges: load and average the frames of a capture, locate its edges (the chart
+by :mod:`dfdcal.measure.detect`, or one edge in a pixel box), measure each by
+:mod:`dfdcal.measure.edge`, and run a whole captures manifest (`dfdcal measure`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from dfdcal.errors import InputError
+from dfdcal.io.chartspec import load_spec
+from dfdcal.io.images import read_frame
+from dfdcal.io.manifest import load_manifest
+from dfdcal.io.measurements import CaptureMeasurement, MeasurementSet
+from dfdcal.io.response import linearize
+from dfdcal.measure.detect import ChartNotFound, detect_chart
+from dfdcal.measure.edge import measure_edge
+from dfdcal.progress import Progress, report
+
+#: Smallest ROI side (px): room for a strip across the edge and enough rows along it.
+MIN_ROI_PX = 16
+#: Gaussian sigma (px) smoothing an ROI before its gradient gives the initial edge line.
+ROI_SMOOTH_SIGMA_PX = 1.0
+#: The initial line of an ROI edge stops this far (px) from the box's sides.
+ROI_MARGIN_PX = 2.0
+
+
+@dataclass
+class CaptureImage:
+    """Averaged linear frames of one capture, with the per-pixel noise variance of the mean."""
+
+    mean: np.ndarray
+    var: np.ndarray | None      # None for a single frame (then estimated per edge)
+    clipped: np.ndarray          # any frame at or above the white level
+    n_frames: int
+
+
+def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
+                 channel="luma") -> CaptureImage:
+    """Read, check, linearize and average the frames of one capture."""
+    frames, clipped, shape = [], None, None
+    for f in files:
+        raw = read_frame(f, channel)
+        if shape is None:
+            shape = raw.shape
+        elif raw.shape != shape:
+            raise InputError(f"{f}: frame is {raw.shape[1]}x{raw.shape[0]} px, the capture's first "
+                             f"frame {files[0]} is {shape[1]}x{shape[0]}; all frames of a capture "
+                             "must have the same size")
+        if raw.max() <= black_level:
+            raise InputError(f"{f}: frame is all black (max {raw.max():g} DN <= black_level "
+                             f"{black_level:g}); check the exposure or remove the file")
+        c = raw >= white_level
+        clipped = c if clipped is None else clipped | c
+        frames.append(linearize(raw, response, black_level, white_level))
+    stack = np.asarray(frames)
+    n = len(frames)
+    var = None
+    if n > 1:
+        # floor: quantization noise of one DN (1/12 DN^2), so that pixels that never change
+        # (a dark level clipped at 0 DN) still carry an honest, non-zero uncertainty
+        q2 = 1.0 / 12.0 / (white_level - black_level) ** 2
+        var = np.maximum(stack.var(axis=0, ddof=1), q2) / n
+    return CaptureImage(stack.mean(axis=0), var, clipped, n)
+
+
+def roi_edge_line(img, roi):
+    """Initial line of the one straight edge inside ``roi`` = (x, y, w, h): direction from
+    the doubled-angle mean of the gradient, position from the gradient-energy centroid.
+    Returns (p0, p1, half_width_px): the edge clipped to the box and the normal half-width
+    that keeps every row's strip inside the box."""
+    x, y, w, h = roi
+    sub = img[y:y + h, x:x + w].astype(np.float32)
+    if sub.shape != (h, w) or min(h, w) < MIN_ROI_PX:
+        raise InputError(f"roi {list(roi)} is not inside the {img.shape[1]}x{img.shape[0]} image "
+                         f"or smaller than {MIN_ROI_PX} px")
+    gy, gx = np.gradient(cv2.GaussianBlur(sub, (0, 0), ROI_SMOOTH_SIGMA_PX))
+    e = gx**2 + gy**2
+    theta = 0.5 * np.arctan2(2 * np.sum(gx * gy), np.sum(gx**2 - gy**2))   # normal direction
+    yy, xx = np.mgrid[:h, :w]
+    c = np.array([np.sum(e * xx), np.sum(e * yy)]) / np.sum(e)
+    n = np.array([np.cos(theta), np.sin(theta)])
+    u = np.array([-n[1], n[0]])
+    # extent of the line inside the box, ROI_MARGIN_PX from its sides
+    lo, hi = -np.inf, np.inf
+    for k in range(2):
+        if abs(u[k]) > 1e-9:
+            t0 = (ROI_MARGIN_PX - c[k]) / u[k]
+            t1 = ((w, h)[k] - 1 - ROI_MARGIN_PX - c[k]) / u[k]
+            lo, hi = max(lo, min(t0, t1)), min(hi, max(t0, t1))
+    p0, p1 = c + lo * u, c + hi * u
+    # normal half-width such that each row/column across the edge stays in the box
+    vertical = abs(u[1]) >= abs(u[0])
+    k = 0 if vertical else 1
+    span = min(min(p0[k], p1[k]), (w, h)[k] - 1 - max(p0[k], p1[k]))
+    half = span * abs(n[k]) - ROI_MARGIN_PX
+    off = np.array([x, y], float)
+    return p0 + off, p1 + off, half
+
+
+@dataclass
+class CaptureReport:
+    """One line of the `dfdcal measure` summary, and the capture's notes."""
+
+    name: str
+    distance_m: float
+    f_number: float
+    n_used: int
+    n_rejected: int
+    rms_width_px: float          # median over used edges
+    mtf50: float                 # median over used edges
+    located_by: str
+    notes: list[str] = field(default_factory=list)
+
+
+def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
+    """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
+    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
+    Returns (CaptureMeasurement, CaptureReport, detection or None)."""
+    analyses, det = [], None
+    if cap.roi is not None:
+        p0, p1, half = roi_edge_line(image.mean, cap.roi)
+        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half, cap.roi))
+        located = f"roi {list(cap.roi)}"
+    else:
+        try:
+            scale = None if camera is None else float(
+                camera.magnification(cap.distance_m) / camera.pixel_pitch_m * 1e-3)
+            det = detect_chart(image.mean, chart, scale)
+        except ChartNotFound as e:
+            raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
+        located = "; ".join([f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
+                             f"markers {det.marker_ids or 'none decoded'}, corner rms "
+                             f"{det.reprojection_rms_px:.2f} px", *det.notes])
+        for edge in chart["edges"]:
+            p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
+            mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
+            W = chart["roi_half_width_mm"]
+            q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
+            half = float(np.linalg.norm(q[1] - q[0]))
+            analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half))
+    edges = [a.measurement for a in analyses]
+    used = [a for a in analyses if a.measurement.used]
+    notes = [f"edge {k}: rejected: {a.measurement.reject_reason}"
+             for k, a in enumerate(analyses) if not a.measurement.used]
+    notes += [f"edge {k}: warning: {w}" for k, a in enumerate(analyses) for w in a.warnings]
+    med = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
+    summary = CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
+                            len(analyses) - len(used), med([a.rms_width_px for a in used]),
+                            med([a.mtf50 for a in used]), located, notes)
+    cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
+                            [str(p) for p in cap.images], edges)
+    return cm, summary, det
+
+
+@dataclass
+class MeasureResult:
+    """A measured manifest: the measurements (not yet written), a report per measured
+    capture, the captures skipped with the reason, and (if asked for) the images."""
+
+    measurements: MeasurementSet
+    reports: list[CaptureReport]
+    skipped: list[tuple[str, str]]
+    images: dict[str, np.ndarray] = field(default_factory=dict)   # capture -> mean frame
+
+    def table(self) -> str:
+        """The summary printed at the end of `dfdcal measure`."""
+        lines = [f"{'capture':<24} {'D [m]':>7} {'f':>5} {'used':>5} {'rej':>4} "
+                 f"{'LSF rms [px]':>12} {'MTF50 [cy/px]':>13}"]
+        for r in self.reports:
+            lines.append(f"{r.name:<24} {r.distance_m:7.4f} {r.f_number:5.2g} {r.n_used:5d} "
+                         f"{r.n_rejected:4d} {r.rms_width_px:12.3f} {r.mtf50:13.4f}")
+        for name, why in self.skipped:
+            lines.append(f"{name:<24} skipped: {why}")
+        return "\n".join(lines)
+
+
+def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=False,
+                     progress: Progress | None = None, log=None) -> MeasureResult:
+    """`dfdcal measure`: every capture of a manifest -> MeasurementSet (not yet written).
+
+    A capture that cannot be measured (unreadable or inconsistent frames, chart not found)
+    raises InputError naming the file, unless ``skip_bad``: then it is reported and left out.
+    ``keep_images`` keeps each measured capture's averaged frame in ``MeasureResult.images``
+    (for :func:`dfdcal.plots.measure.plot_captures`).
+    ``progress(done, total, capture name)`` is called per capture; ``log(message)`` gets
+    the skipped captures and the per-edge rejections and warnings.
+    """
+    man = load_manifest(manifest_path)
+    chart = load_spec(man.target) if man.target is not None else None
+    ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
+                        chart["chart_id"] if chart else "")
+    log = log or (lambda m: None)
+    res = MeasureResult(ms, [], [])
+    total = len(man.captures)
+    report(progress, 0, total)
+    for done, cap in enumerate(man.captures, 1):
+        try:
+            image = load_capture(cap.images, man.response, man.black_level, man.white_level,
+                                 channel)
+            cm, summary, _ = measure_capture(cap, image, chart, man.camera)
+        except InputError as e:
+            if not skip_bad:
+                raise
+            res.skipped.append((cap.name, str(e)))
+            log(f"skipped {cap.name}: {e}")
+        else:
+            ms.captures.append(cm)
+            res.reports.append(summary)
+            for note in summary.notes:
+                log(f"{cap.name}: {note}")
+            if keep_images:
+                res.images[cap.name] = image.mean
+        report(progress, done, total, cap.name)
+    if not ms.captures:
+        raise InputError(f"{manifest_path}: no capture could be measured "
+                         f"({len(res.skipped)} skipped); nothing written")
+    return res
