@@ -115,44 +115,60 @@ class CaptureReport:
     notes: list[str] = field(default_factory=list)
 
 
-def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
-    """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
-    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
-    Returns (CaptureMeasurement, CaptureReport, detection or None)."""
-    analyses, det = [], None
-    if cap.roi is not None:
-        p0, p1, half = roi_edge_line(image.mean, cap.roi)
-        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half, cap.roi))
-        located = f"roi {list(cap.roi)}"
-    else:
-        try:
-            scale = None if camera is None else float(
-                camera.magnification(cap.distance_m) / camera.pixel_pitch_m * 1e-3)
-            det = detect_chart(image.mean, chart, scale)
-        except ChartNotFound as e:
-            raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
-        located = "; ".join([f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
-                             f"markers {det.marker_ids or 'none decoded'}, corner rms "
-                             f"{det.reprojection_rms_px:.2f} px", *det.notes])
-        for edge in chart["edges"]:
-            p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
-            mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
-            W = chart["roi_half_width_mm"]
-            q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
-            half = float(np.linalg.norm(q[1] - q[0]))
-            analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half))
-    edges = [a.measurement for a in analyses]
+def _locate_chart(cap, image: CaptureImage, chart, camera):
+    """The chart's detection in the capture and a description of it; ``camera`` gives the
+    expected scale (px per chart mm, eq. 15 with the magnification D_i/D_o)."""
+    try:
+        scale = None if camera is None else float(
+            camera.magnification(cap.distance_m) / camera.pixel_pitch_m * 1e-3)
+        det = detect_chart(image.mean, chart, scale)
+    except ChartNotFound as e:
+        raise InputError(f"{cap.images[0]}: chart not found: {e}") from None
+    located = "; ".join([f"{det.method}, {det.n_rects}/{len(chart['rectangles'])} rectangles, "
+                         f"markers {det.marker_ids or 'none decoded'}, corner rms "
+                         f"{det.reprojection_rms_px:.2f} px", *det.notes])
+    return det, located
+
+
+def _chart_edges(image: CaptureImage, chart, det):
+    """Every edge of the chart, measured in its strip mapped into the image by ``det``."""
+    analyses = []
+    for edge in chart["edges"]:
+        p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
+        mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
+        W = chart["roi_half_width_mm"]
+        q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
+        half = float(np.linalg.norm(q[1] - q[0]))
+        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half))
+    return analyses
+
+
+def _summary(cap, analyses, located) -> CaptureReport:
+    """Counts and medians over the used edges; a note per rejection and warning."""
     used = [a for a in analyses if a.measurement.used]
     notes = [f"edge {k}: rejected: {a.measurement.reject_reason}"
              for k, a in enumerate(analyses) if not a.measurement.used]
     notes += [f"edge {k}: warning: {w}" for k, a in enumerate(analyses) for w in a.warnings]
     med = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
-    summary = CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
-                            len(analyses) - len(used), med([a.rms_width_px for a in used]),
-                            med([a.mtf50 for a in used]), located, notes)
+    return CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
+                         len(analyses) - len(used), med([a.rms_width_px for a in used]),
+                         med([a.mtf50 for a in used]), located, notes)
+
+
+def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
+    """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
+    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
+    Returns (CaptureMeasurement, CaptureReport, detection or None)."""
+    if cap.roi is not None:
+        p0, p1, half = roi_edge_line(image.mean, cap.roi)
+        analyses = [measure_edge(image.mean, image.var, image.clipped, p0, p1, half, cap.roi)]
+        det, located = None, f"roi {list(cap.roi)}"
+    else:
+        det, located = _locate_chart(cap, image, chart, camera)
+        analyses = _chart_edges(image, chart, det)
     cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
-                            [str(p) for p in cap.images], edges)
-    return cm, summary, det
+                            [str(p) for p in cap.images], [a.measurement for a in analyses])
+    return cm, _summary(cap, analyses, located), det
 
 
 @dataclass

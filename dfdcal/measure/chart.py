@@ -46,6 +46,12 @@ TRIM_PAD_PX = 2.0
 CLEAR_PAD_PX = 2.0
 #: Shortest measured edge length (px): enough rows for the edge fit and the 1/4-px bins.
 MIN_ROI_LENGTH_PX = 40.0
+#: Largest grid of rectangles tried each way (the grid that measures most edge rows wins).
+MAX_GRID = 6
+#: Accepted chart resolutions (dpi) and edge slants (deg; ISO 12233 uses about 5, near 0
+#: the pixel phases do not spread).
+MIN_DPI, MAX_DPI = 50, 2400
+SLANT_RANGE_DEG = (2.0, 10.0)
 
 
 def _rot(deg):
@@ -93,24 +99,27 @@ def _rect_sides(cell_w, cell_h, slant):
     return np.linalg.solve(np.array([[c, s], [s, c]]), np.array([cell_w, cell_h]))
 
 
-def layout(design: ChartDesign) -> dict:
-    """Rectangles, edges and markers of a chart (the content of chart.yaml)."""
-    d = design
+def _check_design(d: ChartDesign) -> None:
     if not (d.width_mm > 0 and d.height_mm > 0):
         raise InputError(f"--width-mm/--height-mm must be positive, got "
                          f"{d.width_mm:g} x {d.height_mm:g}")
-    if not 50 <= d.dpi <= 2400:
-        raise InputError(f"--dpi {d.dpi}: use 50-2400 (300-600 for printing)")
+    if not MIN_DPI <= d.dpi <= MAX_DPI:
+        raise InputError(f"--dpi {d.dpi}: use {MIN_DPI}-{MAX_DPI} (300-600 for printing)")
     if not d.max_blur_radius_px > 0:
         raise InputError(f"--max-blur-px {d.max_blur_radius_px:g}: must be positive")
-    if not 2.0 <= d.slant_deg <= 10.0:
+    if not SLANT_RANGE_DEG[0] <= d.slant_deg <= SLANT_RANGE_DEG[1]:
         raise InputError(f"--slant-deg {d.slant_deg}: use 2-10 deg (ISO 12233 uses about 5; "
                          "near 0 the pixel phases do not spread)")
+
+
+def _grid(d: ChartDesign):
+    """The nx x ny grid (up to MAX_GRID each way) that measures the most edge rows:
+    (nx, ny, cell width, cell height, rectangle sides sx, sy)."""
     C, T = d.clearance_mm, d.end_trim_mm
     need = 2 * T + MIN_ROI_LENGTH_PX * d.mm_per_px
     best = None
-    for nx in range(1, 7):
-        for ny in range(1, 7):
+    for nx in range(1, MAX_GRID + 1):
+        for ny in range(1, MAX_GRID + 1):
             cw = (d.width_mm - (nx + 1) * C) / nx
             ch = (d.height_mm - (ny + 1) * C) / ny
             if cw <= 0 or ch <= 0:
@@ -127,7 +136,49 @@ def layout(design: ChartDesign) -> dict:
             f"{d.max_blur_radius_px:.1f} px ({d.blur_mm:.1f} mm on the chart): one rectangle needs "
             f"about {2 * C + max(need, C) * 1.1:.0f} mm each way; make the chart larger or plan "
             "for a smaller blur")
-    _, nx, ny, cw, ch, sx, sy = best
+    return best[1:]
+
+
+def _edges(corners, rect_id, first_id, T):
+    """The four edges of a rectangle (clockwise corners), each with its measured segment
+    (trimmed by ``T`` at both ends) and the normal towards the light side."""
+    edges = []
+    for k in range(4):
+        p0, p1 = corners[k], corners[(k + 1) % 4]
+        u = (p1 - p0) / np.linalg.norm(p1 - p0)
+        n_out = np.array([u[1], -u[0]])     # clockwise corners: outward normal
+        vertical = abs(u[1]) > abs(u[0])
+        edges.append({
+            "id": first_id + k, "rect": rect_id,
+            "p0_mm": p0.round(6).tolist(), "p1_mm": p1.round(6).tolist(),
+            "roi_p0_mm": (p0 + T * u).round(6).tolist(),
+            "roi_p1_mm": (p1 - T * u).round(6).tolist(),
+            "normal_to_light": n_out.round(9).tolist(),
+            "dark_side": "right",   # walking p0 -> p1 (y down): rectangle on the right
+            "orientation": "vertical" if vertical else "horizontal"})
+    return edges
+
+
+def _markers(d: ChartDesign):
+    """Markers in three corners, inside the border margin, one quiet cell around each; the
+    ids (a triple from the dictionary) follow from the design, so charts differ."""
+    cell = d.clearance_mm / (MARKER_CELLS + 2)
+    M = MARKER_CELLS * cell
+    base = 3 * (zlib.crc32(f"{d.width_mm:g}x{d.height_mm:g}/{d.max_blur_radius_px:.2f}/"
+                           f"{d.slant_deg:g}".encode()) % 16)
+    origins = [(cell, cell), (d.width_mm - cell - M, cell), (cell, d.height_mm - cell - M)]
+    markers = [{"id": base + k, "corners_mm": np.round([[x0, y0], [x0 + M, y0], [x0 + M, y0 + M],
+                                                        [x0, y0 + M]], 6).tolist()}
+               for k, (x0, y0) in enumerate(origins)]
+    return markers, cell
+
+
+def layout(design: ChartDesign) -> dict:
+    """Rectangles, edges and markers of a chart (the content of chart.yaml)."""
+    d = design
+    _check_design(d)
+    C, T = d.clearance_mm, d.end_trim_mm
+    nx, ny, cw, ch, sx, sy = _grid(d)
     R = _rot(d.slant_deg)
     half = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2.0   # TL TR BR BL
     rects, edges = [], []
@@ -136,28 +187,8 @@ def layout(design: ChartDesign) -> dict:
             centre = np.array([C + i * (cw + C) + cw / 2, C + j * (ch + C) + ch / 2])
             corners = centre + half @ R.T
             rects.append({"id": len(rects), "corners_mm": corners.round(6).tolist()})
-            for k in range(4):
-                p0, p1 = corners[k], corners[(k + 1) % 4]
-                u = (p1 - p0) / np.linalg.norm(p1 - p0)
-                n_out = np.array([u[1], -u[0]])     # clockwise corners: outward normal
-                vertical = abs(u[1]) > abs(u[0])
-                edges.append({
-                    "id": len(edges), "rect": rects[-1]["id"],
-                    "p0_mm": p0.round(6).tolist(), "p1_mm": p1.round(6).tolist(),
-                    "roi_p0_mm": (p0 + T * u).round(6).tolist(),
-                    "roi_p1_mm": (p1 - T * u).round(6).tolist(),
-                    "normal_to_light": n_out.round(9).tolist(),
-                    "dark_side": "right",   # walking p0 -> p1 (y down): rectangle on the right
-                    "orientation": "vertical" if vertical else "horizontal"})
-    # markers in three corners, inside the border margin, one quiet cell around each
-    cell = C / (MARKER_CELLS + 2)
-    M = MARKER_CELLS * cell
-    base = 3 * (zlib.crc32(f"{d.width_mm:g}x{d.height_mm:g}/{d.max_blur_radius_px:.2f}/"
-                           f"{d.slant_deg:g}".encode()) % 16)
-    origins = [(cell, cell), (d.width_mm - cell - M, cell), (cell, d.height_mm - cell - M)]
-    markers = [{"id": base + k, "corners_mm": np.round([[x0, y0], [x0 + M, y0], [x0 + M, y0 + M],
-                                                        [x0, y0 + M]], 6).tolist()}
-               for k, (x0, y0) in enumerate(origins)]
+            edges += _edges(corners, rects[-1]["id"], len(edges), T)
+    markers, cell = _markers(d)
     return {"nx": nx, "ny": ny, "rects": rects, "edges": edges, "markers": markers,
             "marker_cell_mm": cell}
 

@@ -275,38 +275,21 @@ def _in_view(H, P, shape):
     return bool(np.all((q >= 0) & (q <= (shape[1] - 1, shape[0] - 1))))
 
 
-def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
-    """Locate the chart in a linear image: ArUco for identity and orientation when the
-    markers decode, the rectangles (blur-robust) for the homography chart-mm -> image px.
-    ``expected_px_per_mm`` (from the capture's distance and the camera, eq. 15 with the
-    magnification D_i/D_o) checks that the spec's physical size matches the image within
-    20 %. Every rectangle the homography puts fully in view must be found. Raises
-    ChartNotFound with the reason."""
-    spec_rects = [np.asarray(r["corners_mm"], np.float64) for r in spec["rectangles"]]
-    spec_ids = {m["id"]: np.asarray(m["corners_mm"], np.float64) for m in spec["markers"]}
-    found = _decode_markers(img)
-    ours = {i: c for i, c in found.items() if i in spec_ids}
-    foreign = sorted(set(found) - set(spec_ids))
-    if foreign and not ours:
-        raise ChartNotFound(f"ArUco marker id(s) {foreign} in the image are not on chart "
-                            f"{spec['chart_id']} (ids {sorted(spec_ids)}): wrong target spec?")
-    quads = find_rectangles(img, len(spec_rects))
-    if not quads:
-        raise ChartNotFound(f"no dark rectangles of chart {spec['chart_id']} found")
-    notes = []
+def _hypotheses(ours, spec_ids, spec_rects, quads):
+    """Candidate homographies: from the decoded markers, or (none decoded) every pairing of
+    a found quad with a spec rectangle in each of its four rotations."""
     if ours:
-        H0 = _fit_h(np.concatenate([spec_ids[i] for i in ours]),
-                    np.concatenate(list(ours.values())))
-        hyps = [H0]
-        method = "markers+rectangles"
-    else:
-        hyps = []
-        for q in quads:
-            for P in spec_rects:
-                for r in range(4):
-                    hyps.append(cv2.getPerspectiveTransform(P.astype(np.float32),
-                                                            np.roll(q, -r, 0).astype(np.float32)))
-        method = "rectangles+template"
+        return [_fit_h(np.concatenate([spec_ids[i] for i in ours]),
+                       np.concatenate(list(ours.values())))], "markers+rectangles"
+    hyps = [cv2.getPerspectiveTransform(P.astype(np.float32),
+                                        np.roll(q, -r, 0).astype(np.float32))
+            for q in quads for P in spec_rects for r in range(4)]
+    return hyps, "rectangles+template"
+
+
+def _refine(hyps, spec_rects, quads):
+    """Each hypothesis that matches at least half the rectangles, refitted to all the corners
+    it matches: (n matched, rms, H)."""
     scored = []
     for H in hyps:
         pairs, rms = _match(H, spec_rects, quads)
@@ -315,14 +298,16 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
                         np.concatenate([q for _, q in pairs]))
             pairs, rms = _match(Hf, spec_rects, quads)
             scored.append((len(pairs), rms, Hf))
-    if not scored:
-        raise ChartNotFound(f"found {len(quads)} dark rectangle(s) but they do not match the "
-                            f"{len(spec_rects)} of chart {spec['chart_id']}")
+    return scored
+
+
+def _by_template(img, spec, scored, size):
+    """Of the hypotheses matching the most rectangles, the distinct ones (the grid's
+    symmetries put the chart origin in different places) decided by the blurred chart
+    template: (correlation, n, rms, H, notes)."""
     n_best = max(s[0] for s in scored)
     best = [s for s in scored if s[0] == n_best]
-    size = np.sqrt(cv2.contourArea(quads[0].astype(np.float32)))
     sigma = max(TEMPLATE_SIGMA_MIN_PX, TEMPLATE_SIGMA_FRACTION * size)
-    # distinct hypotheses (the grid's symmetries): decide by the blurred chart template
     distinct = []
     for s in sorted(best, key=lambda s: s[1]):
         c = cv2.perspectiveTransform(np.array([[[0.0, 0.0]]]), s[2]).ravel()
@@ -330,10 +315,16 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
             distinct.append((*s, c))
     corr = [(_template_correlation(img, spec, d[2], sigma), d) for d in distinct]
     score, (n, rms, H, _) = max(corr, key=lambda t: t[0])
+    notes = []
     if len(distinct) > 1:
         others = sorted(c for c, _ in corr)[-2]
         notes.append(f"orientation from the chart template: correlation {score:.2f} "
                      f"vs {others:.2f}")
+    return score, n, rms, H, notes
+
+
+def _check(img, spec, spec_rects, score, n, rms, H, size, expected_px_per_mm):
+    """Raise ChartNotFound if the located chart is not the spec's (see module docstring)."""
     if score < MIN_CORRELATION:
         raise ChartNotFound(f"the image does not look like chart {spec['chart_id']} "
                             f"(template correlation {score:.2f} < {MIN_CORRELATION:g}): "
@@ -352,4 +343,32 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
     if rms > max(MAX_RMS_PX, MAX_RMS_FRACTION * size):
         raise ChartNotFound(f"rectangle corners deviate {rms:.1f} px rms from a homography of "
                             f"chart {spec['chart_id']}: wrong target spec or strong distortion?")
+
+
+def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
+    """Locate the chart in a linear image: ArUco for identity and orientation when the
+    markers decode, the rectangles (blur-robust) for the homography chart-mm -> image px.
+    ``expected_px_per_mm`` (from the capture's distance and the camera, eq. 15 with the
+    magnification D_i/D_o) checks that the spec's physical size matches the image within
+    20 %. Every rectangle the homography puts fully in view must be found. Raises
+    ChartNotFound with the reason."""
+    spec_rects = [np.asarray(r["corners_mm"], np.float64) for r in spec["rectangles"]]
+    spec_ids = {m["id"]: np.asarray(m["corners_mm"], np.float64) for m in spec["markers"]}
+    found = _decode_markers(img)
+    ours = {i: c for i, c in found.items() if i in spec_ids}
+    foreign = sorted(set(found) - set(spec_ids))
+    if foreign and not ours:
+        raise ChartNotFound(f"ArUco marker id(s) {foreign} in the image are not on chart "
+                            f"{spec['chart_id']} (ids {sorted(spec_ids)}): wrong target spec?")
+    quads = find_rectangles(img, len(spec_rects))
+    if not quads:
+        raise ChartNotFound(f"no dark rectangles of chart {spec['chart_id']} found")
+    hyps, method = _hypotheses(ours, spec_ids, spec_rects, quads)
+    scored = _refine(hyps, spec_rects, quads)
+    if not scored:
+        raise ChartNotFound(f"found {len(quads)} dark rectangle(s) but they do not match the "
+                            f"{len(spec_rects)} of chart {spec['chart_id']}")
+    size = np.sqrt(cv2.contourArea(quads[0].astype(np.float32)))
+    score, n, rms, H, notes = _by_template(img, spec, scored, size)
+    _check(img, spec, spec_rects, score, n, rms, H, size, expected_px_per_mm)
     return Detection(H, sorted(ours), n, rms, score, method, notes)
