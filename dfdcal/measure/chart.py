@@ -194,6 +194,8 @@ def layout(design: ChartDesign) -> dict:
 
 
 def chart_spec(design: ChartDesign, png_name="chart.png", pdf_name="chart.pdf") -> dict:
+    """The chart.yaml content of a design: id, sizes, design values, markers, rectangles
+    and edges, rounded as written (:func:`dfdcal.io.chartspec.write_spec`)."""
     d = design
     lay = layout(d)
     chart_id = (f"dfdcal-{d.width_mm:g}x{d.height_mm:g}mm-R{d.max_blur_radius_px:.1f}px-"

@@ -97,6 +97,9 @@ def _row_centroids(strip: Strip, line, half_cols):
 
 @dataclass
 class EdgeFit:
+    """The fitted edge ``x(row)`` (a polynomial of degree 1 or 2 in the working frame), the
+    rms of the rows' centroids about it and the rms their noise alone predicts."""
+
     coef: np.ndarray          # polynomial in t = (row - row_mid) / row_half, highest first
     row_mid: float
     row_half: float
