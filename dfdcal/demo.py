@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 import warnings
@@ -94,6 +95,29 @@ def _stage(report, name, log, t0):
     return time.perf_counter()
 
 
+@contextlib.contextmanager
+def _progress_bar(enabled: bool, desc: str, unit: str):
+    """(progress callback, log) for a stage: a tqdm bar on stderr and messages written
+    above it, or (None, None) when ``enabled`` is False."""
+    if not enabled:
+        yield None, None
+        return
+    from tqdm import tqdm
+
+    bars = []
+
+    def progress(done, total, what):
+        if not bars:
+            bars.append(tqdm(total=total, desc=desc, unit=unit, file=sys.stderr))
+        bars[0].update(done - bars[0].n)
+
+    try:
+        yield progress, lambda m: tqdm.write(m, file=sys.stderr)
+    finally:
+        for b in bars:
+            b.close()
+
+
 def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
@@ -104,9 +128,11 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     from dfdcal.fit.run import fit_file
     from dfdcal.io.images import write_float_map
     from dfdcal.io.measurements import write_measurements
-    from dfdcal.measure.edge import measure_manifest
+    from dfdcal.measure.capture import measure_manifest
     from dfdcal.measure.chart import design_for_camera, write_chart
+    from dfdcal.plots.chart import write_chart_pdf
     from dfdcal.plots.depth import write_preview
+    from dfdcal.plots.measure import plot_captures
     from dfdcal.table.request import TableRequest, build_table_file
 
     out = Path(out_dir)
@@ -121,7 +147,8 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     log(f"dfdcal demo: reference camera {cam.focal_length_m * 1e3:g} mm, focus "
         f"{cam.focus_distance_m:g} m, f/{cam.f_numbers[0]:g} and f/{cam.f_numbers[1]:g}, "
         f"range {near}-{far} m; simulated lens: {lens.family} (outside the fitted families)")
-    write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
+    chart = write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
+    write_chart_pdf(out / "chart" / chart["pdf"], chart)
     plan = plan_range(cam, near, far)
     with tqdm(desc="simulate captures", unit="capture", file=sys.stderr,
               disable=not progress) as bar:
@@ -132,8 +159,9 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
             if progress else None)
     t = _stage(report, "simulate calibration", log, t)
 
-    meas = measure_manifest(manifest, plots_dir=out / "plots" / "measure", progress=progress,
-                            log=lambda m: None)
+    with _progress_bar(progress, "measure captures", "capture") as (bar, notes):
+        meas = measure_manifest(manifest, keep_images=True, progress=bar, log=notes)
+    plot_captures(out / "plots" / "measure", meas)
     write_measurements(out / "measurements.h5", meas.measurements)
     t = _stage(report, "measure", log, t)
 
