@@ -27,11 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dfdcal.fit.run import Prior, fit_measurements, simulate_measurements  # noqa: E402
-from dfdcal.optics.lens import GaussianLens, ThinLens  # noqa: E402
-from dfdcal.optics.families import blur_radius_px, get_family, make_lens  # noqa: E402
-from dfdcal.optics.camera import REFERENCE_CAMERA as NOMINAL  # noqa: E402
-from dfdcal.optics.camera import Camera, inverse_spaced  # noqa: E402
+from dfdcal.fit.run import Prior, fit_measurements, simulate_measurements
+from dfdcal.optics.camera import REFERENCE_CAMERA as NOMINAL
+from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.optics.families import blur_radius_px, get_family, make_lens
+from dfdcal.optics.lens import GaussianLens, ThinLens
 
 BEGIN, END = "<!-- BEGIN fit benchmark -->", "<!-- END fit benchmark -->"
 
@@ -138,7 +138,7 @@ def report(rows, tm, args, distances, held_out) -> str:
               f"samples; `--model auto` (MAP of all four families, emcee on the chosen "
               f"`{tm['family']}`: {tm['diag']['n_walkers']} walkers x {tm['diag']['n_steps']} "
               f"steps, tau {np.max(tm['diag']['tau']):.1f}, {tm['diag']['message']}).", "",
-              f"| wall time | CPU time | MAP evaluations |", "|---|---|---|",
+              "| wall time | CPU time | MAP evaluations |", "|---|---|---|",
               f"| {tm['wall']:.1f} s | {tm['cpu']:.1f} s | {tm['diag']['map_evaluations']} |", "",
               "Model comparison of that run:", "",
               "| family | k | ln L | BIC | dBIC |", "|---|---|---|---|---|"]
@@ -173,7 +173,7 @@ def main():
     if BEGIN not in doc:
         doc += f"\n{BEGIN}\n{END}\n"
     out.write_text(re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda m: text, doc,
-                          flags=re.S))
+                          flags=re.DOTALL))
 
 
 if __name__ == "__main__":

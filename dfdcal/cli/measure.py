@@ -1,0 +1,34 @@
+"""`dfdcal measure`: slanted-edge ESF -> LSF -> MTF of every capture."""
+
+from __future__ import annotations
+
+import click
+
+from dfdcal.cli.bars import progress_bar
+
+
+@click.command(short_help="Edge ESF/LSF/MTF of every capture -> measurements.h5.")
+@click.argument("manifest", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default="measurements.h5",
+              show_default=True, help="Measurements file (docs/measurements-format.md).")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
+              help="Write a PNG per capture (edge regions, ESF, LSF, MTF) into this folder.")
+@click.option("--skip-bad", is_flag=True,
+              help="Report and leave out captures that cannot be measured instead of stopping.")
+@click.option("--channel", type=click.Choice(["luma", "r", "g", "b"]), default="luma",
+              show_default=True, help="Colour frames: luminance or one channel.")
+def measure(manifest, output, plots_dir, skip_bad, channel):
+    """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5."""
+    from dfdcal.io.measurements import write_measurements
+    from dfdcal.measure.capture import measure_manifest
+
+    with progress_bar("measure captures", "capture") as (progress, note):
+        res = measure_manifest(manifest, channel, skip_bad, keep_images=plots_dir is not None,
+                               progress=progress, log=note)
+    if plots_dir is not None:
+        from dfdcal.plots.measure import plot_captures
+
+        plot_captures(plots_dir, res)
+    write_measurements(output, res.measurements)
+    click.echo(res.table())
+    click.echo(f"wrote {output}")

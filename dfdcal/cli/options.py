@@ -1,0 +1,55 @@
+"""Options and helpers shared by several commands."""
+
+from __future__ import annotations
+
+import click
+
+from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera
+
+
+def camera_options(f):
+    """The camera/range options shared by commands that take a thin-lens camera."""
+    ref = REFERENCE_CAMERA
+    opts = [
+        click.option("--focal-length-mm", type=float, default=ref.focal_length_m * 1e3,
+                     show_default=True, help="Focal length F."),
+        click.option("--focus-m", type=float, default=ref.focus_distance_m, show_default=True,
+                     help="Focus distance (object distance in sharp focus)."),
+        click.option("--f1", type=float, default=ref.f_numbers[0], show_default=True,
+                     help="f-number of image 1 (the smaller aperture)."),
+        click.option("--f2", type=float, default=ref.f_numbers[1], show_default=True,
+                     help="f-number of image 2 (the larger aperture)."),
+        click.option("--pixel-um", type=float, default=ref.pixel_pitch_m * 1e6,
+                     show_default=True, help="Sensor pixel pitch."),
+        click.option("--near", type=float, default=REFERENCE_RANGE[0], show_default=True,
+                     help="Near end of the working range, metres."),
+        click.option("--far", type=float, default=REFERENCE_RANGE[1], show_default=True,
+                     help="Far end of the working range, metres."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def make_camera(focal_length_mm, focus_m, f1, f2, pixel_um) -> Camera:
+    return Camera(focal_length_mm * 1e-3, focus_m, pixel_um * 1e-6, (f1, f2))
+
+
+
+def _command_line(ctx, params=None) -> str:
+    """The running command with every option that has a value (``params`` overrides
+    ctx.params, e.g. with resolved defaults), as a shell line: running it again rebuilds
+    the same artifact even if defaults change."""
+    import shlex
+
+    params = {**ctx.params, **(params or {})}
+    parts = ["dfdcal", ctx.info_name]
+    for p in ctx.command.params:
+        v = params.get(p.name)
+        if isinstance(p, click.Argument):
+            parts.append(str(v))
+        elif v is True:
+            parts.append(max(p.opts, key=len))
+        elif v is not None and v is not False:
+            parts += [max(p.opts, key=len), str(v)]
+    return " ".join(shlex.quote(x) for x in parts)
