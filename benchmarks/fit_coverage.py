@@ -27,9 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dfdcal.fit.run import Prior, fit_measurements, simulate_measurements  # noqa: E402
+from dfdcal.fit.prior import Prior  # noqa: E402
+from dfdcal.fit.run import fit_measurements  # noqa: E402
 from dfdcal.optics.lens import GaussianLens, ThinLens  # noqa: E402
-from dfdcal.optics.families import blur_radius_px, get_family, make_lens  # noqa: E402
+from dfdcal.optics.families import blur_radius_px, family_lens, get_family  # noqa: E402
+from dfdcal.simulate.measurements import simulate_measurements  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA as NOMINAL  # noqa: E402
 from dfdcal.optics.camera import Camera, inverse_spaced  # noqa: E402
 
@@ -54,7 +56,7 @@ def draw_truth(family_name, rng):
         return GaussianLens(cam)
     if family_name == "pillbox":
         return ThinLens(cam)
-    return make_lens(fam, theta, NOMINAL.pixel_pitch_m)
+    return family_lens(fam, theta, NOMINAL.pixel_pitch_m)
 
 
 def coverage(n_sets, family, distances, held_out, edges, noise, walkers, steps, seed):
@@ -65,8 +67,7 @@ def coverage(n_sets, family, distances, held_out, edges, noise, walkers, steps, 
         ms = simulate_measurements(truth, distances, nominal=NOMINAL, edges_per_capture=edges,
                                    noise=noise, seed=seed + 1000 + k)
         t0 = time.perf_counter()
-        out = fit_measurements(ms, model=family, n_walkers=walkers, n_steps=steps, seed=k,
-                               progress=False)
+        out = fit_measurements(ms, model=family, n_walkers=walkers, n_steps=steps, seed=k)
         s = out.record.samples
         row = {"set": k, "seconds": time.perf_counter() - t0,
                "converged": bool(out.record.diagnostics["converged"]),
@@ -93,7 +94,7 @@ def timing(seed=0):
                                edges_per_capture=8, seed=seed)
     n_points = sum(e.x_px.size for c in ms.captures for e in c.edges)
     w0, c0 = time.perf_counter(), time.process_time()
-    out = fit_measurements(ms, progress=False)
+    out = fit_measurements(ms)
     return {"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0,
             "family": out.record.family, "n_points": n_points,
             "n_edges": sum(len(c.edges) for c in ms.captures),

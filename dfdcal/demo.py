@@ -96,9 +96,11 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
     import tifffile
+    from tqdm import tqdm
 
     from dfdcal.depth.run import run_depth, write_preview
     from dfdcal.fit.run import fit_file
+    from dfdcal.plots.fit import write_plots
     from dfdcal.table.build import build_table, open_source
     from dfdcal.io.images import write_float_map
     from dfdcal.io.measurements import write_measurements
@@ -134,9 +136,20 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     fits = {}
     for label, model in (("parametric", "auto"), ("measured", "measured")):
         path = out / f"psf_{label}.h5"
-        res = fit_file(out / "measurements.h5", path, model, seed=seed, progress=progress,
-                       plots_dir=out / "plots" / f"fit_{label}",
+        bars = []                 # the emcee bar appears when sampling starts
+
+        def fit_progress(done, total, what):
+            if not bars:
+                bars.append(tqdm(total=total, desc=what, leave=False))
+            bars[0].update(done - bars[0].n)
+
+        res = fit_file(out / "measurements.h5", path, model, seed=seed,
+                       progress=fit_progress if progress else None,
                        command_line=f"dfdcal fit measurements.h5 -o {path.name} --model {model}")
+        for bar in bars:
+            bar.close()
+        res.report.append("plots: " + ", ".join(
+            str(p) for p in write_plots(res, out / "plots" / f"fit_{label}")))
         fits[label] = path
         if label == "parametric":
             report.family = res.record.family

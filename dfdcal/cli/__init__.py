@@ -419,10 +419,28 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
     family is fitted to every used edge at once: MAP by nlopt, posterior by emcee, families
     compared by BIC. Priors come from the nominal camera in the measurements file.
     """
+    from tqdm import tqdm
+
     from dfdcal.fit.run import fit_file
 
-    out = fit_file(measurements, output, model, walkers, steps, seed, global_opt, local_opt,
-                   wavelength_nm * 1e-9, plots_dir, _command_line(click.get_current_context()))
+    bars = []                     # the emcee bar appears when sampling starts
+
+    def progress(done, total, what):
+        if not bars:
+            bars.append(tqdm(total=total, desc=what, file=sys.stderr, leave=False))
+        bars[0].update(done - bars[0].n)
+
+    try:
+        out = fit_file(measurements, output, model, walkers, steps, seed, global_opt, local_opt,
+                       wavelength_nm * 1e-9, _command_line(click.get_current_context()),
+                       progress=progress)
+    finally:
+        for bar in bars:
+            bar.close()
+    if plots_dir is not None:
+        from dfdcal.plots.fit import write_plots
+
+        out.report.append("plots: " + ", ".join(str(p) for p in write_plots(out, plots_dir)))
     for line in out.report:
         click.echo(line)
     rec = out.record

@@ -42,7 +42,7 @@ import numpy as np
 from dfdcal import __version__
 from dfdcal.io.atomic import atomic_path
 from dfdcal.errors import InputError
-from dfdcal.optics.families import MeasuredLens, get_family, make_lens
+from dfdcal.optics.families import MeasuredLens, family_lens, get_family
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-psf"
@@ -197,7 +197,7 @@ class PSFFile:
         nominal = self.nominal_camera.f_numbers
         if self.family != "measured":
             family = get_family(self.family, **self.family_config)
-            return make_lens(family, theta, pitch, nominal)
+            return family_lens(family, theta, pitch, nominal)
         t = measured or self.measured
         F, Df, f1, f2 = (float(v) for v in theta[:4])
         return MeasuredLens(Camera(F, Df, pitch, (f1, f2)), t.distances_m, t.f_numbers, t.rho,

@@ -18,7 +18,7 @@ They enter only through the signed thin-lens blur radius of eq. (7) in pixels, e
 which is affine in 1/D_o. Blur measured against distance therefore identifies only the
 focus distance D_f (the common zero of both lines) and the two slopes
 A_i = P F^2 / (2 f_i (D_f - F)); F and the f-numbers are degenerate along F^2 / f_i = const
-and are separated only by their priors (see dfdcal.fit.run and docs/fit.md).
+and are separated only by their priors (see dfdcal.fit.prior and docs/fit.md).
 
 Family-specific shape parameters:
 
@@ -318,8 +318,8 @@ class ModelLens:
         return self.model.psf(R, f, self.shape, self.camera.pixel_pitch_m)
 
 
-def make_lens(family: Family, theta, pixel_pitch_m: float,
-              nominal_f_numbers: tuple[float, float] | None = None) -> ModelLens:
+def family_lens(family: Family, theta, pixel_pitch_m: float,
+                nominal_f_numbers: tuple[float, float] | None = None) -> ModelLens:
     """The lens of ``family`` for physical parameters ``theta`` (order of :func:`param_names`)."""
     theta = [float(t) for t in theta]
     F, Df, f1, f2 = theta[:4]

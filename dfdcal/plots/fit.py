@@ -6,16 +6,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from dfdcal.fit.run import FitOutput
+from dfdcal.optics.families import blur_radius_px
 
-from dfdcal.fit.run import FitOutput  # noqa: E402
-from dfdcal.optics.families import blur_radius_px  # noqa: E402
-
-_BAND_DRAWS = 200
+#: Posterior draws behind the LSF bands (and twice as many behind the blur bands).
+BAND_DRAWS = 200
 
 
 def _setting_data(lik, s):
@@ -36,7 +34,7 @@ def _grid_row(lik, L, s):
     return x, L[..., lik.g_offset[g]:lik.g_offset[g] + n]
 
 
-def _draws(out: FitOutput, m=_BAND_DRAWS):
+def _draws(out: FitOutput, m=BAND_DRAWS):
     if out.posterior is None or len(out.record.samples) == 0:
         return None
     rng = np.random.default_rng(0)
@@ -91,7 +89,7 @@ def plot_blur(out: FitOutput, path):
     cam = lik.edges.camera
     d = np.linspace(lik.s_distance.min() * 0.98, lik.s_distance.max() * 1.02, 200)
     fig, ax = plt.subplots(figsize=(6, 4))
-    draws = _draws(out, 400)
+    draws = _draws(out, 2 * BAND_DRAWS)
     for i, color in ((0, "tab:blue"), (1, "tab:green")):
         f_map = out.map.theta[2 + i]
         ax.plot(d, np.abs(blur_radius_px(out.map.theta[0], out.map.theta[1], f_map, d,

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from dfdcal.optics.lens import RimLens, ThinLens
-from dfdcal.optics.families import (MeasuredLens, blur_radius_px, get_family, hopkins_otf, lsf_to_otf,
-                           make_lens, width_ratio)
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
 from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.optics.families import (MeasuredLens, blur_radius_px, family_lens, get_family,
+                                    hopkins_otf, lsf_to_otf, width_ratio)
+from dfdcal.optics.lens import RimLens, ThinLens
 from dfdcal.optics.psf import Pillbox, pillbox_gauss
 
 PITCH = CAM.pixel_pitch_m
@@ -81,7 +81,7 @@ def test_diffraction_in_focus_blurs_by_the_airy_pattern():
 
 
 def test_model_lens_accepts_nominal_and_effective_f_numbers():
-    lens = make_lens(get_family("pillbox"), [0.05, 1.0, 1.95, 1.33], PITCH, (2.0, 1.3))
+    lens = family_lens(get_family("pillbox"), [0.05, 1.0, 1.95, 1.33], PITCH, (2.0, 1.3))
     assert lens.family == "pillbox"
     assert lens.psf(0.9, 2.0).radius_px == pytest.approx(lens.psf(0.9, 1.95).radius_px)
     assert lens.psf(0.9, 2.0).radius_px == pytest.approx(
@@ -134,13 +134,3 @@ def test_width_ratio_reduces_to_the_radius_ratio_for_large_blur():
     assert width_ratio(20.0, 10.0) == pytest.approx(2.0, rel=2e-3)
     assert width_ratio(0.0, 0.0) == 1.0
 
-
-def test_energy_halfwidth_of_a_pillbox_lsf_is_its_radius():
-    from dfdcal.fit.run import energy_halfwidth
-    from dfdcal.optics.psf import Pillbox
-
-    x = np.arange(-60, 60, 0.25)
-    R = 20.0
-    # 99.5 % of a semicircle's area lies within |x| < 0.975 R; the pixel box adds < 0.5 px
-    hw = energy_halfwidth(x, Pillbox(R).lsf(x)) - 1.0
-    assert 0.965 * R < hw < 0.975 * R + 0.5

@@ -1,0 +1,59 @@
+"""The non-parametric `measured` model: per setting the mean measured OTF of its edges.
+
+Each edge's LSF, centred by its fitted offset, becomes a radial OTF slice by the
+projection-slice theorem (eq. 74-77, :func:`dfdcal.optics.families.lsf_to_otf`); a setting's
+operator is the mean over its edges, and every edge's OTF is kept for the bootstrap posterior
+(dfdcal.io.psffile). Between settings :class:`dfdcal.optics.families.MeasuredLens`
+interpolates in blur radius with the best parametric camera.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dfdcal.fit.likelihood import Likelihood
+from dfdcal.io.psffile import MeasuredTable
+from dfdcal.optics.families import lsf_to_otf
+
+#: Frequencies of the measured OTFs (cy/px): the 1/4-px measured LSF resolves up to 2 cy/px.
+MEASURED_RHO = np.linspace(0.0, 2.0, 513)
+#: Fraction of an LSF's area inside its support half-width.
+ENERGY_FRACTION = 0.995
+#: Margin (px) added to the energy half-width.
+SUPPORT_MARGIN_PX = 1.0
+
+
+def energy_halfwidth(x_px, lsf, fraction: float = ENERGY_FRACTION) -> float:
+    """Half-width |x| outside which at most (1 - fraction) / 2 of the LSF's area lies on
+    each side, plus SUPPORT_MARGIN_PX of margin."""
+    x_px, lsf = np.asarray(x_px, float), np.asarray(lsf, float)
+    cum = np.cumsum(lsf * np.gradient(x_px))
+    cum /= cum[-1]
+    tail = (1.0 - fraction) / 2.0
+    lo = x_px[np.searchsorted(cum, tail)]
+    hi = x_px[min(np.searchsorted(cum, 1.0 - tail), x_px.size - 1)]
+    return float(max(abs(lo), abs(hi))) + SUPPORT_MARGIN_PX
+
+
+def measured_table(lik: Likelihood, theta) -> MeasuredTable:
+    """The `measured` model: per setting the mean OTF (eq. 74-77) of its edges, each centred
+    by its fitted offset; every edge's OTF is kept for the bootstrap posterior.
+
+    ``theta`` (the best parametric MAP) supplies the effective f-number of each setting.
+    """
+    ed = lik.edges
+    keys = list(zip(np.round(ed.distance_m, 9), ed.f_index))
+    s_keys = list(zip(lik.s_distance, lik.s_f_index))
+    setting = np.array([s_keys.index(k) for k in keys])
+    edge_otf = np.array([lsf_to_otf(ed.x[e] - lik.shifts[e], ed.y[e], MEASURED_RHO)
+                         for e in range(ed.n_edges)])
+    n = len(s_keys)
+    otf = np.array([edge_otf[setting == s].mean(axis=0) for s in range(n)])
+    # Support from where the energy is, not from the measurement strip (which is 2.25 R
+    # wide so as to see the whole blur): the median over a setting's edges resists noise.
+    halfwidth = np.array([energy_halfwidth(ed.x[e] - lik.shifts[e], ed.y[e])
+                          for e in range(ed.n_edges)])
+    support = np.array([float(np.median(halfwidth[setting == s])) for s in range(n)])
+    f_eff = np.where(lik.s_f_index == 0, theta[2], theta[3])
+    return MeasuredTable(lik.s_distance.copy(), f_eff, MEASURED_RHO.copy(), otf, support,
+                         edge_otf, setting)

@@ -1,0 +1,210 @@
+"""The MAP of a family by nlopt (Johnson, The NLopt nonlinear-optimization package).
+
+The search runs in box-normalized identified coordinates (dfdcal.fit.identified:
+ln F, D_f, ln A_1, ln A_2, shape), with the noise scale profiled (s^2 = chi2 / N):
+
+1. a global search (default GN_CRS2_LM, controlled random search with local mutation,
+   Kaelo & Ali 2006: robust on a smooth, bounded, low-dimensional problem within ~1000
+   evaluations, and seedable);
+2. a local polish (default LN_BOBYQA, Powell 2009: derivative-free quadratic trust region
+   with bounds, fast on smooth objectives) and an exact line search along the prior-only
+   ln F ridge, repeated after refining the per-edge offsets by Gauss-Newton;
+3. a last local run in coordinates whitened by the Hessian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import nlopt
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from dfdcal.fit.identified import from_identified, identified_box, to_identified
+from dfdcal.fit.likelihood import Likelihood
+from dfdcal.fit.prior import LOG_NOISE_BOUNDS
+
+GLOBAL_ALGORITHMS = ("GN_CRS2_LM", "GN_DIRECT_L", "GN_ISRES", "GN_ESCH", "none")
+LOCAL_ALGORITHMS = ("LN_BOBYQA", "LN_SBPLX", "LN_NELDERMEAD", "LN_COBYLA")
+
+#: Evaluation budgets per dimension + 1: the global search needs ~1000 on the 5-7
+#: parameters of a family; a local polish converges well within its budget.
+GLOBAL_EVALS_PER_DIM = 150
+LOCAL_EVALS_PER_DIM = 200
+#: Relative x tolerance (box units) of the global search: it only has to find the basin.
+GLOBAL_XTOL_REL = 1e-4
+#: Relative x tolerance of the local polish.
+LOCAL_XTOL_REL = 1e-7
+#: Absolute tolerance in ln posterior: far below anything the data resolve.
+FTOL_ABS = 1e-4
+#: First step of a local method, in box units (2 % of each prior range).
+LOCAL_INITIAL_STEP = 0.02
+#: The whitened polish searches z in [-50, 50]^d (Hessian sd units), first step one sd.
+WHITENED_BOUND = 50.0
+WHITENED_INITIAL_STEP = 1.0
+#: Objective outside the prior box: a large finite value keeps the bounded local methods stable.
+OUTSIDE_BOX = 1e30
+#: Rounds of (local polish, offset refinement) after the first.
+SHIFT_ROUNDS = 2
+#: The rounds stop once no edge offset moves by more than this (px).
+SHIFT_CONVERGED_PX = 1e-3
+#: Gauss-Newton iterations of the edge offsets per round, the largest step per iteration
+#: and the largest offset (px): the measured edge position is good to a small fraction of a pixel.
+SHIFT_ITERATIONS = 3
+SHIFT_STEP_MAX_PX = 0.25
+SHIFT_MAX_PX = 1.0
+#: x tolerance (box units) of the line search along the ln F ridge.
+RIDGE_XATOL = 1e-7
+#: Central-difference step of the Hessian, in box units.
+HESSIAN_STEP = 1e-5
+#: Eigenvalues of the Hessian are floored at this fraction of the largest before whitening.
+EIGEN_FLOOR_REL = 1e-9
+#: A MAP within this fraction of its prior range from a bound is reported at the bound.
+AT_BOUND_REL = 1e-3
+#: The same for the (profiled) ln noise scale, absolute.
+AT_NOISE_BOUND = 1e-6
+
+
+@dataclass
+class MapResult:
+    """The MAP of one family: physical parameters, profiled ln s, ln L and ln posterior there."""
+
+    theta: np.ndarray
+    log_s: float
+    log_like: float
+    log_post: float
+    evaluations: int
+    at_bound: list[str]
+
+
+def _nlopt_run(algorithm: str, fun, x0, dim, max_eval, seed, tol=LOCAL_XTOL_REL, bounds=(0.0, 1.0),
+               initial_step=LOCAL_INITIAL_STEP):
+    """Minimize ``fun`` over the box ``bounds``^dim from ``x0``; (minimizer, evaluations)."""
+    opt = nlopt.opt(getattr(nlopt, algorithm), dim)
+    opt.set_lower_bounds(np.full(dim, bounds[0]))
+    opt.set_upper_bounds(np.full(dim, bounds[1]))
+    opt.set_min_objective(lambda u, grad: float(fun(u)))
+    opt.set_maxeval(int(max_eval))
+    opt.set_xtol_rel(tol)
+    opt.set_ftol_abs(FTOL_ABS)
+    if algorithm.startswith("LN_"):
+        opt.set_initial_step(initial_step)
+    nlopt.srand(int(seed))
+    x0 = np.clip(x0, *bounds)
+    try:
+        u = opt.optimize(x0)
+    except nlopt.RoundoffLimited:
+        u = x0
+    return np.asarray(u), opt.get_numevals()
+
+
+def hessian(fun, centre, step):
+    """Central-difference Hessian of a vectorized ``fun`` (rows -> values) in one call."""
+    d = len(centre)
+    E = np.eye(d) * step
+    pts = [centre + si * E[i] + sj * E[j] for i in range(d) for j in range(d)
+           for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+    v = fun(np.array(pts)).reshape(d, d, 4)
+    with np.errstate(invalid="ignore"):          # inf - inf next to a prior bound -> nan
+        H = (v[..., 0] - v[..., 1] - v[..., 2] + v[..., 3]) / (4 * np.outer(step, step))
+    return 0.5 * (H + H.T)
+
+
+def _along_ridge(single, u):
+    """Exact 1-D minimization over ln F at fixed identified q: the blur radii do not move,
+    only the prior does, a direction too flat for the local methods to follow."""
+    def f(t):
+        v = u.copy()
+        v[0] = t
+        return single(v)
+    r = minimize_scalar(f, bounds=(0.0, 1.0), method="bounded", options={"xatol": RIDGE_XATOL})
+    v = u.copy()
+    v[0] = r.x
+    return (v if r.fun < single(u) else u), r.nfev
+
+
+def _whitened_polish(objective, single, u, local_algorithm, seed):
+    """Local run in z with u = u0 + W z, W W^T = H^-1: the identified combinations are ~1e4
+    times sharper than the prior-only ln F direction, a conditioning on which derivative-free
+    local methods otherwise stop early. Returns (u, evaluations)."""
+    dim = len(u)
+    H = hessian(objective, u, np.full(dim, HESSIAN_STEP))
+    evals = 4 * dim * dim
+    if not np.all(np.isfinite(H)):               # on a prior bound
+        return u, evals
+    lam, V = np.linalg.eigh(H)
+    W = V / np.sqrt(np.clip(lam, EIGEN_FLOOR_REL * max(lam.max(), 1e-300), None))
+    z, n = _nlopt_run(local_algorithm, lambda z: single(u + W @ z), np.zeros(dim), dim,
+                      LOCAL_EVALS_PER_DIM * (dim + 1), seed,
+                      bounds=(-WHITENED_BOUND, WHITENED_BOUND), initial_step=WHITENED_INITIAL_STEP)
+    if single(u + W @ z) < single(u):
+        return u + W @ z, evals + n
+    return u, evals + n
+
+
+def find_map(lik: Likelihood, global_algorithm="GN_CRS2_LM", local_algorithm="LN_BOBYQA",
+             seed=0, global_evals=None, shift_rounds=SHIFT_ROUNDS) -> MapResult:
+    """MAP of the physical parameters (noise scale profiled), then per-edge shifts, repeated.
+
+    The optimizers work in box-normalized identified coordinates (:func:`to_identified`), and
+    the final polish in coordinates whitened by the Hessian (see the module docstring).
+    """
+    p = lik.prior
+    dim = len(p.center)
+    q_lo, q_hi = identified_box(p)
+    span = q_hi - q_lo
+    to_theta = lambda u: from_identified(q_lo + np.asarray(u) * span)      # noqa: E731
+
+    def objective(U):
+        """-ln posterior (noise profiled) for rows of U; OUTSIDE_BOX outside the prior box."""
+        th = to_theta(np.atleast_2d(U))
+        lp = p.log_prob(th)
+        out = np.full(len(th), OUTSIDE_BOX)
+        ok = np.isfinite(lp)
+        if ok.any():
+            out[ok] = -(lp[ok] + lik.profiled(th[ok])[0])
+        return out
+
+    single = lambda u: objective(u[None])[0]                               # noqa: E731
+    u = (to_identified(p.center) - q_lo) / span
+    evals = 0
+    if global_algorithm != "none":
+        u, n = _nlopt_run(global_algorithm, single, u, dim,
+                          global_evals or GLOBAL_EVALS_PER_DIM * (dim + 1), seed, GLOBAL_XTOL_REL)
+        evals += n
+    for _ in range(shift_rounds + 1):
+        u, n = _nlopt_run(local_algorithm, single, u, dim, LOCAL_EVALS_PER_DIM * (dim + 1), seed)
+        u, m = _along_ridge(single, u)
+        evals += n + m
+        if refine_shifts(lik, to_theta(u)) < SHIFT_CONVERGED_PX:
+            break
+    u, n = _whitened_polish(objective, single, u, local_algorithm, seed)
+    evals += n
+    theta = to_theta(u)
+    ll, log_s = lik.profiled(theta[None])
+    rel = (theta - p.lo) / (p.hi - p.lo)
+    at_bound = [name for name, r in zip(p.names, rel) if r < AT_BOUND_REL or r > 1 - AT_BOUND_REL]
+    if not LOG_NOISE_BOUNDS[0] + AT_NOISE_BOUND < log_s[0] < LOG_NOISE_BOUNDS[1] - AT_NOISE_BOUND:
+        at_bound.append("noise_scale")
+    return MapResult(theta, float(log_s[0]), float(ll[0]), float(ll[0] + p.log_prob(theta[None])[0]),
+                     evals, at_bound)
+
+
+def refine_shifts(lik: Likelihood, theta, iterations=SHIFT_ITERATIONS) -> float:
+    """Gauss-Newton for the per-edge centre offsets at fixed theta; returns the largest step.
+
+    model(x - delta - d) ~ m - d m', so each edge's step is the weighted least-squares
+    d = sum w (y - m) (-m') / sum w m'^2, clipped to SHIFT_STEP_MAX_PX.
+    """
+    shifts = lik.shifts.copy()
+    step = 0.0
+    for _ in range(iterations):
+        lik.set_shifts(shifts)
+        for e, (m, dm) in enumerate(lik.per_edge(theta)):
+            w = 1.0 / lik.edges.sigma[e] ** 2
+            num, den = np.sum(w * (lik.edges.y[e] - m) * -dm), np.sum(w * dm * dm)
+            d = float(np.clip(num / den, -SHIFT_STEP_MAX_PX, SHIFT_STEP_MAX_PX)) if den > 0 else 0.0
+            shifts[e] = float(np.clip(shifts[e] + d, -SHIFT_MAX_PX, SHIFT_MAX_PX))
+            step = max(step, abs(d))
+    lik.set_shifts(shifts)
+    return step

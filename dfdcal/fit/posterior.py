@@ -1,0 +1,157 @@
+"""The posterior of a family by emcee (Foreman-Mackey et al. 2013, affine-invariant ensemble).
+
+Sampled in the identified coordinates of dfdcal.fit.identified plus ln s, with the per-edge
+offsets integrated out (:meth:`dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Moves:
+differential evolution (DEMove 0.8, ter Braak 2006) and its snooker update (DESnookerMove
+0.2, ter Braak & Vrugt 2008). Walkers start from the Laplace approximation at the MAP; the
+sampler is seeded (emcee's own RandomState); the first fifth is burn-in. The chain counts as
+converged only if its kept part is at least MIN_CHAIN_TAU integrated autocorrelation times
+long (Sokal 1997; the emcee documentation recommends 50).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import emcee
+import numpy as np
+
+from dfdcal.fit.identified import from_identified, identified_box, log_jacobian, to_identified
+from dfdcal.fit.likelihood import Likelihood
+from dfdcal.fit.optimize import HESSIAN_STEP, MapResult, hessian
+from dfdcal.fit.prior import LOG_NOISE_BOUNDS
+from dfdcal.progress import Progress, report
+
+#: A chain shorter than this many autocorrelation times (after burn-in) is not converged.
+MIN_CHAIN_TAU = 50
+#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in.
+BURN_IN_DIVISOR = 5
+#: Kept samples per autocorrelation time (thinning by tau / 2: nearly independent draws).
+SAMPLES_PER_TAU = 2
+#: The advice for an unconverged chain asks for this much more than 50 tau (tau estimates
+#: grow with the chain length), rounded up to STEPS_ROUNDING steps.
+TAU_GROWTH_MARGIN = 1.1
+STEPS_ROUNDING = 100.0
+#: Walkers start from N(centre, START_COV_SCALE x the Laplace covariance): inside the bulk.
+START_COV_SCALE = 0.25
+#: A MAP on a bound (e.g. no residual blur, sigma0 = 0) starts this many Hessian steps inside.
+START_INSIDE_STEPS = 3
+#: emcee moves and their weights: DE explores the correlated ridge, the snooker update
+#: jumps along it.
+MOVE_WEIGHTS = (("DEMove", 0.8), ("DESnookerMove", 0.2))
+#: How the sampler is described in psf.h5.
+SAMPLER = "emcee " + " + ".join(f"{m} {w:g}" for m, w in MOVE_WEIGHTS)
+
+
+@dataclass
+class Posterior:
+    """Thinned emcee samples (physical parameters, ln s last) and their diagnostics."""
+
+    samples: np.ndarray          # thinned, (n, d + 1), ln s last
+    log_prob: np.ndarray
+    acceptance_fraction: float
+    tau: np.ndarray              # integrated autocorrelation time per parameter, in steps
+    ess: np.ndarray
+    n_walkers: int
+    n_steps: int
+    burn_in: int
+    thin: int
+    converged: bool
+    message: str
+    seconds: float
+
+
+def _q_log_posterior(lik: Likelihood):
+    """ln posterior density in the sampled coordinates (q of :func:`to_identified`, ln s):
+    the theta-space posterior plus ln |d theta / d q|."""
+    def target(fq):
+        fq = np.atleast_2d(fq)
+        theta = from_identified(fq[:, :-1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            jac = log_jacobian(theta)
+        out = lik.log_posterior(np.column_stack([np.nan_to_num(theta, nan=-1.0), fq[:, -1]]))
+        return np.where(np.isfinite(jac), out + jac, -np.inf)
+    return target
+
+
+def _laplace_start(target, centre, step, n_walkers, rng):
+    """Walkers from N(centre, inverse Hessian of -target), all with a finite target."""
+    try:
+        cov = np.linalg.inv(hessian(lambda x: -target(x), centre, step))
+        np.linalg.cholesky(cov)
+        if not np.all(np.isfinite(cov)):
+            raise np.linalg.LinAlgError("non-finite Hessian")
+    except np.linalg.LinAlgError:
+        cov = np.diag(step**2)   # a tight ball; the ensemble expands during burn-in
+    start = np.empty((0, len(centre)))
+    while len(start) < n_walkers:
+        x = rng.multivariate_normal(centre, START_COV_SCALE * cov, size=n_walkers)
+        start = np.vstack([start, x[np.isfinite(target(x))]])
+    return start[:n_walkers]
+
+
+def _autocorr_time(chain):
+    """Integrated autocorrelation time per parameter, quietly: emcee would log its own
+    "chain too short" warning; :func:`_convergence` says what to do instead."""
+    log = logging.getLogger("emcee.autocorr")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        return np.asarray(emcee.autocorr.integrated_time(chain, quiet=True), float)
+    finally:
+        log.setLevel(level)
+
+
+def _convergence(kept: int, tau_max: float) -> tuple[bool, str]:
+    """The MIN_CHAIN_TAU rule, and a message that says how many steps would pass it."""
+    if kept >= MIN_CHAIN_TAU * tau_max:
+        return True, (f"converged: {kept} steps after burn-in = {kept / tau_max:.0f} x the largest "
+                      f"autocorrelation time ({tau_max:.1f} steps)")
+    kept_fraction = 1 - 1 / BURN_IN_DIVISOR
+    need = int(math.ceil(MIN_CHAIN_TAU * tau_max * TAU_GROWTH_MARGIN / kept_fraction
+                         / STEPS_ROUNDING) * STEPS_ROUNDING)
+    return False, (f"NOT converged: {kept} steps after burn-in is only {kept / tau_max:.1f} "
+                   f"autocorrelation times (tau = {tau_max:.1f} steps, need {MIN_CHAIN_TAU}); "
+                   f"re-run with --steps {need} or more")
+
+
+def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500, seed=0,
+                     progress: Progress | None = None) -> Posterior:
+    """emcee ensemble from around the MAP; diagnostics and the MIN_CHAIN_TAU convergence rule.
+
+    Samples (ln F, D_focus, ln A_1, ln A_2, shape, ln s) (:func:`to_identified`): the posterior
+    is close to Gaussian there, which shortens the autocorrelation time of the F / f ridge.
+    ``progress(step, n_steps, "emcee <family>")`` is called after every step.
+    """
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    target = _q_log_posterior(lik)
+    q_lo, q_hi = identified_box(lik.prior)
+    lo, hi = np.append(q_lo, LOG_NOISE_BOUNDS[0]), np.append(q_hi, LOG_NOISE_BOUNDS[1])
+    step = HESSIAN_STEP * (hi - lo)
+    inside = START_INSIDE_STEPS * step
+    centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside)
+    d = len(centre)
+    n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
+    p0 = _laplace_start(target, centre, step, n_walkers, rng)
+    moves = [(getattr(emcee.moves, m)(), w) for m, w in MOVE_WEIGHTS]
+    sampler = emcee.EnsembleSampler(n_walkers, d, target, vectorize=True, moves=moves)
+    sampler.random_state = np.random.RandomState(seed).get_state()
+    what = f"emcee {lik.family.name}"
+    for k, _ in enumerate(sampler.sample(p0, iterations=n_steps), 1):
+        report(progress, k, n_steps, what)
+    burn = n_steps // BURN_IN_DIVISOR
+    tau = _autocorr_time(sampler.get_chain()[burn:])
+    kept = n_steps - burn
+    tau_max = float(np.max(tau))
+    ess = n_walkers * kept / tau
+    converged, message = _convergence(kept, tau_max)
+    thin = max(1, int(tau_max / SAMPLES_PER_TAU))
+    flat = sampler.get_chain(discard=burn, thin=thin, flat=True)
+    flat[:, :-1] = from_identified(flat[:, :-1])
+    lp = sampler.get_log_prob(discard=burn, thin=thin, flat=True) - log_jacobian(flat[:, :-1])
+    return Posterior(flat, lp, float(np.mean(sampler.acceptance_fraction)), tau, ess, n_walkers,
+                     n_steps, burn, thin, converged, message, time.perf_counter() - t0)
