@@ -37,20 +37,25 @@ Family-specific shape parameters:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
-from scipy import fft as sfft
 from scipy.interpolate import CubicSpline
 from scipy.special import j1
 
 from dfdcal.optics.camera import Camera, blur_radius
+from dfdcal.optics.diffraction import hopkins_otf
 from dfdcal.optics.psf import RadialPSF
 
 #: Camera parameters of every parametric family, in theta order.
 CAMERA_PARAMS = ("focal_length_m", "focus_distance_m", "f_number_1", "f_number_2")
 #: Default wavelength of the diffraction family (green, the peak of a Bayer luminance).
 DEFAULT_WAVELENGTH_M = 550e-9
+#: PSF support of the Gaussian parts, in sigmas: the tail beyond 5 sigma holds < 1e-6.
+SUPPORT_SIGMAS = 5.0
+#: PSF support of the diffraction family beyond the blur radius, in Airy radii
+#: (1.22 lambda f), plus AIRY_MARGIN_PX: the Airy rings decay slowly.
+SUPPORT_AIRY_RADII = 6.0
+AIRY_MARGIN_PX = 1.0
 
 
 def blur_radius_px(F, Df, f_number, distance_m, pixel_pitch_m):
@@ -130,7 +135,7 @@ class GaussFamily(Family):
         return np.exp(-2.0 * np.pi**2 * sigma**2 * np.asarray(rho, float) ** 2)
 
     def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
-        return 2.5 * abs(radius_px)
+        return SUPPORT_SIGMAS * 0.5 * abs(radius_px)
 
 
 class PillboxGaussFamily(Family):
@@ -153,58 +158,7 @@ class PillboxGaussFamily(Family):
                 * np.exp(-2.0 * np.pi**2 * sig**2 * rho**2))
 
     def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
-        return abs(radius_px) + 5.0 * float(self.sigma(radius_px, shape))
-
-
-# --- diffraction ---------------------------------------------------------------------------
-#
-# Hopkins' OTF of a defocused circular pupil is the pupil autocorrelation. With the pupil
-# radius as unit, normalized frequency s = 2 rho / rho_c in [0, 2] (rho_c = p / (lambda f)
-# the incoherent cutoff in cycles/pixel for pitch p) and w waves of defocus (W020 / lambda):
-#
-#     H(s) = (4/pi) int_0^{1-s/2} sqrt(1 - (x + s/2)^2) cos(4 pi w s x) dx .
-#
-# Substituting x = (1 - s/2) xi gives H = (4/pi) a int_0^1 sqrt(1-(a xi + s/2)^2) cos(4 pi v xi)
-# with a = 1 - s/2 and v = w s a, a cosine transform in xi: one FFT per s gives H on a
-# uniform v grid, and H(s, v) is smooth in s at fixed v (the oscillation is all in v), so a
-# bilinear table is accurate. For large w it tends to the pillbox (eq. 13) with
-# R = 4 f W020, i.e. w = R p / (4 lambda f) and w s = R rho / 2 (independent of lambda, f).
-
-_S_STEP = 0.005      # table step in s
-_V_STEP = 0.01       # table step in v (H oscillates with period ~0.5 in v)
-_XI_SAMPLES = 2000   # samples of the pupil overlap profile per unit xi
-
-
-@lru_cache(maxsize=4)
-def _hopkins_table(v_max: float) -> np.ndarray:
-    """H(s, v) on s = 0.._S_STEP..2, v = 0.._V_STEP..v_max (rows s, columns v)."""
-    s = np.arange(0.0, 2.0 + _S_STEP / 2, _S_STEP)
-    n_v = int(round(v_max / _V_STEP)) + 1
-    n_fft = int(round(1.0 / (2.0 * _V_STEP) * _XI_SAMPLES))   # N dxi = 1 / (2 dv)
-    xi = np.arange(_XI_SAMPLES + 1) / _XI_SAMPLES
-    w = np.ones_like(xi)
-    w[[0, -1]] = 0.5                                            # trapezoid weights
-    table = np.empty((s.size, n_v))
-    for i, si in enumerate(s):
-        a = 1.0 - si / 2.0
-        g = np.sqrt(np.clip(1.0 - (a * xi + si / 2.0) ** 2, 0.0, None)) * w / _XI_SAMPLES
-        table[i] = (4.0 / np.pi) * a * sfft.rfft(g, n_fft).real[:n_v]
-    table[-1] = 0.0
-    return table
-
-
-def hopkins_otf(s, v):
-    """Defocused diffraction OTF H(s, v) by bilinear lookup (see the comment above)."""
-    s = np.clip(np.asarray(s, float), 0.0, 2.0)
-    v = np.abs(np.asarray(v, float))
-    v_max = float(2.0 ** np.ceil(np.log2(max(float(np.max(v, initial=0.0)), 8.0))))
-    table = _hopkins_table(v_max)
-    fs, fv = s / _S_STEP, v / _V_STEP
-    i = np.minimum(fs.astype(int), table.shape[0] - 2)
-    j = np.minimum(fv.astype(int), table.shape[1] - 2)
-    ts, tv = fs - i, fv - j
-    return ((1 - ts) * ((1 - tv) * table[i, j] + tv * table[i, j + 1])
-            + ts * ((1 - tv) * table[i + 1, j] + tv * table[i + 1, j + 1]))
+        return abs(radius_px) + SUPPORT_SIGMAS * float(self.sigma(radius_px, shape))
 
 
 @dataclass(frozen=True)
@@ -229,7 +183,7 @@ class DiffractionFamily(Family):
 
     def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
         airy = 1.22 * self.wavelength_m * f_number / pixel_pitch_m
-        return abs(radius_px) + 6.0 * airy + 1.0
+        return abs(radius_px) + SUPPORT_AIRY_RADII * airy + AIRY_MARGIN_PX
 
     def config(self):
         return {"wavelength_m": self.wavelength_m}

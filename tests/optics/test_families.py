@@ -1,4 +1,5 @@
-"""PSF model families (dfdcal.optics.families): physics of each family and the measured model."""
+"""PSF model families (dfdcal.optics.families, dfdcal.optics.diffraction): physics of each
+family and the measured model."""
 
 import numpy as np
 import pytest
@@ -6,8 +7,9 @@ from scipy.integrate import quad
 
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
 from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.optics.diffraction import hopkins_otf
 from dfdcal.optics.families import (MeasuredLens, blur_radius_px, family_lens, get_family,
-                                    hopkins_otf, lsf_to_otf, width_ratio)
+                                    lsf_to_otf, width_ratio)
 from dfdcal.optics.lens import RimLens, ThinLens
 from dfdcal.optics.psf import Pillbox, pillbox_gauss
 
