@@ -35,6 +35,7 @@ def _grid_row(lik, L, s):
 
 
 def _draws(out: FitOutput, m=BAND_DRAWS):
+    """``m`` posterior samples (seeded, without replacement), or None without a posterior."""
     if out.posterior is None or len(out.record.samples) == 0:
         return None
     rng = np.random.default_rng(0)
@@ -43,6 +44,7 @@ def _draws(out: FitOutput, m=BAND_DRAWS):
 
 
 def plot_lsfs(out: FitOutput, path):
+    """Per setting the mean measured LSF, the MAP model and its 95 % posterior bands."""
     lik = out.likelihood
     n_s = len(lik.s_distance)
     cols = min(6, n_s)
@@ -118,6 +120,7 @@ def plot_blur(out: FitOutput, path):
 
 
 def plot_corner(out: FitOutput, path):
+    """Corner plot of the posterior samples (Foreman-Mackey 2016, `corner`) with the MAP."""
     import corner
 
     rec = out.record
