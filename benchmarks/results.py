@@ -35,7 +35,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="dfdcal-results-"))
-    report = run_demo(out, seed=args.seed, progress=False)
+    report = run_demo(out, seed=args.seed)
     img = ROOT / "docs" / "img"
     img.mkdir(parents=True, exist_ok=True)
     shutil.copy(out / "plots" / "depth_vs_expected.png", img / "depth_vs_expected.png")

@@ -17,9 +17,7 @@
 from __future__ import annotations
 
 import contextlib
-import sys
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -59,6 +57,7 @@ class DemoReport:
 
 
 def _label(table: str, method: str, family: str) -> str:
+    """The method column of the results table."""
     if method == "inverse-filter":
         return "inverse filtering (eq. 52, 62)"
     return f"table {table if table == 'measured' else family}, {method}"
@@ -96,41 +95,29 @@ def _stage(report, name, log, t0):
 
 
 @contextlib.contextmanager
-def _progress_bar(enabled: bool, desc: str, unit: str):
-    """(progress callback, log) for a stage: a tqdm bar on stderr and messages written
-    above it, or (None, None) when ``enabled`` is False."""
-    if not enabled:
-        yield None, None
-        return
-    from tqdm import tqdm
-
-    bars = []
-
-    def progress(done, total, what):
-        if not bars:
-            bars.append(tqdm(total=total, desc=desc, unit=unit, file=sys.stderr))
-        bars[0].update(done - bars[0].n)
-
-    try:
-        yield progress, lambda m: tqdm.write(m, file=sys.stderr)
-    finally:
-        for b in bars:
-            b.close()
+def silent_bar(desc, unit="it", **_):
+    """The default ``bar`` of :func:`run_demo`: no progress callback, no notes."""
+    yield None, None
 
 
-def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
+def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
              image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
-    """Run the pipeline into ``out_dir``; returns the scores (see module docstring)."""
+    """Run the pipeline into ``out_dir``; returns the scores (see module docstring).
+
+    ``bar(desc, unit, leave=...)`` is a context manager yielding ``(progress, note)`` for one
+    stage (the CLI passes :func:`dfdcal.cli.bars.progress_bar`; the default is silent).
+    """
     import tifffile
-    from tqdm import tqdm
 
     from dfdcal.depth.run import run_depth
     from dfdcal.fit.run import fit_file
+    from dfdcal.plots.fit import write_plots
     from dfdcal.io.images import write_float_map
     from dfdcal.io.measurements import write_measurements
     from dfdcal.measure.capture import measure_manifest
     from dfdcal.measure.chart import design_for_camera, write_chart
     from dfdcal.plots.chart import write_chart_pdf
+    from dfdcal.plots.demo import plot_depth_vs_expected
     from dfdcal.plots.depth import write_preview
     from dfdcal.plots.measure import plot_captures
     from dfdcal.table.request import TableRequest, build_table_file
@@ -150,17 +137,15 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     chart = write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
     write_chart_pdf(out / "chart" / chart["pdf"], chart)
     plan = plan_range(cam, near, far)
-    with tqdm(desc="simulate captures", unit="capture", file=sys.stderr,
-              disable=not progress) as bar:
+    with bar("simulate captures", "capture") as (progress, _):
         manifest = simulate_calibration(
             out / "captures", out / "chart" / "chart.yaml", lens, plan.calibration_distances_m,
             sensor=sensor, n_frames=4, seed=seed, image_shape=image_shape, vignetting=vignetting,
-            progress=(lambda d, t, w: (setattr(bar, "total", t), bar.update(d - bar.n)))
-            if progress else None)
+            progress=progress)
     t = _stage(report, "simulate calibration", log, t)
 
-    with _progress_bar(progress, "measure captures", "capture") as (bar, notes):
-        meas = measure_manifest(manifest, keep_images=True, progress=bar, log=notes)
+    with bar("measure captures", "capture") as (progress, notes):
+        meas = measure_manifest(manifest, keep_images=True, progress=progress, log=notes)
     plot_captures(out / "plots" / "measure", meas)
     write_measurements(out / "measurements.h5", meas.measurements)
     t = _stage(report, "measure", log, t)
@@ -168,9 +153,11 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     fits = {}
     for label, model in (("parametric", "auto"), ("measured", "measured")):
         path = out / f"psf_{label}.h5"
-        res = fit_file(out / "measurements.h5", path, model, seed=seed, progress=progress,
-                       plots_dir=out / "plots" / f"fit_{label}",
-                       command_line=f"dfdcal fit measurements.h5 -o {path.name} --model {model}")
+        with bar(None, leave=False) as (progress, _):    # the emcee bar names its stage
+            res = fit_file(out / "measurements.h5", path, model, seed=seed, progress=progress,
+                           command_line=f"dfdcal fit measurements.h5 -o {path.name} --model {model}")
+        res.report.append("plots: " + ", ".join(
+            str(p) for p in write_plots(res, out / "plots" / f"fit_{label}")))
         fits[label] = path
         if label == "parametric":
             report.family = res.record.family
@@ -181,10 +168,9 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
     tables = {}
     for label, path in fits.items():
         tables[label] = out / f"table_{label}.h5"
-        bar = tqdm(desc="h3 entries", unit="entry", file=sys.stderr, disable=not progress)
-        build_table_file(TableRequest(str(path), str(tables[label]), near, far),
-                         progress=lambda d, n, w: (setattr(bar, "total", n), bar.update(d - bar.n)))
-        bar.close()
+        with bar("h3 entries", "entry") as (progress, _):
+            build_table_file(TableRequest(str(path), str(tables[label]), near, far),
+                             progress=progress)
     t = _stage(report, "build tables", log, t)
 
     bands = edges_scene(image_shape, near, far, seed)[4]
@@ -214,7 +200,7 @@ def run_demo(out_dir, seed: int = 0, log=print, progress: bool = True,
         t = _stage(report, f"depth on the {scene} scene", log, t)
 
     (out / "results.txt").write_text(report.table() + "\n")
-    plot_depth_vs_expected(report, out / "plots" / "depth_vs_expected.png")
+    plot_depth_vs_expected(report, out / "plots" / "depth_vs_expected.png", _label)
     report.artifacts = {"tables": tables, "psf": fits, "results": out / "results.txt",
                         "plot": out / "plots" / "depth_vs_expected.png"}
     log(report.table())
@@ -232,38 +218,3 @@ def _pool(errs: list[DepthError]) -> DepthError:
     rd = np.sqrt(sum(e.rms_distance_pct**2 * e.n_points for e in ok) / n)
     cover = n / (EDGE_POINTS * len(errs))
     return DepthError(float(rr), float(rd), n, cover)
-
-
-def plot_depth_vs_expected(report: DemoReport, path) -> None:
-    """Depth across the slanted sheet vs the expected depth (the paper's Figs. 6-8): per
-    image column the median estimate and its 10-90 % band, the expected depth dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from dfdcal.io.atomic import atomic_path
-
-    truth = report.truth["slanted"][0]
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=100)
-    cols = np.arange(truth.size)
-    for (scene, tab, method), depth in report.maps.items():
-        if scene != "slanted":
-            continue
-        with warnings.catch_warnings():  # all-NaN columns (outside the windows) are expected
-            warnings.simplefilter("ignore", RuntimeWarning)
-            q10, q50, q90 = np.nanpercentile(depth, [10, 50, 90], axis=0)
-        line, = ax.plot(cols, q50, lw=1.2, label=_label(tab, method, report.family))
-        ax.fill_between(cols, q10, q90, color=line.get_color(), alpha=0.15, lw=0)
-    ax.plot(cols, truth, "k--", lw=1.5, label="expected depth")
-    ax.set_xlabel("image column [px] (sheet slants from far at the left to near at the right)")
-    ax.set_ylabel("depth [m]")
-    ax.set_title("slanted alphabet sheet: median depth per column, 10-90 % band")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)

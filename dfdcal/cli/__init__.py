@@ -17,9 +17,9 @@ from dfdcal import __version__
 from dfdcal.cli.build_table import build_table_cmd
 from dfdcal.cli.demo import demo
 from dfdcal.cli.depth import depth
+from dfdcal.cli.fit import fit
 from dfdcal.cli.inspect import inspect
 from dfdcal.cli.measure import measure
-from dfdcal.cli.options import _command_line
 from dfdcal.cli.plan import plan
 from dfdcal.cli.simulate import simulate
 from dfdcal.cli.target import target
@@ -41,54 +41,8 @@ def cli(ctx, quiet):
     ctx.obj = {"quiet": quiet}
 
 
-for _command in (plan, target, simulate, measure, build_table_cmd, inspect, validate, depth, demo):
+for _command in (plan, target, simulate, measure, fit, build_table_cmd, inspect, validate, depth, demo):
     cli.add_command(_command)
-
-
-@cli.command(short_help="Fit PSF models (MAP + posterior) to measurements.h5 -> psf.h5.")
-@click.argument("measurements", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="psf.h5 to write (atomically).")
-@click.option("--model", type=click.Choice(["auto", "pillbox", "gauss", "pillbox-gauss",
-                                            "diffraction", "measured"]),
-              default="auto", show_default=True,
-              help="PSF family; auto fits every parametric family and keeps the lowest BIC; "
-                   "measured keeps the measured LSFs (interpolated in blur radius).")
-@click.option("--walkers", type=int, default=16, show_default=True, help="emcee walkers.")
-@click.option("--steps", type=int, default=2500, show_default=True,
-              help="emcee steps per walker (0: MAP only). Converged needs >= 50 tau after burn-in.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed (reproducible runs).")
-@click.option("--global-opt", default="GN_CRS2_LM", show_default=True,
-              type=click.Choice(["GN_CRS2_LM", "GN_DIRECT_L", "GN_ISRES", "GN_ESCH", "none"]),
-              help="nlopt global algorithm over the prior box.")
-@click.option("--local-opt", default="LN_BOBYQA", show_default=True,
-              type=click.Choice(["LN_BOBYQA", "LN_SBPLX", "LN_NELDERMEAD", "LN_COBYLA"]),
-              help="nlopt local algorithm polishing the MAP.")
-@click.option("--wavelength-nm", type=float, default=550.0, show_default=True,
-              help="Wavelength of the diffraction family.")
-@click.option("--plots", "plots_dir", type=click.Path(file_okay=False), default=None,
-              help="Write LSF, blur-vs-distance and corner plots into this folder.")
-def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt, wavelength_nm,
-        plots_dir):
-    """Fit PSF models to measurements.h5 (from `dfdcal measure`) and write psf.h5.
-
-    One parameter set (focal length, focus distance, both effective f-numbers, shape) per
-    family is fitted to every used edge at once: MAP by nlopt, posterior by emcee, families
-    compared by BIC. Priors come from the nominal camera in the measurements file.
-    """
-    from dfdcal.fit.run import fit_file
-
-    out = fit_file(measurements, output, model, walkers, steps, seed, global_opt, local_opt,
-                   wavelength_nm * 1e-9, plots_dir, _command_line(click.get_current_context()))
-    for line in out.report:
-        click.echo(line)
-    rec = out.record
-    for name, value in zip(rec.param_names, rec.map_theta):
-        click.echo(f"  {name:>18} = {value:.6g}")
-    click.echo(f"  {'noise_scale':>18} = {rec.noise_scale:.4g}")
-    for w in rec.warnings:
-        click.echo(f"warning: {w}", err=True)
-    click.echo(f"wrote {output}")
 
 
 def main(argv=None):

@@ -21,11 +21,12 @@ def quiet() -> bool:
 
 
 @contextlib.contextmanager
-def progress_bar(desc: str, unit: str = "it", *, enabled: bool = True, leave: bool = True):
+def progress_bar(desc: str | None, unit: str = "it", *, enabled: bool = True, leave: bool = True):
     """Yield ``(progress, note)``: a ``progress(done, total, what)`` callback drawing a bar on
     stderr, and ``note(message)`` that prints above the bar without breaking it.
 
-    ``enabled=False`` (or ``-q``) gives a silent callback and a silent ``note``.
+    ``desc=None`` labels the bar with the first callback's ``what``. ``enabled=False``
+    (or ``-q``) gives a silent callback and a silent ``note``.
     """
     from tqdm import tqdm
 
@@ -36,7 +37,7 @@ def progress_bar(desc: str, unit: str = "it", *, enabled: bool = True, leave: bo
         if not on:
             return
         if not bars:
-            bars.append(tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=leave))
+            bars.append(tqdm(total=total, desc=desc or what, unit=unit, file=sys.stderr, leave=leave))
         bar = bars[0]
         if bar.total != total:
             bar.total = total

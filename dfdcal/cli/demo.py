@@ -11,6 +11,7 @@ import click
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every noisy frame.")
 def demo(out_dir, seed):
     """Run the whole pipeline on a simulated camera and score it against the paper."""
+    from dfdcal.cli.bars import progress_bar
     from dfdcal.demo import run_demo
 
-    run_demo(out_dir, seed=seed, log=lambda m: click.echo(m, err=False))
+    run_demo(out_dir, seed=seed, log=click.echo, bar=progress_bar)

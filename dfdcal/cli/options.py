@@ -36,7 +36,7 @@ def make_camera(focal_length_mm, focus_m, f1, f2, pixel_um) -> Camera:
 
 
 
-def _command_line(ctx, params=None) -> str:
+def command_line(ctx, params=None) -> str:
     """The running command with every option that has a value (``params`` overrides
     ctx.params, e.g. with resolved defaults), as a shell line: running it again rebuilds
     the same artifact even if defaults change."""
