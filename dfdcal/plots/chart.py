@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import matplotlib
+from matplotlib.figure import Figure
+from matplotlib.patches import Polygon, Rectangle
 
-matplotlib.use("Agg")
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Polygon, Rectangle  # noqa: E402
-
-from dfdcal.io.atomic import atomic_path  # noqa: E402
-from dfdcal.measure.chart import marker_cells  # noqa: E402
+from dfdcal.io.atomic import atomic_path
+from dfdcal.measure.chart import marker_cells
 
 #: Height of the footer below the chart area (chart id and a scale bar), mm.
 FOOTER_MM = 14.0

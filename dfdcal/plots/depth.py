@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from dfdcal.io.atomic import atomic_path  # noqa: E402
+from dfdcal.io.atomic import atomic_path
 
 #: Grey level of pixels without a depth estimate (NaN), distinct from every colour of the map.
 NO_ESTIMATE_GREY = "0.6"

@@ -5,13 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-from matplotlib.figure import Figure  # noqa: E402
-
-from dfdcal.io.atomic import atomic_path  # noqa: E402
-from dfdcal.measure.capture import MeasureResult  # noqa: E402
+from dfdcal.io.atomic import atomic_path
+from dfdcal.measure.capture import MeasureResult
 
 
 def plot_captures(plots_dir, result: MeasureResult) -> None:

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from dfdcal.io.atomic import atomic_path  # noqa: E402
-from dfdcal.io.table import TableData  # noqa: E402
+from dfdcal.io.atomic import atomic_path
+from dfdcal.io.table import TableData
 
 #: Kernels shown by default: enough to see the change across the range, small enough to read.
 MONTAGE_KERNELS = 8
