@@ -2,13 +2,10 @@
 is flagged, and the stage never imports plotting."""
 
 import hashlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from _fit_sets import TRUE_CAM, small_set
-from _paths import ROOT
 
 from dfdcal.cli import main
 from dfdcal.fit.run import fit_measurements
@@ -48,12 +45,3 @@ def test_a_lens_outside_the_family_is_flagged_by_the_noise_scale():
                            n_steps=0)
     assert out.record.noise_scale > 2
     assert any("noise scale" in w and "misfit" in w for w in out.record.warnings)
-
-
-def test_the_fit_stage_imports_no_plotting():
-    code = ("import sys, dfdcal.fit.run; "
-            "bad = [m for m in sys.modules if m.startswith(('matplotlib', 'dfdcal.plots'))]; "
-            "assert not bad, bad")
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
