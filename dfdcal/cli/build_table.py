@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
+from dfdcal.table.solvers import SOLVERS
 
 
 @click.command("build-table", short_help="Regularized h3 table (eq. 80-82) from a psf.h5 -> table.h5.")
@@ -22,7 +23,7 @@ from dfdcal.cli.bars import progress_bar
               help="Smoothness weight lambda_1 of eq. (81), relative [default: see docs/h3-regularization.md].")
 @click.option("--lambda-tail", type=float, default=None, help="Tail weight lambda_2 of eq. (81), relative.")
 @click.option("--tail-power", type=float, default=None, help="Tail weighting w(r) = (r/c)^p.")
-@click.option("--method", type=click.Choice(["lift", "radial", "2d"]), default=None,
+@click.option("--method", type=click.Choice(SOLVERS), default=None,
               help="lift: solve in 1-D, lift to a circular 2-D kernel; radial: solve in 2-D over "
               "circular kernels; 2d: solve over all k x k pixels [default: see docs].")
 @click.option("--auto-lambda", is_flag=True, help="Choose lambda_1 by the L-curve (printed).")

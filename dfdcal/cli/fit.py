@@ -6,14 +6,15 @@ import click
 
 from dfdcal.cli.bars import progress_bar
 from dfdcal.cli.options import command_line
+from dfdcal.fit.optimize import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS
+from dfdcal.optics.families import MODEL_NAMES
 
 
 @click.command(short_help="Fit PSF models (MAP + posterior) to measurements.h5 -> psf.h5.")
 @click.argument("measurements", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="psf.h5 to write (atomically).")
-@click.option("--model", type=click.Choice(["auto", "pillbox", "gauss", "pillbox-gauss",
-                                            "diffraction", "measured"]),
+@click.option("--model", type=click.Choice(("auto",) + MODEL_NAMES),
               default="auto", show_default=True,
               help="PSF family; auto fits every parametric family and keeps the lowest BIC; "
                    "measured keeps the measured LSFs (interpolated in blur radius).")
@@ -22,10 +23,10 @@ from dfdcal.cli.options import command_line
               help="emcee steps per walker (0: MAP only). Converged needs >= 50 tau after burn-in.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed (reproducible runs).")
 @click.option("--global-opt", default="GN_CRS2_LM", show_default=True,
-              type=click.Choice(["GN_CRS2_LM", "GN_DIRECT_L", "GN_ISRES", "GN_ESCH", "none"]),
+              type=click.Choice(GLOBAL_ALGORITHMS),
               help="nlopt global algorithm over the prior box.")
 @click.option("--local-opt", default="LN_BOBYQA", show_default=True,
-              type=click.Choice(["LN_BOBYQA", "LN_SBPLX", "LN_NELDERMEAD", "LN_COBYLA"]),
+              type=click.Choice(LOCAL_ALGORITHMS),
               help="nlopt local algorithm polishing the MAP.")
 @click.option("--wavelength-nm", type=float, default=550.0, show_default=True,
               help="Wavelength of the diffraction family.")
