@@ -42,7 +42,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.special import j1
 
-from dfdcal.optics.camera import Camera, blur_radius
+from dfdcal.optics.camera import Camera
 from dfdcal.optics.diffraction import hopkins_otf
 from dfdcal.optics.psf import RadialPSF
 
@@ -59,9 +59,17 @@ AIRY_MARGIN_PX = 1.0
 
 
 def blur_radius_px(F, Df, f_number, distance_m, pixel_pitch_m):
-    """Signed thin-lens blur radius in pixels, eq. (7) and (15), vectorized over arrays
-    (:func:`dfdcal.optics.camera.blur_radius` divided by the pixel pitch)."""
-    return blur_radius(F, Df, f_number, distance_m) / pixel_pitch_m
+    """Signed thin-lens blur radius in pixels, vectorized over parameter samples.
+
+    eq. (7) in its affine-in-1/D form R = F D_i (1/D_o - 1/D_f) / (2 f), with F D_i =
+    F^2 D_f / (D_f - F) from the lens law eq. (6), divided by the pitch (eq. 15). It is the
+    form the fit's identified parameters are built on (dfdcal.fit.identified: ln of the
+    slope F D_i / (2 f)); :func:`dfdcal.optics.camera.blur_radius` is the same equation in
+    the paper's arrangement and agrees to rounding (tests/optics/test_families.py).
+    """
+    F, Df = np.asarray(F, float), np.asarray(Df, float)
+    slope = F * F * Df / (Df - F) / (2.0 * np.asarray(f_number, float) * pixel_pitch_m) / Df
+    return slope * (Df / np.asarray(distance_m, float) - 1.0)
 
 
 def _jinc_exact(z):
