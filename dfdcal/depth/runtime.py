@@ -580,6 +580,16 @@ class _Minimum:
     at_end: np.ndarray
 
 
+def parabola_offset(c_left, c_min, c_right):
+    """Sub-entry offset of a minimum: the vertex of the parabola through three equally
+    spaced costs, ``0.5 (c_l - c_r) / (c_l - 2 c_0 + c_r)`` entries from the middle one
+    (0 where the three are not convex). Vectorized; the one sub-entry rule of dfdcal."""
+    c_left, c_min, c_right = (np.asarray(c, dtype=float) for c in (c_left, c_min, c_right))
+    den = c_left - 2.0 * c_min + c_right
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, 0.5 * (c_left - c_right) / den, 0.0)
+
+
 def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
     """Argmin over entries, refined by a parabola through the minimum and its neighbours."""
     K = cost.shape[0]
@@ -590,8 +600,7 @@ def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
     cr = take(cost, np.minimum(j + 1, K - 1))
     interior = (j > 0) & (j < K - 1)
     den = cl - 2.0 * c0 + cr
-    with np.errstate(divide="ignore", invalid="ignore"):
-        delta = np.where(interior & (den > 0), 0.5 * (cl - cr) / den, 0.0)
+    delta = np.where(interior, parabola_offset(cl, c0, cr), 0.0)
     # At a table end only one neighbour exists: its rise, doubled, stands in for curvature.
     curv = np.where(interior, den, 2.0 * np.where(j == 0, cr, cl) - 2.0 * c0)
     # Runner-up: the lowest other local minimum farther than UNIQUENESS_GAP entries.

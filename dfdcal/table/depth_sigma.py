@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dfdcal.depth.runtime import parabola_offset
 from dfdcal.table.sampling import lsf_pair
 from dfdcal.table.solvers import convolution_matrix
 
@@ -61,9 +62,7 @@ def _subentry(cost: np.ndarray) -> float:
     entries, allowed to extrapolate up to one entry beyond the ends of the table (so that
     a depth just outside the range is not clipped onto the last entry)."""
     i = int(np.clip(np.argmin(cost), 1, len(cost) - 2))
-    a, b, c = cost[i - 1], cost[i], cost[i + 1]
-    den = a - 2 * b + c
-    t = i + (0.5 * (a - c) / den if den > 0 else 0.0)
+    t = i + float(parabola_offset(cost[i - 1], cost[i], cost[i + 1]))
     return float(np.clip(t, -1.0, len(cost)))
 
 
