@@ -26,10 +26,10 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from dfdcal.table.build import build_table, default_kernel_size, depth_grid  # noqa: E402
-from dfdcal.table.regularization import (DEFAULT_TAIL_POWER, Regularization,  # noqa: E402
-                                         choose_lambda_lcurve)
+from dfdcal.table.lcurve import choose_lambda_lcurve  # noqa: E402
+from dfdcal.table.regularization import DEFAULT_TAIL_POWER, SOLVERS, Regularization  # noqa: E402
 from dfdcal.table.sampling import psf_pair, psf_size  # noqa: E402
-from dfdcal.table.solvers import SOLVERS, ratio_from_psfs  # noqa: E402
+from dfdcal.table.solvers import ratio_from_psfs  # noqa: E402
 import dfdcal.simulate as simulate  # noqa: E402
 from dfdcal.optics.lens import RimLens, ThinLens  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402

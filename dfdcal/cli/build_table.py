@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
-from dfdcal.table.solvers import SOLVERS
+from dfdcal.table.regularization import SOLVERS
 
 
 @click.command("build-table", short_help="Regularized h3 table (eq. 80-82) from a psf.h5 -> table.h5.")

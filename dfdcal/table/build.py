@@ -18,7 +18,8 @@ from dfdcal.io.table import TableData
 from dfdcal.optics.camera import inverse_spaced
 from dfdcal.progress import Progress, report
 from dfdcal.table.depth_sigma import depth_sigma
-from dfdcal.table.regularization import Regularization, choose_lambda_lcurve
+from dfdcal.table.lcurve import choose_lambda_lcurve
+from dfdcal.table.regularization import Regularization
 from dfdcal.table.sampling import psf_pair, psf_size
 from dfdcal.table.solvers import Entry, check_kernel_size, ratio_from_psfs
 from dfdcal.table.source import describe_sha256

@@ -27,7 +27,7 @@ class TableRequest:
 
     ``source`` is a psf.h5 path or "reference" (dfdcal.table.source), ``output`` the table
     file to write; the other fields are the command's options (``method`` is the solver,
-    dfdcal.table.solvers.SOLVERS). InputError for contradictory options."""
+    dfdcal.table.regularization.SOLVERS). InputError for contradictory options."""
 
     source: str
     output: str

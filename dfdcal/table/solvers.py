@@ -31,7 +31,7 @@ Three ways to the 2-D kernel the runtime needs (``Regularization.method``, one o
 ``"2d"``      solve the 2-D eq. (81) for all k^2 pixels (normal matrix from the
               autocorrelation of h1); slow, and it overfits the pixel grid.
 
-The default (``DEFAULT_SOLVER`` = "radial") and the lambdas were chosen by the runtime's
+The default (``regularization.DEFAULT_SOLVER`` = "radial") and the lambdas were chosen by the runtime's
 depth error on simulated slanted scenes, with hold-out validation
 (benchmarks/h3_regularization.py, docs/h3-regularization.md).  Every entry is checked by
 eq. (82): the relative residual ||h1 (x) h3 - h2|| / ||h2|| is computed for the 1-D profile
@@ -44,19 +44,12 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import linalg, signal
 
-if TYPE_CHECKING:  # annotations only: regularization.py imports this module
-    from dfdcal.table.regularization import Regularization
+from dfdcal.table.regularization import Regularization
 
-#: "lift": 1-D solve + inverse-Abel lift; "radial": 2-D solve over circularly symmetric
-#: kernels; "2d": 2-D solve over all k^2 pixels (module docstring).
-SOLVERS = ("lift", "radial", "2d")
-#: Chosen by the depth error on a simulated slanted scene (docs/h3-regularization.md).
-DEFAULT_SOLVER = "radial"
 #: Smallest kernel size: an odd k has a centre pixel, and the second difference of eq. (80)
 #: needs three taps.
 MIN_KERNEL_SIZE = 3

@@ -6,8 +6,8 @@ import pytest
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE
 from dfdcal.optics.lens import ThinLens
 from dfdcal.table.build import depth_grid
-from dfdcal.table.regularization import Regularization, choose_lambda_lcurve
-from dfdcal.table.solvers import DEFAULT_SOLVER, SOLVERS
+from dfdcal.table.lcurve import choose_lambda_lcurve
+from dfdcal.table.regularization import DEFAULT_SOLVER, SOLVERS, Regularization
 
 LENS = ThinLens(REFERENCE_CAMERA, 0.5)
 NEAR, FAR = REFERENCE_RANGE

@@ -9,7 +9,8 @@ from dfdcal.optics.lens import GaussianLens, RimLens, ThinLens
 from dfdcal.table.build import ratio_entry
 from dfdcal.table.regularization import Regularization
 from dfdcal.table.sampling import psf_pair, psf_size
-from dfdcal.table.solvers import (SOLVERS, check_kernel_size, convolution_matrix, lift_profile,
+from dfdcal.table.regularization import SOLVERS
+from dfdcal.table.solvers import (check_kernel_size, convolution_matrix, lift_profile,
                                   project, residual_1d, smoothness_operator, solve_kernel_2d,
                                   solve_profile)
 
