@@ -16,6 +16,7 @@ import yaml
 
 from dfdcal.errors import InputError
 from dfdcal.io.atomic import atomic_path
+from dfdcal.io.yamlfile import read_yaml
 
 FORMAT = "dfdcal-chart"
 FORMAT_VERSION = "1.0"
@@ -31,12 +32,7 @@ def load_spec(path) -> dict:
     naming the file if it is missing, not YAML or not a chart spec.
     """
     path = Path(path)
-    try:
-        spec = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: chart spec not found") from None
-    except yaml.YAMLError as e:
-        raise InputError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    spec = read_yaml(path, "chart spec")
     missing = [k for k in REQUIRED_KEYS if not isinstance(spec, dict) or k not in spec]
     if missing:
         raise InputError(f"{path}: not a dfdcal chart spec (missing {', '.join(missing)}); "

@@ -31,6 +31,7 @@ import yaml
 from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.response import parse_response
+from dfdcal.io.yamlfile import read_yaml
 from dfdcal.optics.camera import Camera, OpticsError
 
 _CAMERA_REQUIRED = {key for key, _ in camera_codec.MANIFEST_KEYS}
@@ -143,12 +144,7 @@ def load_manifest(path) -> Manifest:
     """Parse and validate a captures manifest; raises InputError with a one-line reason."""
     path = Path(path)
     where = str(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{where}: manifest not found") from None
-    except yaml.YAMLError as e:
-        raise InputError(f"{where}: not valid YAML ({str(e).splitlines()[0]})") from None
+    doc = read_yaml(path, "manifest")
     if not isinstance(doc, dict):
         raise InputError(f"{where}: expected a mapping with camera, target, captures")
     _unknown(doc, _TOP_KEYS, where)
