@@ -2,26 +2,71 @@
  * h3table_check: load a dfdcal h3 table (docs/table-format.md, format 1.x) with libhdf5
  * alone, check the spec's MUSTs, and print the kernel sums.
  *
- *   h3table_check TABLE.h5        exit 0: valid; exit 1: violations (listed); exit 2: usage
+ *   h3table_check TABLE.h5     exit 0: valid; exit 1: refused (violations listed, one line
+ *                              each, "VIOLATION: ..."); exit 2: usage
  *
- * It is deliberately independent of dfdcal: everything it knows comes from the spec.
- * Build: `make` (uses h5cc) or `cc h3table_check.c -lhdf5`.
+ * It is deliberately independent of dfdcal: everything it knows comes from the spec. It is
+ * written to be safe on any input file (README.md, "Limits and safety"): every HDF5 call is
+ * checked, every attribute's class and shape is checked before it is read, every dataset's
+ * type, shape, layout and filters are checked from its metadata and the resource limits
+ * below are applied before anything is allocated, soft and external links at the names the
+ * spec defines are refused (never followed), and unknown objects are never opened.
+ * Build: `make` (uses h5cc) or `cc h3table_check.c -lhdf5 -lm`.
  */
+#define _POSIX_C_SOURCE 200809L   /* strdup, stat */
 #include <hdf5.h>
 #include <math.h>
+#include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
+
+/* ---- limits (README.md): a table beyond them is refused before anything is read ---- */
+#define MAX_ENTRIES 65536                  /* K; the writer's default is 64 */
+#define MAX_KERNEL 1001                    /* k and m (odd); build-table recommends <= ~201 */
+#define MAX_TOTAL_BYTES (1024ull << 20)    /* all datasets read together: 1 GiB */
+#define MAX_CHUNK_BYTES (64ull << 20)      /* one chunk (HDF5 allocates it whole): 64 MiB */
+#define MAX_STRING 65536                   /* a fixed-length string attribute, bytes */
+#define SUM_TOLERANCE 1e-4                 /* spec section 4: |sum - 1| <= 1e-4 in float64 */
+#define FORMAT_MAJOR 1
+#define FORMAT_VERSION "1.0"
+
+#if defined(__GNUC__)
+#define PRINTF_LIKE __attribute__((format(printf, 1, 2)))
+#else
+#define PRINTF_LIKE
+#endif
 
 static int violations = 0;
 
-static void violation(const char *fmt, const char *a)
+static void PRINTF_LIKE violation(const char *fmt, ...)
 {
-    printf("VIOLATION: ");
-    printf(fmt, a);
-    printf("\n");
+    va_list ap;
+    va_start(ap, fmt);
+    fputs("VIOLATION: ", stdout);
+    vprintf(fmt, ap);
+    fputc('\n', stdout);
+    va_end(ap);
     violations++;
+}
+
+/* A file's string made printable on one line (at most 80 characters shown). */
+static const char *shown(const char *s)
+{
+    static char out[4][128];
+    static int slot = 0;
+    char *o = out[slot = (slot + 1) % 4];
+    size_t j = 0;
+    for (; *s && j < 80; s++) {
+        unsigned char c = (unsigned char)*s;
+        if (c >= 0x20 && c < 0x7f) o[j++] = (char)c;
+        else j += (size_t)snprintf(o + j, 8, "\\x%02x", c);
+    }
+    if (*s) { memcpy(o + j, "...", 3); j += 3; }
+    o[j] = 0;
+    return o;
 }
 
 /* ---- SHA-256 (FIPS 180-4), for the table_id check ---------------------------------- */
@@ -88,226 +133,573 @@ static void sha256_hex(sha256_ctx *c, char out[65])
     while (c->n != 56) sha256_update(c, &zero, 1);
     for (i = 0; i < 8; i++) lenb[i] = (unsigned char)(bits >> (56 - 8 * i));
     sha256_update(c, lenb, 8);
-    for (i = 0; i < 8; i++) sprintf(out + 8 * i, "%08x", c->h[i]);
+    for (i = 0; i < 8; i++) snprintf(out + 8 * i, 9, "%08x", (unsigned)c->h[i]);
     out[64] = 0;
 }
 
-/* ---- HDF5 helpers ------------------------------------------------------------------ */
-
-/* A string attribute (variable or fixed length) into buf; 0 if missing. */
-static int read_str_attr(hid_t obj, const char *name, char *buf, size_t size)
+/* The section-5 byte strings: values as little-endian IEEE-754 on any host. */
+static void sha256_f64le(sha256_ctx *c, const double *v, size_t n)
 {
-    if (H5Aexists(obj, name) <= 0) return 0;
-    hid_t a = H5Aopen(obj, name, H5P_DEFAULT), ft = H5Aget_type(a);
-    int ok = 0;
-    buf[0] = 0;
-    if (H5Tget_class(ft) == H5T_STRING) {
-        if (H5Tis_variable_str(ft) > 0) {
-            char *s = NULL;
-            hid_t mt = H5Tcopy(H5T_C_S1);
-            H5Tset_size(mt, H5T_VARIABLE);
-            H5Tset_cset(mt, H5Tget_cset(ft));
-            if (H5Aread(a, mt, &s) >= 0 && s) {
-                snprintf(buf, size, "%s", s);
-                H5free_memory(s);
-                ok = 1;
-            }
-            H5Tclose(mt);
+    unsigned char b[8];
+    size_t i;
+    int j;
+    for (i = 0; i < n; i++) {
+        uint64_t u;
+        memcpy(&u, &v[i], 8);
+        for (j = 0; j < 8; j++) b[j] = (unsigned char)(u >> (8 * j));
+        sha256_update(c, b, 8);
+    }
+}
+
+static void sha256_f32le(sha256_ctx *c, const float *v, size_t n)
+{
+    unsigned char b[4];
+    size_t i;
+    int j;
+    for (i = 0; i < n; i++) {
+        uint32_t u;
+        memcpy(&u, &v[i], 4);
+        for (j = 0; j < 4; j++) b[j] = (unsigned char)(u >> (8 * j));
+        sha256_update(c, b, 4);
+    }
+}
+
+/* ---- objects: only hard links at the names the spec defines are followed ----------- */
+
+/* Opens `name` (a root-level name the spec defines) if it is a hard link to an object of
+ * `want` (H5I_GROUP or H5I_DATASET). 0: absent; -1: refused (reported); else the id. */
+static hid_t open_known(hid_t file, const char *name, H5I_type_t want)
+{
+    H5L_info_t li;
+    htri_t ex = H5Lexists(file, name, H5P_DEFAULT);
+    if (ex == 0) return 0;
+    if (ex < 0 || H5Lget_info(file, name, &li, H5P_DEFAULT) < 0) {
+        violation("%s: its link cannot be read (corrupted file)", name);
+        return -1;
+    }
+    if (li.type != H5L_TYPE_HARD) {
+        violation("%s is a %s link: refused (the spec's objects MUST be stored in the file itself)",
+                  name, li.type == H5L_TYPE_SOFT ? "soft" : li.type == H5L_TYPE_EXTERNAL ? "external" : "user-defined");
+        return -1;
+    }
+    hid_t o = H5Oopen(file, name, H5P_DEFAULT);
+    if (o < 0) { violation("%s cannot be opened (corrupted file)", name); return -1; }
+    if (H5Iget_type(o) != want) {
+        violation("%s MUST be a %s", name, want == H5I_GROUP ? "group" : "dataset");
+        H5Oclose(o);
+        return -1;
+    }
+    return o;
+}
+
+/* ---- attributes: class and shape checked before reading ---------------------------- */
+
+/* Opens attribute `name` of `obj` if it exists and is scalar. 0: absent (reported when
+ * required); -1: refused (reported); else the attribute id. */
+static hid_t open_attr(hid_t obj, const char *where, const char *name, int required)
+{
+    htri_t ex = H5Aexists(obj, name);
+    if (ex == 0) {
+        if (required) violation("%s attribute %s is missing", where, name);
+        return 0;
+    }
+    hid_t a = ex < 0 ? -1 : H5Aopen(obj, name, H5P_DEFAULT);
+    if (a < 0) { violation("%s attribute %s cannot be read (corrupted file)", where, name); return -1; }
+    hid_t sp = H5Aget_space(a);
+    H5S_class_t sc = sp < 0 ? H5S_NO_CLASS : H5Sget_simple_extent_type(sp);
+    if (sp >= 0) H5Sclose(sp);
+    if (sc != H5S_SCALAR) {
+        violation("%s attribute %s MUST be a scalar (it is %s)", where, name,
+                  sc == H5S_SIMPLE ? "an array" : sc == H5S_NULL ? "empty" : "unreadable");
+        H5Aclose(a);
+        return -1;
+    }
+    return a;
+}
+
+/* A scalar string attribute (variable or fixed length, ASCII or UTF-8) as a new C string
+ * (free it); NULL if absent or refused (reported). */
+static char *get_str(hid_t obj, const char *where, const char *name, int required)
+{
+    hid_t a = open_attr(obj, where, name, required);
+    if (a <= 0) return NULL;
+    char *out = NULL;
+    hid_t ft = H5Aget_type(a);
+    htri_t vl = ft < 0 ? -1 : H5Tis_variable_str(ft);
+    H5T_cset_t cs = ft < 0 ? H5T_CSET_ERROR : H5Tget_cset(ft);
+    if (ft < 0 || H5Tget_class(ft) != H5T_STRING || vl < 0 || (cs != H5T_CSET_ASCII && cs != H5T_CSET_UTF8)) {
+        violation("%s attribute %s MUST be an ASCII or UTF-8 string", where, name);
+    } else if (vl > 0) {
+        char *s = NULL;
+        hid_t mt = H5Tcopy(H5T_C_S1);
+        if (mt >= 0 && H5Tset_size(mt, H5T_VARIABLE) >= 0 && H5Tset_cset(mt, cs) >= 0 &&
+            H5Aread(a, mt, &s) >= 0) {
+            out = strdup(s ? s : "");
+            if (s) H5free_memory(s);
+            if (!out) violation("%s attribute %s: out of memory", where, name);
         } else {
-            size_t n = H5Tget_size(ft);
-            char *tmp = calloc(n + 1, 1);
-            hid_t mt = H5Tcopy(ft);
-            if (H5Aread(a, mt, tmp) >= 0) { snprintf(buf, size, "%s", tmp); ok = 1; }
-            H5Tclose(mt);
-            free(tmp);
+            violation("%s attribute %s cannot be read (corrupted file)", where, name);
         }
-    }
-    H5Tclose(ft);
-    H5Aclose(a);
-    return ok;
-}
-
-static int read_num_attr(hid_t obj, const char *name, double *v)
-{
-    if (H5Aexists(obj, name) <= 0) return 0;
-    hid_t a = H5Aopen(obj, name, H5P_DEFAULT), ft = H5Aget_type(a);
-    int ok = 0;
-    H5T_class_t cl = H5Tget_class(ft);
-    if (cl == H5T_FLOAT || cl == H5T_INTEGER) ok = H5Aread(a, H5T_NATIVE_DOUBLE, v) >= 0;
-    H5Tclose(ft);
-    H5Aclose(a);
-    return ok;
-}
-
-/* Reads dataset `name` as little-endian float64 (f64=1) or float32 into a new buffer.
- * Checks the stored type class/size, rank and filters; a failed read (Fletcher-32) is a
- * violation. Returns the element count, dims in dims[]. */
-static size_t read_dataset(hid_t file, const char *name, int f64, int rank, hsize_t dims[3], void **out)
-{
-    char msg[256];
-    *out = NULL;
-    if (H5Lexists(file, name, H5P_DEFAULT) <= 0) { violation("required dataset %s is missing", name); return 0; }
-    hid_t d = H5Dopen(file, name, H5P_DEFAULT), ft = H5Dget_type(d), sp = H5Dget_space(d);
-    size_t n = 1;
-    int r = H5Sget_simple_extent_ndims(sp), i;
-    if (H5Tget_class(ft) != H5T_FLOAT || H5Tget_size(ft) != (size_t)(f64 ? 8 : 4)) {
-        snprintf(msg, sizeof msg, "%s MUST be %s", name, f64 ? "float64" : "float32");
-        violation("%s", msg);
-    }
-    if (r != rank) {
-        snprintf(msg, sizeof msg, "%s has rank %d, MUST have %d", name, r, rank);
-        violation("%s", msg);
-        n = 0;
+        if (mt >= 0) H5Tclose(mt);
     } else {
-        H5Sget_simple_extent_dims(sp, dims, NULL);
-        for (i = 0; i < rank; i++) n *= dims[i];
-    }
-    hid_t pl = H5Dget_create_plist(d);
-    int nf = H5Pget_nfilters(pl), deflate = 0, shuffle = 0, fletcher = 0;
-    for (i = 0; i < nf; i++) {
-        unsigned flags, cd[8];
-        size_t ncd = 8;
-        H5Z_filter_t fid = H5Pget_filter2(pl, (unsigned)i, &flags, &ncd, cd, 0, NULL, NULL);
-        deflate |= fid == H5Z_FILTER_DEFLATE;
-        shuffle |= fid == H5Z_FILTER_SHUFFLE;
-        fletcher |= fid == H5Z_FILTER_FLETCHER32;
-    }
-    if (!(deflate && shuffle && fletcher)) violation("%s MUST use gzip + shuffle + fletcher32 filters", name);
-    H5Pclose(pl);
-    if (n > 0) {
-        *out = malloc(n * (f64 ? 8 : 4));
-        if (H5Dread(d, f64 ? H5T_IEEE_F64LE : H5T_IEEE_F32LE, H5S_ALL, H5S_ALL, H5P_DEFAULT, *out) < 0) {
-            violation("%s cannot be read: Fletcher-32 checksum or filter failure (corrupted file)", name);
-            free(*out);
-            *out = NULL;
-            n = 0;
+        size_t n = H5Tget_size(ft), len;
+        char *tmp = n > 0 && n <= MAX_STRING ? calloc(n + 1, 1) : NULL;
+        if (n == 0 || n > MAX_STRING)
+            violation("%s attribute %s declares %zu bytes (limit %d)", where, name, n, MAX_STRING);
+        else if (!tmp)
+            violation("%s attribute %s: out of memory", where, name);
+        else if (H5Aread(a, ft, tmp) < 0)
+            violation("%s attribute %s cannot be read (corrupted file)", where, name);
+        else {
+            for (len = n; len > 0 && tmp[len - 1] == 0; len--) {}
+            if (memchr(tmp, 0, len)) violation("%s attribute %s contains a NUL byte", where, name);
+            else { out = tmp; tmp = NULL; }
         }
+        free(tmp);
     }
-    H5Sclose(sp);
-    H5Tclose(ft);
-    H5Dclose(d);
-    return n;
+    if (ft >= 0) H5Tclose(ft);
+    H5Aclose(a);
+    return out;
 }
 
-/* Each of the K kernels of `count` values sums to 1 within 1e-4; prints the sums. */
-static void check_sums(const char *name, const float *h, size_t K, size_t count, int print)
+/* A scalar integer or float attribute converted to float64; 1 if read. */
+static int get_num(hid_t obj, const char *where, const char *name, double *v)
 {
-    size_t e, i;
-    for (e = 0; e < K; e++) {
+    hid_t a = open_attr(obj, where, name, 1);
+    if (a <= 0) return 0;
+    hid_t ft = H5Aget_type(a);
+    H5T_class_t cl = ft < 0 ? H5T_NO_CLASS : H5Tget_class(ft);
+    int ok = 0;
+    if (cl != H5T_FLOAT && cl != H5T_INTEGER)
+        violation("%s attribute %s MUST be a number (an HDF5 integer or float)", where, name);
+    else if (H5Aread(a, H5T_NATIVE_DOUBLE, v) < 0)
+        violation("%s attribute %s cannot be read as a number", where, name);
+    else
+        ok = 1;
+    if (ft >= 0) H5Tclose(ft);
+    H5Aclose(a);
+    return ok;
+}
+
+/* Presence and type (string) of an attribute whose value is not interpreted. */
+static void need_str(hid_t obj, const char *where, const char *name)
+{
+    free(get_str(obj, where, name, 1));
+}
+
+/* ---- root attributes: syntax of section 3 ------------------------------------------ */
+
+static int ndigits(const char *s, int n)
+{
+    int i;
+    for (i = 0; i < n; i++) if (s[i] < '0' || s[i] > '9') return 0;
+    return 1;
+}
+
+static int num(const char *s, int n)
+{
+    int v = 0, i;
+    for (i = 0; i < n; i++) v = 10 * v + (s[i] - '0');
+    return v;
+}
+
+/* YYYY-MM-DDTHH:MM:SS[.fraction]Z with ASCII digits and a real calendar date. */
+static int is_utc(const char *s)
+{
+    static const int mdays[12] = {31, 29, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31};
+    if (strlen(s) < 20 || !ndigits(s, 4) || s[4] != '-' || !ndigits(s + 5, 2) || s[7] != '-' ||
+        !ndigits(s + 8, 2) || s[10] != 'T' || !ndigits(s + 11, 2) || s[13] != ':' ||
+        !ndigits(s + 14, 2) || s[16] != ':' || !ndigits(s + 17, 2))
+        return 0;
+    const char *p = s + 19;
+    if (*p == '.') {
+        if (!(p[1] >= '0' && p[1] <= '9')) return 0;
+        for (p++; *p >= '0' && *p <= '9'; p++) {}
+    }
+    if (strcmp(p, "Z") != 0) return 0;
+    int y = num(s, 4), mo = num(s + 5, 2), d = num(s + 8, 2);
+    int leap = (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+    if (mo < 1 || mo > 12 || d < 1 || d > mdays[mo - 1] || (mo == 2 && d == 29 && !leap)) return 0;
+    return num(s + 11, 2) <= 23 && num(s + 14, 2) <= 59 && num(s + 17, 2) <= 60;
+}
+
+static int is_hex64(const char *s)
+{
+    int i;
+    for (i = 0; i < 64; i++)
+        if (!((s[i] >= '0' && s[i] <= '9') || (s[i] >= 'a' && s[i] <= 'f'))) return 0;
+    return s[64] == 0;
+}
+
+/* Major version of "MAJOR.MINOR" (ASCII decimal digits), capped at 1e9; -1 if malformed. */
+static long version_major(const char *s)
+{
+    long major = 0;
+    const char *p = s;
+    if (!(*p >= '0' && *p <= '9')) return -1;
+    for (; *p >= '0' && *p <= '9'; p++) major = major < 1000000000L ? 10 * major + (*p - '0') : major;
+    if (*p++ != '.' || !(*p >= '0' && *p <= '9')) return -1;
+    for (; *p >= '0' && *p <= '9'; p++) {}
+    return *p ? -1 : major;
+}
+
+/* format and format_version decide whether the rest can be interpreted: 0 if not. */
+static int check_format(hid_t f)
+{
+    char *fmt = get_str(f, "root", "format", 1), *ver = NULL;
+    int ok = 0;
+    if (fmt && strcmp(fmt, "dfdcal-h3-table") != 0)
+        violation("root attribute format is \"%s\", MUST be \"dfdcal-h3-table\" (not an h3 table)", shown(fmt));
+    else if (fmt && (ver = get_str(f, "root", "format_version", 1)) != NULL) {
+        long major = version_major(ver);
+        if (major < 0)
+            violation("root attribute format_version \"%s\" is not MAJOR.MINOR (like %s)", shown(ver), FORMAT_VERSION);
+        else if (major > FORMAT_MAJOR)
+            violation("format_version %s is newer than this reader (%s; it implements major version %d only): upgrade",
+                      shown(ver), FORMAT_VERSION, FORMAT_MAJOR);
+        else if (major < FORMAT_MAJOR)
+            violation("format_version %s is older than this reader (%s; it implements major version %d only)",
+                      shown(ver), FORMAT_VERSION, FORMAT_MAJOR);
+        else {
+            printf("format_version %s\n", ver);
+            ok = 1;
+        }
+    }
+    free(fmt);
+    free(ver);
+    return ok;
+}
+
+static void check_root_attrs(hid_t f, char table_id[65])
+{
+    char *s;
+    table_id[0] = 0;
+    need_str(f, "root", "dfdcal_version");
+    if ((s = get_str(f, "root", "created_utc", 1)) && !is_utc(s))
+        violation("root attribute created_utc \"%s\" is not ISO 8601 UTC (YYYY-MM-DDTHH:MM:SS[.f]Z)", shown(s));
+    free(s);
+    if ((s = get_str(f, "root", "table_id", 1)) && !is_hex64(s))
+        violation("root attribute table_id is not 64 lowercase hex digits");
+    else if (s)
+        memcpy(table_id, s, 65);
+    free(s);
+    if ((s = get_str(f, "root", "source_sha256", 1)) && !is_hex64(s))
+        violation("root attribute source_sha256 is not 64 lowercase hex digits");
+    free(s);
+}
+
+/* ---- datasets: metadata checked, limits applied, then read -------------------------- */
+
+typedef struct {
+    const char *name;
+    int f64, rank, required, kernel;   /* kernel: dims 1.. are kernel sizes (<= MAX_KERNEL) */
+    hid_t id;
+    hsize_t dims[3];
+    size_t n;                          /* element count, when the metadata are acceptable */
+    void *data;
+} dset;
+
+/* Element count of dims[0..rank) if within the limits (reported otherwise), else 0. */
+static int within_limits(dset *d)
+{
+    int i;
+    if (d->dims[0] > MAX_ENTRIES) {
+        violation("%s declares %llu entries, more than this reader's limit %d", d->name,
+                  (unsigned long long)d->dims[0], MAX_ENTRIES);
+        return 0;
+    }
+    for (i = 1; i < d->rank; i++)
+        if (d->dims[i] > MAX_KERNEL) {
+            violation("%s declares a kernel size %llu, more than this reader's limit %d", d->name,
+                      (unsigned long long)d->dims[i], MAX_KERNEL);
+            return 0;
+        }
+    d->n = 1;
+    for (i = 0; i < d->rank; i++) d->n *= (size_t)d->dims[i];   /* <= 65536 * 1001^2: no overflow */
+    return 1;
+}
+
+static void check_storage(dset *d, hid_t dcpl)
+{
+    int i, nf, shuffle = 0, deflate = 0, fletcher = 0, other = 0;
+    hsize_t cd[3];
+    unsigned long long chunk = d->f64 ? 8 : 4;
+    if (H5Pget_layout(dcpl) != H5D_CHUNKED || H5Pget_chunk(dcpl, 3, cd) != d->rank) {
+        violation("%s MUST be stored chunked", d->name);
+        return;
+    }
+    for (i = 0; i < d->rank; i++) chunk *= cd[i] <= MAX_CHUNK_BYTES ? cd[i] : MAX_CHUNK_BYTES + 1;
+    if (chunk > MAX_CHUNK_BYTES)
+        violation("%s declares chunks of %llu bytes, more than this reader's limit %llu", d->name,
+                  chunk, MAX_CHUNK_BYTES);
+    if (H5Pget_external_count(dcpl) != 0) violation("%s has external storage: refused", d->name);
+    nf = H5Pget_nfilters(dcpl);
+    for (i = 0; i < nf; i++) {
+        unsigned flags, cdv[8];
+        size_t ncd = 8;
+        H5Z_filter_t id = H5Pget_filter2(dcpl, (unsigned)i, &flags, &ncd, cdv, 0, NULL, NULL);
+        shuffle |= id == H5Z_FILTER_SHUFFLE;
+        deflate |= id == H5Z_FILTER_DEFLATE;
+        fletcher |= id == H5Z_FILTER_FLETCHER32;
+        other |= id != H5Z_FILTER_SHUFFLE && id != H5Z_FILTER_DEFLATE && id != H5Z_FILTER_FLETCHER32;
+    }
+    if (nf < 0 || other || !(shuffle && deflate && fletcher))
+        violation("%s MUST be stored with exactly the filters shuffle + gzip + fletcher32", d->name);
+}
+
+/* Opens d->name and checks its type, rank, limits and storage; 1 if it can be read. */
+static int inspect(hid_t file, dset *d)
+{
+    int before = violations, r;
+    hid_t ft, sp, dcpl;
+    d->id = open_known(file, d->name, H5I_DATASET);
+    if (d->id == 0 && d->required) violation("required dataset %s is missing", d->name);
+    if (d->id <= 0) return 0;
+    if ((ft = H5Dget_type(d->id)) < 0) { violation("%s: its type cannot be read", d->name); return 0; }
+    if (H5Tequal(ft, d->f64 ? H5T_IEEE_F64LE : H5T_IEEE_F32LE) <= 0) {
+        int be = H5Tget_class(ft) == H5T_FLOAT && H5Tget_order(ft) == H5T_ORDER_BE;
+        violation("%s MUST be %s IEEE-754 little-endian%s", d->name, d->f64 ? "float64" : "float32",
+                  be ? " (it is big-endian)" : "");
+    }
+    H5Tclose(ft);
+    if ((sp = H5Dget_space(d->id)) < 0) { violation("%s: its shape cannot be read", d->name); return 0; }
+    r = H5Sget_simple_extent_type(sp) == H5S_SIMPLE ? H5Sget_simple_extent_ndims(sp) : -1;
+    if (r != d->rank) violation("%s has rank %d, MUST have rank %d", d->name, r, d->rank);
+    else if (H5Sget_simple_extent_dims(sp, d->dims, NULL) != r) violation("%s: its shape cannot be read", d->name);
+    H5Sclose(sp);
+    if (violations == before && !within_limits(d)) return 0;
+    if ((dcpl = H5Dget_create_plist(d->id)) < 0) { violation("%s: its storage cannot be read", d->name); return 0; }
+    check_storage(d, dcpl);
+    H5Pclose(dcpl);
+    return violations == before;
+}
+
+/* Reads an inspected dataset fully, so that HDF5 verifies every chunk's Fletcher-32. */
+static void read_all(dset *d)
+{
+    d->data = malloc(d->n ? d->n * (d->f64 ? 8 : 4) : 1);
+    if (!d->data) { violation("%s: out of memory", d->name); return; }
+    if (H5Dread(d->id, d->f64 ? H5T_NATIVE_DOUBLE : H5T_NATIVE_FLOAT, H5S_ALL, H5S_ALL, H5P_DEFAULT, d->data) < 0) {
+        violation("%s cannot be read: Fletcher-32 checksum or filter failure (corrupted file)", d->name);
+        free(d->data);
+        d->data = NULL;
+    }
+}
+
+/* ---- content checks (sections 4 and 8) --------------------------------------------- */
+
+static int all_finite(const dset *d)
+{
+    size_t i;
+    for (i = 0; i < d->n; i++) {
+        double v = d->f64 ? ((const double *)d->data)[i] : ((const float *)d->data)[i];
+        if (!isfinite(v)) { violation("%s contains NaN or infinite values", d->name); return 0; }
+    }
+    return 1;
+}
+
+/* Each of the dims[0] kernels sums to 1 within SUM_TOLERANCE (accumulated in float64). */
+static void check_sums(const dset *d, int print)
+{
+    size_t e, i, count = d->n / (d->dims[0] ? d->dims[0] : 1), bad = 0;
+    const float *h = d->data;
+    for (e = 0; e < d->dims[0]; e++) {
         double s = 0;
         for (i = 0; i < count; i++) s += h[e * count + i];
-        if (print) printf("  %s[%zu] sum = %.7f\n", name, e, s);
-        if (!(fabs(s - 1.0) <= 1e-4)) {
-            char msg[128];
-            snprintf(msg, sizeof msg, "%s entry %zu sums to %.7f, MUST be 1 (+-1e-4)", name, e, s);
-            violation("%s", msg);
-        }
+        if (print) printf("  %s[%zu] sum = %.7f\n", d->name + 1, e, s);
+        if (!(fabs(s - 1.0) <= SUM_TOLERANCE) && bad++ == 0)
+            violation("%s entry %zu sums to %.7f, MUST be 1 (+-%g)", d->name, e, s, SUM_TOLERANCE);
     }
+}
+
+static void check_nonnegative(const dset *d)
+{
+    size_t i;
+    for (i = 0; i < d->n; i++) {
+        double v = d->f64 ? ((const double *)d->data)[i] : ((const float *)d->data)[i];
+        if (v < 0) { violation("%s MUST be >= 0", d->name); return; }
+    }
+}
+
+enum { DEPTH, H3, PROFILE, H1, H2, RES, RESP, SIGMA, NDSET };
+
+/* Returns K if /depth_m is usable, else 0. */
+static size_t check_depth(const dset *d)
+{
+    size_t i, K = d->dims[0];
+    const double *v = d->data;
+    if (K < 2) { violation("/depth_m MUST have K >= 2 entries (it has %zu)", K); return 0; }
+    for (i = 0; i < K; i++)
+        if (!isfinite(v[i]) || !(v[i] > 0)) { violation("/depth_m MUST be finite and positive"); return 0; }
+    for (i = 1; i < K; i++)
+        if (!(v[i] > v[i - 1])) { violation("/depth_m MUST be strictly increasing"); return 0; }
+    return K;
+}
+
+/* Shapes (sections 4 and 8.6-8.8) and values of everything read; returns k (0: unusable). */
+static size_t check_datasets(dset *ds)
+{
+    size_t K = ds[DEPTH].data ? check_depth(&ds[DEPTH]) : 0, k = 0, m = 0;
+    int i;
+    for (i = H3; i < NDSET; i++) {
+        dset *d = &ds[i];
+        if (!d->data) continue;
+        if (K && d->dims[0] != K) {
+            violation("%s first dimension is %llu, MUST equal K = %zu", d->name, (unsigned long long)d->dims[0], K);
+            continue;
+        }
+        if (d->rank == 3 && (d->dims[1] != d->dims[2] || d->dims[1] % 2 == 0)) {
+            violation("%s kernels are %llu x %llu, MUST be square with odd size", d->name,
+                      (unsigned long long)d->dims[1], (unsigned long long)d->dims[2]);
+            continue;
+        }
+        if (!all_finite(d)) continue;
+        if (i == H3) {
+            k = (size_t)d->dims[1];
+            printf("K = %zu entries, h3 k = %zu\n", K, k);
+        }
+        if (i == PROFILE && (!k || d->dims[1] != k)) {
+            violation("/h3_profile MUST be [K, k] with k the /h3 kernel size");
+            continue;
+        }
+        if (i <= H2) check_sums(d, i == H3);
+        else check_nonnegative(d);
+    }
+    if (ds[H1].data && ds[H2].data) {
+        if (ds[H1].dims[1] != ds[H2].dims[1] || ds[H1].dims[2] != ds[H2].dims[2] || ds[H1].dims[0] != ds[H2].dims[0])
+            violation("/h1 and /h2 MUST have the same shape");
+        else if ((m = (size_t)ds[H1].dims[1]) % 2)
+            printf("h1/h2 m = %zu\n", m);
+    }
+    return k;
+}
+
+/* ---- groups (section 7) ------------------------------------------------------------ */
+
+static hid_t open_group(hid_t f, const char *name)
+{
+    hid_t g = open_known(f, name, H5I_GROUP);
+    if (g == 0) violation("required group %s is missing", name);
+    return g;
+}
+
+static void check_camera(hid_t f)
+{
+    static const char *names[5] = {"focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2"};
+    double v[5];
+    int i, ok = 1;
+    hid_t g = open_group(f, "/camera");
+    if (g <= 0) return;
+    for (i = 0; i < 5; i++) {
+        if (!get_num(g, "/camera", names[i], &v[i])) ok = 0;
+        else if (!(isfinite(v[i]) && v[i] > 0)) { violation("/camera attribute %s MUST be finite and > 0", names[i]); ok = 0; }
+    }
+    if (ok && !(v[3] > v[4]))
+        violation("/camera f_number_1 (image 1, the smaller aperture) MUST exceed f_number_2");
+    if (ok)
+        printf("camera: F = %g m, focus %g m, pitch %g m, f/%g (image 1), f/%g (image 2)\n",
+               v[0], v[1], v[2], v[3], v[4]);
+    H5Gclose(g);
+}
+
+static void check_regularization(hid_t f, size_t k)
+{
+    static const char *lambdas[2] = {"lambda_smooth", "lambda_tail"};
+    double v;
+    int i;
+    hid_t g = open_group(f, "/regularization");
+    if (g <= 0) return;
+    for (i = 0; i < 2; i++)
+        if (get_num(g, "/regularization", lambdas[i], &v) && !(isfinite(v) && v >= 0))
+            violation("/regularization attribute %s MUST be finite and >= 0", lambdas[i]);
+    need_str(g, "/regularization", "smooth_operator");
+    need_str(g, "/regularization", "tail_operator");
+    if (get_num(g, "/regularization", "kernel_size", &v) && k && !(v == (double)k))
+        violation("/regularization kernel_size %g MUST equal the /h3 kernel size %zu", v, k);
+    H5Gclose(g);
+}
+
+static void check_provenance(hid_t f)
+{
+    hid_t g = open_group(f, "/provenance");
+    if (g <= 0) return;
+    need_str(g, "/provenance", "family");
+    need_str(g, "/provenance", "command_line");
+    need_str(g, "/provenance", "parameters");
+    H5Gclose(g);
+}
+
+/* ---- main -------------------------------------------------------------------------- */
+
+static void verify_table_id(dset *ds, const char *stored)
+{
+    char id[65];
+    sha256_ctx c;
+    sha256_init(&c);
+    sha256_f64le(&c, ds[DEPTH].data, ds[DEPTH].n);
+    sha256_f32le(&c, ds[H3].data, ds[H3].n);
+    sha256_f32le(&c, ds[H1].data, ds[H1].n);
+    sha256_f32le(&c, ds[H2].data, ds[H2].n);
+    sha256_hex(&c, id);
+    if (strcmp(stored, id) != 0) violation("table_id does not match the sha256 of the data (%s)", id);
+    else printf("table_id %s (verified)\n", id);
+}
+
+static int finish(void)
+{
+    if (violations) { printf("INVALID: %d violation(s)\n", violations); return 1; }
+    printf("VALID\n");
+    return 0;
 }
 
 int main(int argc, char **argv)
 {
-    char s[512], id[65];
-    hsize_t dd[3] = {0}, d3[3] = {0}, d1[3] = {0}, d2[3] = {0}, dp[3] = {0}, dr[3] = {0}, drp[3] = {0};
-    double *depth = NULL;
-    float *h3 = NULL, *h1 = NULL, *h2 = NULL, *prof = NULL, *res = NULL, *resp = NULL;
-    size_t K = 0, k = 0, m = 0, i;
+    dset ds[NDSET] = {
+        {"/depth_m", 1, 1, 1, 0, 0, {0}, 0, NULL}, {"/h3", 0, 3, 1, 1, 0, {0}, 0, NULL},
+        {"/h3_profile", 0, 2, 1, 1, 0, {0}, 0, NULL}, {"/h1", 0, 3, 1, 1, 0, {0}, 0, NULL},
+        {"/h2", 0, 3, 1, 1, 0, {0}, 0, NULL}, {"/residual", 0, 1, 1, 0, 0, {0}, 0, NULL},
+        {"/residual_profile", 0, 1, 1, 0, 0, {0}, 0, NULL}, {"/depth_sigma_m", 1, 1, 0, 0, 0, {0}, 0, NULL}};
+    char table_id[65];
+    struct stat st;
+    unsigned long long total = 0;
+    int i, ok[NDSET];
 
     if (argc != 2) { fprintf(stderr, "usage: %s TABLE.h5\n", argv[0]); return 2; }
-    H5Eset_auto(H5E_DEFAULT, NULL, NULL);   /* we report errors ourselves */
+    if (stat(argv[1], &st) != 0 || !S_ISREG(st.st_mode)) {
+        violation("%s is not a regular file", shown(argv[1]));
+        return finish();
+    }
+    /* HDF5 errors are reported by us, one line each; a filter is never loaded as a plugin */
+    if (H5Eset_auto2(H5E_DEFAULT, NULL, NULL) < 0 || H5PLset_loading_state(0) < 0) {
+        violation("libhdf5 cannot be configured");
+        return finish();
+    }
     hid_t f = H5Fopen(argv[1], H5F_ACC_RDONLY, H5P_DEFAULT);
-    if (f < 0) { printf("VIOLATION: %s cannot be opened as HDF5\n", argv[1]); return 1; }
+    if (f < 0) { violation("%s cannot be opened as HDF5", shown(argv[1])); return finish(); }
+    if (!check_format(f)) { H5Fclose(f); return finish(); }
+    check_root_attrs(f, table_id);
 
-    if (!read_str_attr(f, "format", s, sizeof s) || strcmp(s, "dfdcal-h3-table") != 0)
-        { printf("VIOLATION: root attribute format MUST be \"dfdcal-h3-table\"\n"); return 1; }
-    if (!read_str_attr(f, "format_version", s, sizeof s))
-        { printf("VIOLATION: root attribute format_version is missing\n"); return 1; }
-    if (atoi(s) != 1) {
-        printf("VIOLATION: format_version %s: this reader implements major version 1 only; "
-               "use a reader for version %d.x\n", s, atoi(s));
-        return 1;
+    for (i = 0; i < NDSET; i++) {
+        ok[i] = inspect(f, &ds[i]);
+        if (ok[i]) total += (unsigned long long)ds[i].n * (ds[i].f64 ? 8 : 4);
     }
-    printf("format_version %s\n", s);
-    const char *root[] = {"dfdcal_version", "created_utc", "table_id", "source_sha256"};
-    for (i = 0; i < 4; i++)
-        if (!read_str_attr(f, root[i], s, sizeof s)) violation("root attribute %s is missing", root[i]);
+    if (total > MAX_TOTAL_BYTES)
+        violation("the datasets declare %llu bytes in all, more than this reader's limit %llu", total, MAX_TOTAL_BYTES);
+    else
+        for (i = 0; i < NDSET; i++) if (ok[i]) read_all(&ds[i]);
 
-    K = read_dataset(f, "/depth_m", 1, 1, dd, (void **)&depth);
-    for (i = 1; i < K; i++)
-        if (!(depth[i] > depth[i - 1])) { violation("%s MUST be strictly increasing", "/depth_m"); break; }
-    for (i = 0; i < K; i++)
-        if (!(depth[i] > 0) || !isfinite(depth[i])) { violation("%s MUST be finite and positive", "/depth_m"); break; }
-    if (K && K < 2) violation("%s MUST have K >= 2 entries", "/depth_m");
-
-    size_t n3 = read_dataset(f, "/h3", 0, 3, d3, (void **)&h3);
-    size_t n1 = read_dataset(f, "/h1", 0, 3, d1, (void **)&h1);
-    size_t n2 = read_dataset(f, "/h2", 0, 3, d2, (void **)&h2);
-    size_t np_ = read_dataset(f, "/h3_profile", 0, 2, dp, (void **)&prof);
-    size_t nr = read_dataset(f, "/residual", 0, 1, dr, (void **)&res);
-    size_t nrp = read_dataset(f, "/residual_profile", 0, 1, drp, (void **)&resp);
-    if (n3) {
-        k = d3[1];
-        if (d3[0] != K) violation("%s first dimension MUST equal K", "/h3");
-        if (d3[1] != d3[2] || k % 2 == 0) violation("%s kernels MUST be square with odd size", "/h3");
-        else { printf("K = %zu entries, h3 k = %zu\n", K, k); check_sums("h3", h3, K, k * k, 1); }
-    }
-    if (n1 && n2) {
-        m = d1[1];
-        if (d1[0] != K || d2[0] != K || d1[1] != d2[1] || d1[2] != d2[2] || d1[1] != d1[2] || m % 2 == 0)
-            violation("%s MUST both be [K, m, m] with m odd", "/h1 and /h2");
-        else { printf("h1/h2 m = %zu\n", m); check_sums("h1", h1, K, m * m, 0); check_sums("h2", h2, K, m * m, 0); }
-    }
-    if (np_ && (dp[0] != K || dp[1] != k)) violation("%s MUST be [K, k]", "/h3_profile");
-    else if (np_) check_sums("h3_profile", prof, K, k, 0);
-    if (nr && dr[0] != K) violation("%s MUST be [K]", "/residual");
-    if (nrp && drp[0] != K) violation("%s MUST be [K]", "/residual_profile");
-    for (i = 0; i < nr; i++) if (!(res[i] >= 0)) { violation("%s MUST be >= 0", "/residual"); break; }
-
-    const char *cam[] = {"focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2"};
-    double cv[5] = {0};
-    if (H5Lexists(f, "/camera", H5P_DEFAULT) <= 0) violation("group %s is missing", "/camera");
-    else {
-        hid_t g = H5Gopen(f, "/camera", H5P_DEFAULT);
-        for (i = 0; i < 5; i++) {
-            if (!read_num_attr(g, cam[i], &cv[i])) violation("/camera attribute %s is missing", cam[i]);
-            else if (!(cv[i] > 0)) violation("/camera attribute %s MUST be positive", cam[i]);
-        }
-        if (!(cv[3] > cv[4])) violation("%s", "/camera f_number_1 (image 1, smaller aperture) MUST exceed f_number_2");
-        printf("camera: F = %g m, focus %g m, pitch %g m, f/%g (image 1), f/%g (image 2)\n",
-               cv[0], cv[1], cv[2], cv[3], cv[4]);
-        H5Gclose(g);
-    }
-    const char *reg[] = {"lambda_smooth", "lambda_tail", "smooth_operator", "tail_operator", "kernel_size"};
-    const char *prov[] = {"family", "command_line", "parameters"};
-    const char *groups[] = {"/regularization", "/provenance"};
-    for (int gi = 0; gi < 2; gi++) {
-        if (H5Lexists(f, groups[gi], H5P_DEFAULT) <= 0) { violation("group %s is missing", groups[gi]); continue; }
-        hid_t g = H5Gopen(f, groups[gi], H5P_DEFAULT);
-        const char **names = gi ? prov : reg;
-        for (i = 0; i < (gi ? 3u : 5u); i++)
-            if (H5Aexists(g, names[i]) <= 0) violation("attribute %s is missing", names[i]);
-        double ks;
-        if (!gi && read_num_attr(g, "kernel_size", &ks) && k && (size_t)ks != k)
-            violation("%s", "/regularization kernel_size MUST equal the /h3 kernel size");
-        H5Gclose(g);
-    }
-
+    size_t k = check_datasets(ds);
+    check_camera(f);
+    check_regularization(f, k);
+    check_provenance(f);
     if (violations == 0) {
-        sha256_ctx c;
-        sha256_init(&c);
-        sha256_update(&c, depth, K * 8);   /* buffers were read as little-endian */
-        sha256_update(&c, h3, n3 * 4);
-        sha256_update(&c, h1, n1 * 4);
-        sha256_update(&c, h2, n2 * 4);
-        sha256_hex(&c, id);
-        read_str_attr(f, "table_id", s, sizeof s);
-        if (strcmp(s, id) != 0) violation("table_id does not match sha256 of the data (%s)", id);
-        else printf("table_id %s (verified)\n", id);
-        printf("depth %.4f .. %.4f m\n", depth[0], depth[K - 1]);
+        verify_table_id(ds, table_id);
+        printf("depth %.4f .. %.4f m\n", ((double *)ds[DEPTH].data)[0], ((double *)ds[DEPTH].data)[ds[DEPTH].n - 1]);
     }
-    free(depth); free(h3); free(h1); free(h2); free(prof); free(res); free(resp);
+    for (i = 0; i < NDSET; i++) {
+        free(ds[i].data);
+        if (ds[i].id > 0) H5Dclose(ds[i].id);
+    }
     H5Fclose(f);
-    if (violations) { printf("INVALID: %d violation(s)\n", violations); return 1; }
-    printf("VALID\n");
-    return 0;
+    return finish();
 }
