@@ -399,7 +399,7 @@ typedef struct {
     void *data;
 } dset;
 
-/* Element count of dims[0..rank) if within the limits (reported otherwise), else 0. */
+/* Sets d->n, the element count, if the declared shape is within the limits (else reports). */
 static int within_limits(dset *d)
 {
     int i;
@@ -414,21 +414,27 @@ static int within_limits(dset *d)
                       (unsigned long long)d->dims[i], MAX_KERNEL);
             return 0;
         }
-    d->n = 1;
-    for (i = 0; i < d->rank; i++) d->n *= (size_t)d->dims[i];   /* <= 65536 * 1001^2: no overflow */
+    unsigned long long n = 1, size = d->f64 ? 8 : 4;
+    for (i = 0; i < d->rank; i++) n *= d->dims[i];   /* <= 65536 * 1001^2: no overflow */
+    if (n > MAX_TOTAL_BYTES / size) {
+        violation("%s declares %llu bytes, more than this reader's limit %llu", d->name, n * size, MAX_TOTAL_BYTES);
+        return 0;
+    }
+    d->n = (size_t)n;
     return 1;
 }
 
 static void check_storage(dset *d, hid_t dcpl)
 {
-    int i, nf, shuffle = 0, deflate = 0, fletcher = 0, other = 0;
+    int i, nf, shuffle = 0, deflate = 0, fletcher = 0;
     hsize_t cd[3];
     unsigned long long chunk = d->f64 ? 8 : 4;
     if (H5Pget_layout(dcpl) != H5D_CHUNKED || H5Pget_chunk(dcpl, 3, cd) != d->rank) {
         violation("%s MUST be stored chunked", d->name);
         return;
     }
-    for (i = 0; i < d->rank; i++) chunk *= cd[i] <= MAX_CHUNK_BYTES ? cd[i] : MAX_CHUNK_BYTES + 1;
+    for (i = 0; i < d->rank && chunk <= MAX_CHUNK_BYTES; i++)   /* each step < 2^53: no overflow */
+        chunk *= cd[i] <= MAX_CHUNK_BYTES ? cd[i] : MAX_CHUNK_BYTES + 1;
     if (chunk > MAX_CHUNK_BYTES)
         violation("%s declares chunks of %llu bytes, more than this reader's limit %llu", d->name,
                   chunk, MAX_CHUNK_BYTES);
@@ -441,10 +447,10 @@ static void check_storage(dset *d, hid_t dcpl)
         shuffle |= id == H5Z_FILTER_SHUFFLE;
         deflate |= id == H5Z_FILTER_DEFLATE;
         fletcher |= id == H5Z_FILTER_FLETCHER32;
-        other |= id != H5Z_FILTER_SHUFFLE && id != H5Z_FILTER_DEFLATE && id != H5Z_FILTER_FLETCHER32;
     }
-    if (nf < 0 || other || !(shuffle && deflate && fletcher))
-        violation("%s MUST be stored with exactly the filters shuffle + gzip + fletcher32", d->name);
+    /* Like dfdcal's validator, other (built-in) filters are tolerated; plugins never load. */
+    if (nf < 0 || !(shuffle && deflate && fletcher))
+        violation("%s MUST be stored with the filters shuffle + gzip + fletcher32", d->name);
 }
 
 /* Opens d->name and checks its type, rank, limits and storage; 1 if it can be read. */
