@@ -21,7 +21,12 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <errno.h>
+#include <signal.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
 
 /* ---- limits (README.md): a table beyond them is refused before anything is read ---- */
 #define MAX_ENTRIES 65536                  /* K; the writer's default is 64 */
@@ -29,6 +34,7 @@
 #define MAX_TOTAL_BYTES (1024ull << 20)    /* all datasets read together: 1 GiB */
 #define MAX_CHUNK_BYTES (64ull << 20)      /* one chunk (HDF5 allocates it whole): 64 MiB */
 #define MAX_STRING 65536                   /* a fixed-length string attribute, bytes */
+#define MAX_SECONDS 300                    /* the whole check (1 GiB reads in ~10 s) */
 #define SUM_TOLERANCE 1e-4                 /* spec section 4: |sum - 1| <= 1e-4 in float64 */
 #define FORMAT_MAJOR 1
 #define FORMAT_VERSION "1.0"
@@ -658,7 +664,8 @@ static int finish(void)
     return 0;
 }
 
-int main(int argc, char **argv)
+/* The whole check of one file; the exit code. */
+static int check_file(const char *path)
 {
     dset ds[NDSET] = {
         {"/depth_m", 1, 1, 1, 0, 0, {0}, 0, NULL}, {"/h3", 0, 3, 1, 1, 0, {0}, 0, NULL},
@@ -670,9 +677,8 @@ int main(int argc, char **argv)
     unsigned long long total = 0;
     int i, ok[NDSET];
 
-    if (argc != 2) { fprintf(stderr, "usage: %s TABLE.h5\n", argv[0]); return 2; }
-    if (stat(argv[1], &st) != 0 || !S_ISREG(st.st_mode)) {
-        violation("%s is not a regular file", shown(argv[1]));
+    if (stat(path, &st) != 0 || !S_ISREG(st.st_mode)) {
+        violation("%s is not a regular file", shown(path));
         return finish();
     }
     /* HDF5 errors are reported by us, one line each; a filter is never loaded as a plugin */
@@ -680,8 +686,8 @@ int main(int argc, char **argv)
         violation("libhdf5 cannot be configured");
         return finish();
     }
-    hid_t f = H5Fopen(argv[1], H5F_ACC_RDONLY, H5P_DEFAULT);
-    if (f < 0) { violation("%s cannot be opened as HDF5", shown(argv[1])); return finish(); }
+    hid_t f = H5Fopen(path, H5F_ACC_RDONLY, H5P_DEFAULT);
+    if (f < 0) { violation("%s cannot be opened as HDF5", shown(path)); return finish(); }
     if (!check_format(f)) { H5Fclose(f); return finish(); }
     check_root_attrs(f, table_id);
 
@@ -708,4 +714,37 @@ int main(int argc, char **argv)
     }
     H5Fclose(f);
     return finish();
+}
+
+/* libhdf5 1.10 can fault on some corrupted metadata (README.md): the check runs in a child
+ * process, so that a fault or a hang there is refused with one line, not a crash. */
+static int isolated(const char *path)
+{
+    struct timespec tick = {0, 10 * 1000 * 1000};
+    long waited = 0;
+    int st;
+    pid_t pid, r;
+    fflush(stdout);
+    if ((pid = fork()) < 0) return check_file(path);   /* cannot fork: check in-process */
+    if (pid == 0) exit(check_file(path));
+    while ((r = waitpid(pid, &st, WNOHANG)) == 0 || (r < 0 && errno == EINTR)) {
+        if (waited++ >= 100L * MAX_SECONDS) {
+            kill(pid, SIGKILL);
+            waitpid(pid, &st, 0);
+            violation("%s: the check took more than %d s: refused", shown(path), MAX_SECONDS);
+            return finish();
+        }
+        nanosleep(&tick, NULL);
+    }
+    if (r < 0) { violation("%s: the check process was lost", shown(path)); return finish(); }
+    if (WIFEXITED(st)) return WEXITSTATUS(st);
+    violation("%s: libhdf5 crashed (signal %d) reading it: corrupted file, refused", shown(path),
+              WIFSIGNALED(st) ? WTERMSIG(st) : 0);
+    return finish();
+}
+
+int main(int argc, char **argv)
+{
+    if (argc != 2) { fprintf(stderr, "usage: %s TABLE.h5\n", argv[0]); return 2; }
+    return isolated(argv[1]);
 }
