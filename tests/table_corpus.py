@@ -12,17 +12,16 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import h5py
 import numpy as np
-
 from _paths import REFERENCE_TABLE
 
 #: The spec's storage (section 2.2): chunked by entry, shuffle + gzip + Fletcher-32.
-SPEC_STORAGE = dict(compression="gzip", compression_opts=6, shuffle=True, fletcher32=True)
+SPEC_STORAGE = {"compression": "gzip", "compression_opts": 6, "shuffle": True, "fletcher32": True}
 
 
 @dataclass(frozen=True)
@@ -43,12 +42,12 @@ def _chunks(shape):
     return (1,) + tuple(shape[1:]) if len(shape) > 1 else tuple(shape)
 
 
-def put(f, name, data, dtype=None, **storage):
-    """(Re)write dataset ``name`` with the spec's storage unless ``storage`` overrides it."""
+def put(f, name, data, dtype=None):
+    """(Re)write dataset ``name`` with the spec's storage."""
     data = np.asarray(data, dtype=dtype)
     if name in f:
         del f[name]
-    f.create_dataset(name, data=data, **{**SPEC_STORAGE, "chunks": _chunks(data.shape), **storage})
+    f.create_dataset(name, data=data, chunks=_chunks(data.shape), **SPEC_STORAGE)
 
 
 def reid(f):
@@ -282,13 +281,15 @@ ENTRIES = [
     Entry("reference", G, "the shipped table", edit=lambda f, _: None),
     Entry("minor_version_1_7", G, "3.1: every minor version of major 1 is accepted",
           _set("/", format_version="1.7")),
-    Entry("leading_zero_version", G, "3: MAJOR.MINOR are decimal integers", _set("/", format_version="01.0")),
+    Entry("leading_zero_version", G, "3: MAJOR.MINOR are decimal integers",
+          _set("/", format_version="01.0")),
     Entry("created_utc_fraction", G, "3: a fraction is allowed before Z",
           _set("/", created_utc="2026-12-12T09:31:53.125Z")),
     Entry("fixed_length_strings", G, "2.1: fixed-length strings are accepted",
           lambda f, p: [_attr_fixed("/", n, f.attrs[n].encode())(f, p)
                         for n in ("format", "format_version", "created_utc", "table_id")]),
-    Entry("integer_lambda", G, "2.1: numbers may be integers", _set("regularization", lambda_tail=np.int32(0))),
+    Entry("integer_lambda", G, "2.1: numbers may be integers",
+          _set("regularization", lambda_tail=np.int32(0))),
     Entry("float_kernel_size", G, "2.1: numbers may be floats", _set("regularization", kernel_size=37.0)),
     Entry("no_depth_sigma", G, "4: /depth_sigma_m is optional", _del("depth_sigma_m")),
     Entry("unknown_objects", G, "2: unknown attributes, datasets and groups MUST be ignored", _extra),

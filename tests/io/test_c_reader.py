@@ -14,8 +14,8 @@ from __future__ import annotations
 import os
 import random
 import re
-import signal
 import shutil
+import signal
 import subprocess
 import sys
 import warnings
@@ -23,7 +23,6 @@ from concurrent.futures import ThreadPoolExecutor
 
 import h5py
 import pytest
-
 import table_corpus
 from _paths import REFERENCE_TABLE, ROOT
 
@@ -79,7 +78,8 @@ PY_DISAGREES = {
 def _make(dest, **variables):
     shutil.copytree(SRC, dest, ignore=shutil.ignore_patterns("h3table_check", "*.o"))
     args = [f"{k}={v}" for k, v in variables.items()]
-    return subprocess.run(["make", "-s", "-C", str(dest), *args], capture_output=True, text=True)
+    return subprocess.run(["make", "-s", "-C", str(dest), *args], capture_output=True, text=True,
+                          check=False)
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +106,7 @@ def test_the_c_reader_compiles_warning_free(tmp_path):
 
 def _faulting_function(report: str) -> str:
     """The first function of a sanitizer stack trace that is not the sanitizer's own."""
-    for m in re.finditer(r"^\s+#\d+ 0x[0-9a-f]+ in (\S+)", report, re.M):
+    for m in re.finditer(r"^\s+#\d+ 0x[0-9a-f]+ in (\S+)", report, re.MULTILINE):
         if not m.group(1).startswith(("__interceptor_", "__asan", "__ubsan", "__sanitizer")):
             return m.group(1)
     return ""
@@ -120,7 +120,7 @@ def run_c(exe, path, leaks=True) -> str:
         env["ASAN_OPTIONS"] += ":detect_leaks=0"
     try:
         r = subprocess.run([str(exe), str(path)], capture_output=True, text=True,
-                           errors="replace", timeout=C_TIMEOUT_S, env=env)
+                           errors="replace", timeout=C_TIMEOUT_S, env=env, check=False)
     except subprocess.TimeoutExpired:
         return "hung"
     if "ERROR: " in r.stderr and "Sanitizer" in r.stderr or "runtime error:" in r.stderr \
@@ -185,7 +185,7 @@ def run_py_all(paths, log_folder) -> list[str]:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     r = subprocess.run([sys.executable, "-c", _FORKING_RUNNER, str(PY_TIMEOUT_S), str(PY_EXTRA_AS),
                         str(WORKERS), str(log_folder), *map(str, paths)],
-                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=600, check=False)
     assert r.returncode == 0, r.stderr
     verdicts = []
     for i, code in enumerate(int(c) for c in r.stdout.split()):
@@ -305,7 +305,7 @@ def _mutants(data: bytes, ranges, rng: random.Random):
 
 
 def h5_version() -> str:
-    r = subprocess.run(["h5cc", "-showconfig"], capture_output=True, text=True)
+    r = subprocess.run(["h5cc", "-showconfig"], capture_output=True, text=True, check=False)
     m = re.search(r"HDF5 Version:\s*(\S+)", r.stdout)
     return m.group(1) if m else "?"
 
