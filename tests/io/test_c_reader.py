@@ -12,8 +12,6 @@ reader that allocates what a hostile file declares fails here instead of swappin
 from __future__ import annotations
 
 import os
-import random
-import re
 import shutil
 import signal
 import subprocess
@@ -21,22 +19,19 @@ import sys
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
-import h5py
 import pytest
 import table_corpus
 from _paths import REFERENCE_TABLE, ROOT
+from c_reader import (
+    SANITIZE,
+    STRICT_CFLAGS,
+    faulting_function,
+    fuzz,
+    h5_version,
+    make,
+    run_c,
+)
 
-SRC = ROOT / "docs" / "examples" / "c"
-STRICT_CFLAGS = "-O2 -Wall -Wextra -Wpedantic -std=c99 -Werror"
-SANITIZE = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
-SANITIZER_EXIT = 99
-#: allocator_may_return_null: a huge malloc inside libhdf5 (from corrupted metadata) returns
-#: NULL as it would without ASan, so HDF5 reports an error instead of ASan aborting.
-SANITIZER_ENV = {
-    "ASAN_OPTIONS": f"allocator_may_return_null=1:exitcode={SANITIZER_EXIT}:detect_leaks=1",
-    "UBSAN_OPTIONS": f"halt_on_error=1:print_stacktrace=1:exitcode={SANITIZER_EXIT}",
-}
-C_TIMEOUT_S = 20          # a run takes ~0.1 s; a timeout is a hang
 PY_TIMEOUT_S = 10         # a run takes ~0.1 s after the warm start; a timeout is a hang
 PY_EXTRA_AS = 3 << 30     # address space beyond the start-up's: 3 GiB, ~30x what validation needs
 WORKERS = max(2, 2 * (os.cpu_count() or 1))
@@ -75,24 +70,17 @@ PY_DISAGREES = {
 }
 
 
-def _make(dest, **variables):
-    shutil.copytree(SRC, dest, ignore=shutil.ignore_patterns("h3table_check", "*.o"))
-    args = [f"{k}={v}" for k, v in variables.items()]
-    return subprocess.run(["make", "-s", "-C", str(dest), *args], capture_output=True, text=True,
-                          check=False)
-
-
 @pytest.fixture(scope="module")
 def reader(tmp_path_factory):
     """The C reader, built with the sanitizers when available: (path, sanitized)."""
     if not shutil.which("h5cc"):
         pytest.skip("h5cc (libhdf5-dev) not installed: cannot build docs/examples/c")
     build = tmp_path_factory.mktemp("c") / "asan"
-    r = _make(build, SANITIZE=SANITIZE)
+    r = make(build, SANITIZE=SANITIZE)
     if r.returncode == 0:
         return build / "h3table_check", True
     shutil.rmtree(build)
-    r = _make(build)
+    r = make(build)
     assert r.returncode == 0, r.stderr
     return build / "h3table_check", False
 
@@ -100,39 +88,8 @@ def reader(tmp_path_factory):
 def test_the_c_reader_compiles_warning_free(tmp_path):
     if not shutil.which("h5cc"):
         pytest.skip("h5cc (libhdf5-dev) not installed")
-    r = _make(tmp_path / "c", CFLAGS=STRICT_CFLAGS)
+    r = make(tmp_path / "c", CFLAGS=STRICT_CFLAGS)
     assert r.returncode == 0 and r.stderr == "", r.stderr
-
-
-def _faulting_function(report: str) -> str:
-    """The first function of a sanitizer stack trace that is not the sanitizer's own."""
-    for m in re.finditer(r"^\s+#\d+ 0x[0-9a-f]+ in (\S+)", report, re.MULTILINE):
-        if not m.group(1).startswith(("__interceptor_", "__asan", "__ubsan", "__sanitizer")):
-            return m.group(1)
-    return ""
-
-
-def run_c(exe, path, leaks=True) -> str:
-    """'accepted', 'rejected', or 'crashed ...' / 'hung' with the evidence. ``leaks=False``
-    for fuzzed files: libhdf5 leaks on some of its error paths (a leak is not a crash)."""
-    env = {**os.environ, **SANITIZER_ENV}
-    if not leaks:
-        env["ASAN_OPTIONS"] += ":detect_leaks=0"
-    try:
-        r = subprocess.run([str(exe), str(path)], capture_output=True, text=True,
-                           errors="replace", timeout=C_TIMEOUT_S, env=env, check=False)
-    except subprocess.TimeoutExpired:
-        return "hung"
-    if "ERROR: " in r.stderr and "Sanitizer" in r.stderr or "runtime error:" in r.stderr \
-            or r.returncode not in (0, 1):
-        where = "in libhdf5" if _faulting_function(r.stderr).startswith("H5") else "in the reader"
-        return f"crashed {where} (exit {r.returncode}): {r.stderr[:3000]}"
-    if r.returncode == 1:
-        lines = r.stdout.splitlines()
-        assert lines[-1].startswith("INVALID") and any(x.startswith("VIOLATION: ") for x in lines)
-        return "rejected"
-    assert r.stdout.splitlines()[-1] == "VALID"
-    return "accepted"
 
 
 #: Runs `python -m dfdcal ARGS...` once per file, each in its own forked process (so a crash,
@@ -253,85 +210,15 @@ def test_the_c_reader_was_built_with_sanitizers_where_available(reader):
 
 # --- fuzzing ---------------------------------------------------------------------------------
 
-def _metadata_ranges(path):
-    """Byte ranges of the file that are not chunk data (superblock, object headers, B-trees,
-    heaps): where a bit flip reaches the parser rather than a Fletcher-32 check."""
-    size = path.stat().st_size
-    chunks = []
-    with h5py.File(path, "r") as f:
-        for obj in f.values():
-            if isinstance(obj, h5py.Dataset):
-                for i in range(obj.id.get_num_chunks()):
-                    info = obj.id.get_chunk_info(i)
-                    chunks.append((info.byte_offset, info.byte_offset + info.size))
-    ranges, at = [], 0
-    for a, b in sorted(chunks):
-        if a > at:
-            ranges.append((at, a))
-        at = max(at, b)
-    if at < size:
-        ranges.append((at, size))
-    return ranges
-
-
-def _mutants(data: bytes, ranges, rng: random.Random):
-    """FUZZ_CASES (description, bytes): bit flips (mostly in metadata), overwritten byte
-    runs in metadata, truncations."""
-    weights = [b - a for a, b in ranges]
-
-    def meta_offset():
-        a, b = rng.choices(ranges, weights)[0]
-        return rng.randrange(a, b)
-
-    for i in range(FUZZ_CASES):
-        kind = i % 6
-        buf = bytearray(data)
-        if kind == 5:
-            n = rng.randrange(len(data))
-            yield f"truncated to {n} bytes", bytes(buf[:n])
-            continue
-        if kind == 4:
-            at, n = meta_offset(), rng.randint(1, 16)
-            buf[at:at + n] = rng.randbytes(n)
-            yield f"{n} random bytes at {at}", bytes(buf[:len(data)])
-            continue
-        flips = []
-        for _ in range(rng.randint(1, 3)):
-            at = meta_offset() if kind < 3 else rng.randrange(len(data))
-            bit = rng.randrange(8)
-            buf[at] ^= 1 << bit
-            flips.append(f"{at}:{bit}")
-        yield "bit flips " + " ".join(flips), bytes(buf)
-
-
-def h5_version() -> str:
-    r = subprocess.run(["h5cc", "-showconfig"], capture_output=True, text=True, check=False)
-    m = re.search(r"HDF5 Version:\s*(\S+)", r.stdout)
-    return m.group(1) if m else "?"
-
-
 def test_the_c_reader_survives_bit_flips_and_truncations(reader, tmp_path):
     """Zero hangs and zero faults in the reader's own code; a fault inside libhdf5 (its
     decoders of corrupted object headers and heaps over-read in 1.10) is reported, not
     hidden, and must stay rare."""
-    data = REFERENCE_TABLE.read_bytes()
-    rng = random.Random(FUZZ_SEED)
-    cases = list(_mutants(data, _metadata_ranges(REFERENCE_TABLE), rng))
-
-    def run(item):
-        i, (what, content) = item
-        path = tmp_path / f"fuzz{i}.h5"
-        path.write_bytes(content)
-        verdict = run_c(reader[0], path, leaks=False)
-        path.unlink()
-        return what, verdict
-
-    with ThreadPoolExecutor(WORKERS) as pool:
-        results = list(pool.map(run, enumerate(cases)))
+    results = fuzz(reader[0], REFERENCE_TABLE, FUZZ_SEED, FUZZ_CASES, tmp_path, WORKERS)
     ours = [f"{what}: {v}" for what, v in results
             if v not in ("accepted", "rejected") and not v.startswith("crashed in libhdf5")]
     assert not ours, f"seed {FUZZ_SEED}: {len(ours)} crash(es)/hang(s):\n" + "\n".join(ours[:5])
-    library = [f"{what}: {v.splitlines()[0]} {_faulting_function(v)}" for what, v in results
+    library = [f"{what}: {v.splitlines()[0]} {faulting_function(v)}" for what, v in results
                if v.startswith("crashed in libhdf5")]
     if library:     # out-of-bounds reads inside libhdf5's decoders: see docs/examples/c/README.md
         warnings.warn(f"libhdf5 {h5_version()} faulted on {len(library)} of {len(results)} "
