@@ -18,10 +18,12 @@ SRC = ROOT / "docs" / "examples" / "c"
 STRICT_CFLAGS = "-O2 -Wall -Wextra -Wpedantic -std=c99 -Werror"
 SANITIZE = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
 SANITIZER_EXIT = 99
-#: allocator_may_return_null: a huge malloc inside libhdf5 (from corrupted metadata) returns
-#: NULL as it would without ASan, so HDF5 reports an error instead of ASan aborting.
+#: allocator_may_return_null, max_allocation_size_mb: a huge malloc inside libhdf5 (from
+#: corrupted metadata) returns NULL, as the reader's address-space cap makes it do without
+#: ASan (which needs terabytes of address space), and HDF5 reports an error.
 SANITIZER_ENV = {
-    "ASAN_OPTIONS": f"allocator_may_return_null=1:exitcode={SANITIZER_EXIT}:detect_leaks=1",
+    "ASAN_OPTIONS": f"allocator_may_return_null=1:max_allocation_size_mb=2048:"
+                    f"exitcode={SANITIZER_EXIT}:detect_leaks=1",
     "UBSAN_OPTIONS": f"halt_on_error=1:print_stacktrace=1:exitcode={SANITIZER_EXIT}",
 }
 C_TIMEOUT_S = 20          # a run takes ~0.1 s; a timeout is a hang

@@ -23,6 +23,7 @@
 #include <string.h>
 #include <errno.h>
 #include <signal.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <time.h>
@@ -35,6 +36,7 @@
 #define MAX_CHUNK_BYTES (64ull << 20)      /* one chunk (HDF5 allocates it whole): 64 MiB */
 #define MAX_STRING 65536                   /* a fixed-length string attribute, bytes */
 #define MAX_SECONDS 300                    /* the whole check (1 GiB reads in ~10 s) */
+#define MAX_ADDRESS_SPACE (2048ull << 20)  /* the check process: the datasets + 1 GiB */
 #define SUM_TOLERANCE 1e-4                 /* spec section 4: |sum - 1| <= 1e-4 in float64 */
 #define FORMAT_MAJOR 1
 #define FORMAT_VERSION "1.0"
@@ -716,6 +718,29 @@ static int check_file(const char *path)
     return finish();
 }
 
+#if defined(__SANITIZE_ADDRESS__)            /* gcc */
+#define UNDER_ASAN 1
+#elif defined(__has_feature)                  /* clang */
+#if __has_feature(address_sanitizer)
+#define UNDER_ASAN 1
+#endif
+#endif
+
+/* libhdf5 trusts sizes in corrupted metadata (one bit flip makes it allocate 8 GB): the
+ * check's address space is capped, so that such an allocation fails inside libhdf5, which
+ * then reports an error. (AddressSanitizer needs terabytes of address space: under it, use
+ * ASAN_OPTIONS=allocator_may_return_null=1:max_allocation_size_mb=2048 instead.) */
+static void limit_memory(void)
+{
+#if !defined(UNDER_ASAN)
+    struct rlimit rl;
+    if (getrlimit(RLIMIT_AS, &rl) == 0 && (rl.rlim_cur == RLIM_INFINITY || rl.rlim_cur > MAX_ADDRESS_SPACE)) {
+        rl.rlim_cur = MAX_ADDRESS_SPACE;
+        setrlimit(RLIMIT_AS, &rl);   /* lowering one's own soft limit needs no privilege */
+    }
+#endif
+}
+
 /* libhdf5 1.10 can fault on some corrupted metadata (README.md): the check runs in a child
  * process, so that a fault or a hang there is refused with one line, not a crash. */
 static int isolated(const char *path)
@@ -725,8 +750,8 @@ static int isolated(const char *path)
     int st;
     pid_t pid, r;
     fflush(stdout);
-    if ((pid = fork()) < 0) return check_file(path);   /* cannot fork: check in-process */
-    if (pid == 0) exit(check_file(path));
+    if ((pid = fork()) < 0) { limit_memory(); return check_file(path); }   /* in-process */
+    if (pid == 0) { limit_memory(); exit(check_file(path)); }
     while ((r = waitpid(pid, &st, WNOHANG)) == 0 || (r < 0 && errno == EINTR)) {
         if (waited++ >= 100L * MAX_SECONDS) {
             kill(pid, SIGKILL);
