@@ -126,8 +126,10 @@ def h5_version() -> str:
 
 
 
-def fuzz(exe, source: Path, seed: int, cases: int, folder: Path, workers: int):
-    """Runs the reader on ``cases`` seeded mutants of ``source``: [(what, verdict)]."""
+def fuzz(exe, source: Path, seed: int, cases: int, folder: Path, workers: int, plain=None):
+    """Runs the reader on ``cases`` seeded mutants of ``source``: [(what, verdict)]. Where
+    the (sanitized) reader faults inside libhdf5, the ``plain`` build (without sanitizers) is
+    run too and its verdict appended as a last line "plain build: VERDICT"."""
     data = source.read_bytes()
     todo = enumerate(mutants(data, metadata_ranges(source), random.Random(seed), cases))
 
@@ -136,6 +138,8 @@ def fuzz(exe, source: Path, seed: int, cases: int, folder: Path, workers: int):
         path = folder / f"fuzz{i}.h5"
         path.write_bytes(content)
         verdict = run_c(exe, path, leaks=False)
+        if plain is not None and verdict.startswith("crashed in libhdf5"):
+            verdict += "\nplain build: " + run_c(plain, path, leaks=False).splitlines()[0]
         path.unlink()
         return what, verdict
 

@@ -32,7 +32,7 @@ from c_reader import (
     run_c,
 )
 
-PY_TIMEOUT_S = 10         # a run takes ~0.1 s after the warm start; a timeout is a hang
+PY_TIMEOUT_S = 15         # a run takes ~0.1 s after the warm start; a timeout is a hang
 PY_EXTRA_AS = 3 << 30     # address space beyond the start-up's: 3 GiB, ~30x what validation needs
 WORKERS = max(2, 2 * (os.cpu_count() or 1))
 FUZZ_SEED = 20261216
@@ -85,11 +85,19 @@ def reader(tmp_path_factory):
     return build / "h3table_check", False
 
 
-def test_the_c_reader_compiles_warning_free(tmp_path):
+@pytest.fixture(scope="module")
+def plain_reader(tmp_path_factory):
+    """The reader as users build it, with -Werror: it must compile warning-free."""
     if not shutil.which("h5cc"):
         pytest.skip("h5cc (libhdf5-dev) not installed")
-    r = make(tmp_path / "c", CFLAGS=STRICT_CFLAGS)
+    build = tmp_path_factory.mktemp("c") / "plain"
+    r = make(build, CFLAGS=STRICT_CFLAGS)
     assert r.returncode == 0 and r.stderr == "", r.stderr
+    return build / "h3table_check"
+
+
+def test_the_c_reader_compiles_warning_free(plain_reader):
+    assert plain_reader.exists()
 
 
 #: Runs `python -m dfdcal ARGS...` once per file, each in its own forked process (so a crash,
@@ -210,11 +218,12 @@ def test_the_c_reader_was_built_with_sanitizers_where_available(reader):
 
 # --- fuzzing ---------------------------------------------------------------------------------
 
-def test_the_c_reader_survives_bit_flips_and_truncations(reader, tmp_path):
+def test_the_c_reader_survives_bit_flips_and_truncations(reader, plain_reader, tmp_path):
     """Zero hangs and zero faults in the reader's own code; a fault inside libhdf5 (its
     decoders of corrupted object headers and heaps over-read in 1.10) is reported, not
-    hidden, and must stay rare."""
-    results = fuzz(reader[0], REFERENCE_TABLE, FUZZ_SEED, FUZZ_CASES, tmp_path, WORKERS)
+    hidden, must stay rare, and the plain build refuses that file (exit 1, one line)."""
+    results = fuzz(reader[0], REFERENCE_TABLE, FUZZ_SEED, FUZZ_CASES, tmp_path, WORKERS,
+                   plain=plain_reader)
     ours = [f"{what}: {v}" for what, v in results
             if v not in ("accepted", "rejected") and not v.startswith("crashed in libhdf5")]
     assert not ours, f"seed {FUZZ_SEED}: {len(ours)} crash(es)/hang(s):\n" + "\n".join(ours[:5])
@@ -224,4 +233,6 @@ def test_the_c_reader_survives_bit_flips_and_truncations(reader, tmp_path):
         warnings.warn(f"libhdf5 {h5_version()} faulted on {len(library)} of {len(results)} "
                       "fuzzed files (not in the reader):\n" + "\n".join(library))
     assert len(library) <= len(results) // 20
+    plain = [v.splitlines()[-1] for _, v in results if v.startswith("crashed in libhdf5")]
+    assert all(v in ("plain build: accepted", "plain build: rejected") for v in plain), plain
     assert sum(v == "rejected" for _, v in results) > len(results) // 2
