@@ -26,15 +26,20 @@ from dfdcal.errors import InputError
 @click.option("--window", type=int, default=None,
               help="Window side N in pixels, larger than the kernels [default: 2k + 1; 64 for "
                    "inverse-filter].")
-@click.option("--response", default="linear", show_default=True,
-              help="Camera response of both frames: linear, srgb or gamma:<g>.")
-@click.option("--black-level", type=float, default=0.0, show_default=True,
-              help="Black level in DN, subtracted before linearizing.")
+@click.option("--response", default=None,
+              help="Camera response of both frames: linear, srgb or gamma:<g> [default: the "
+                   "table's calibration setting (/capture), else linear].")
+@click.option("--black-level", type=float, default=None,
+              help="Black level in DN, subtracted before linearizing [default: the table's "
+                   "calibration setting, else 0].")
 @click.option("--white-level", type=float, default=None,
-              help="White level in DN [default: 255 if every pixel is <= 255, else 65535]; "
-              "matters for srgb/gamma responses (e.g. 4095 for 12-bit data in 16-bit files).")
+              help="White level in DN [default: the table's calibration setting, else 255 if "
+              "every pixel is <= 255, else 65535] (e.g. 4095 for 12-bit data in 16-bit files).")
+@click.option("--allow-size-mismatch", is_flag=True, default=False,
+              help="Accept frames of another size than the table's calibration captures "
+                   "(a warning instead of an error).")
 def depth(table, image1, image2, output, method, confidence, preview, window, response,
-          black_level, white_level):
+          black_level, white_level, allow_size_mismatch):
     """Depth map from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
     aperture) with an h3 TABLE from `dfdcal build-table`."""
     from pathlib import Path
@@ -51,7 +56,7 @@ def depth(table, image1, image2, output, method, confidence, preview, window, re
             raise InputError(f"{opt} {path}: the file name must end in {' or '.join(exts)}")
     with progress_bar("depth", "tile", leave=False) as (progress, _):
         run = run_depth(table, image1, image2, method, window, response, black_level,
-                        white_level, progress=progress)
+                        white_level, progress=progress, allow_size_mismatch=allow_size_mismatch)
     for w in run.warnings:
         click.echo(f"dfdcal: warning: {w}", err=True)
     r = run.result

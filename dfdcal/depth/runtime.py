@@ -47,6 +47,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import struct
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -71,7 +72,12 @@ except ImportError:  # pragma: no cover - exercised only without scipy
 FORMAT = "dfdcal-h3-table"
 #: The format version this module writes and reads (docs/table-format.md); files of any
 #: minor version of its major version are read, other major versions refused (sec. 3.1).
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"
+#: Root attribute holding the content hash (sec. 5.1), required from format_version 1.1.
+CONTENT_ATTR = "content_sha256"
+#: Root attributes left out of the content hash: the hash itself and the time of writing,
+#: the one value that differs between two runs on the same inputs (sec. 5.1).
+CONTENT_EXCLUDED = (CONTENT_ATTR, "created_utc")
 #: |sum - 1| allowed for a stored float32 kernel, the sum accumulated in float64 (sec. 4):
 #: float32 storage rounds at ~1e-7 per value, up to ~4000 values per kernel.
 SUM_TOL = 1e-4
@@ -132,6 +138,9 @@ class Table:
     residual: np.ndarray         # [K], eq. (82)
     depth_sigma_m: np.ndarray | None
     attrs: dict
+    #: the /capture settings of sec. 7 (format 1.1): response, black_level, white_level,
+    #: channel, image_width_px, image_height_px as stored; None for a table without them
+    capture: dict | None = None
 
     @property
     def entries(self) -> int:
@@ -158,6 +167,13 @@ class TableFile:
 
 
 _ROOT = ("dfdcal_version", "created_utc", "table_id", "source_sha256")
+#: Root attributes required from format_version 1.1 (sec. 3, 5.1).
+_ROOT_1_1 = (CONTENT_ATTR, "source_content_sha256")
+#: /capture (optional group, format 1.1, sec. 7): required attributes when present, and
+#: the optional image size.
+_CAPTURE = ("response", "black_level", "white_level")
+_CAPTURE_SIZE = ("image_width_px", "image_height_px")
+_RESPONSE = re.compile(r"^(linear|srgb|gamma:\d+(\.\d*)?([eE][-+]?\d+)?)$")
 _CAMERA = ("focal_length_m", "focus_distance_m", "pixel_pitch_m", "f_number_1", "f_number_2")
 _GROUPS = {"camera": _CAMERA,
            "regularization": ("lambda_smooth", "lambda_tail", "smooth_operator",
@@ -180,6 +196,119 @@ def table_id(depth_m, h3, h1, h2) -> str:
 
 def _text(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
+
+
+# --------------------------------------------------------------------------- content hash
+
+class ContentError(ValueError):
+    """A file whose objects cannot be put into the content hash of sec. 5.1 (a link, an
+    unsupported type, a dataset whose chunks do not match its shape, unreadable data)."""
+
+
+def _utf8(text) -> bytes:
+    return text if isinstance(text, bytes) else str(text).encode("utf-8")
+
+
+def _field(b: bytes) -> bytes:
+    """A length-prefixed byte string: uint64 little-endian length, then the bytes."""
+    return struct.pack("<Q", len(b)) + b
+
+
+def _encode_value(v) -> bytes:
+    """A value of sec. 5.1: type tag, item size, rank, dimensions, then the elements
+    (numbers as little-endian bytes of their stored size, strings length-prefixed UTF-8)."""
+    a = np.asarray(v)
+    kind = a.dtype.kind
+    if kind in "OSU":
+        tag, size = b"s", 0
+        body = b"".join(_field(_utf8(x).rstrip(b"\0")) for x in a.reshape(-1).tolist())
+    elif kind in "biuf":
+        tag = b"i" if kind == "b" else kind.encode()
+        a = a.astype("<i1") if kind == "b" else a.astype(a.dtype.newbyteorder("<"))
+        size, body = a.dtype.itemsize, np.ascontiguousarray(a).tobytes()
+    else:
+        raise ContentError(f"type {a.dtype} is not one the format uses")
+    return tag + bytes([size]) + struct.pack(f"<Q{a.ndim}Q", a.ndim, *a.shape) + body
+
+
+def chunk_problem(ds: h5py.Dataset) -> str | None:
+    """Why a chunked dataset's stored chunks do not cover its declared shape (a corrupted
+    shape or chunk index), checked from metadata before any data is read; else None."""
+    if not ds.chunks:
+        return None
+    expected = int(np.prod([-(-s // c) for s, c in zip(ds.shape, ds.chunks)]))
+    stored = ds.id.get_num_chunks()
+    if stored != expected:
+        return (f"declares shape {ds.shape} in chunks of {ds.chunks} ({expected} chunks) but "
+                f"stores {stored}: its metadata is corrupted")
+    return None
+
+
+def _read(ds: h5py.Dataset, path: str):
+    problem = chunk_problem(ds)
+    if problem:
+        raise ContentError(f"{path}: {problem}")
+    try:
+        return ds[()]
+    except OSError as e:
+        raise ContentError(f"{path}: cannot be read, its Fletcher-32 checksum or compressed "
+                           f"data is corrupted ({str(e).splitlines()[0]})") from None
+
+
+def _hash_object(h, obj, path: str, known: dict) -> None:
+    """Object record, its attribute records, then its members (groups), sec. 5.1."""
+    if isinstance(obj, h5py.Dataset):
+        data = known[path] if path in known else _read(obj, path)
+        h.update(b"D" + _field(_utf8(path)) + _encode_value(data))
+    else:
+        h.update(b"G" + _field(_utf8(path)))
+    for name in sorted(obj.attrs, key=_utf8):
+        if path == "/" and name in CONTENT_EXCLUDED:
+            continue
+        h.update(b"A" + _field(_utf8(path)) + _field(_utf8(name)) + _encode_value(obj.attrs[name]))
+    if isinstance(obj, h5py.Group):
+        for name in sorted(obj, key=_utf8):
+            if not isinstance(obj.get(name, getlink=True), h5py.HardLink):
+                raise ContentError(f"{path.rstrip('/')}/{name}: is a soft or external link; "
+                                   "the format has none")
+            _hash_object(h, obj[name], f"{path.rstrip('/')}/{name}", known)
+
+
+def content_sha256(f: h5py.File, known: dict | None = None) -> str:
+    """The content hash of an open dfdcal HDF5 file (docs/table-format.md sec. 5.1): SHA-256
+    over every group, dataset and attribute except the root's CONTENT_EXCLUDED, in a
+    canonical order and encoding, independent of HDF5's storage layout.
+
+    ``known`` maps dataset paths ("/h3") to data already read, to read them only once.
+    Raises ContentError when an object cannot be hashed (link, unsupported type, corrupted
+    metadata or checksum)."""
+    h = hashlib.sha256()
+    try:
+        _hash_object(h, f, "/", known or {})
+    except (OSError, KeyError, RuntimeError) as e:   # metadata HDF5 cannot follow
+        raise ContentError(f"an object cannot be read ({str(e).splitlines()[0]})") from None
+    return h.hexdigest()
+
+
+def content_problem(f: h5py.File, known: dict | None = None) -> str | None:
+    """None when the root attribute content_sha256 matches ``content_sha256(f)``, or when a
+    format_version 1.0 file has none (sec. 3.1); else the reason, one line."""
+    stored = f.attrs.get(CONTENT_ATTR)
+    if stored is None:
+        v = re.fullmatch(r"\d+\.(\d+)", _text(f.attrs.get("format_version", "")))
+        if v is not None and int(v.group(1)) == 0:
+            return None
+        return f"root attribute {CONTENT_ATTR} is missing (required from format_version 1.1)"
+    if not isinstance(stored, (str, bytes)) or not _HEX64.match(_text(stored)):
+        return f"root attribute {CONTENT_ATTR} is not 64 lowercase hex digits"
+    try:
+        actual = content_sha256(f, known)
+    except ContentError as e:
+        return str(e)
+    if actual != _text(stored):
+        return (f"root attribute {CONTENT_ATTR} does not match the file's content (changed or "
+                "corrupted after writing)")
+    return None
 
 
 def _attr(v):
@@ -217,14 +346,20 @@ def version_problem(attrs, name: str = FORMAT, version: str = FORMAT_VERSION,
     return None
 
 
+def _minor(attrs: dict) -> int:
+    """The minor version of a file whose format and major version were checked."""
+    return int(_text(attrs["format_version"]).split(".")[1])
+
+
 def _root_problems(attrs: dict) -> list[str]:
     """Checklist item 3: root attributes (format and version are checked first)."""
-    problems = [f"root attribute {a} is missing" for a in _ROOT if a not in attrs]
+    names = _ROOT + (_ROOT_1_1 if _minor(attrs) >= 1 else ())
+    problems = [f"root attribute {a} is missing" for a in names if a not in attrs]
     if "created_utc" in attrs and not _UTC.match(_text(attrs["created_utc"])):
         problems.append(f"root attribute created_utc {_text(attrs['created_utc'])!r} is not "
                         "ISO 8601 UTC (YYYY-MM-DDTHH:MM:SSZ)")
     problems += [f"root attribute {a} is not 64 lowercase hex digits"
-                 for a in ("table_id", "source_sha256")
+                 for a in ("table_id", "source_sha256", "source_content_sha256")
                  if a in attrs and not _HEX64.match(_text(attrs[a]))]
     return problems
 
@@ -240,6 +375,10 @@ def _read_datasets(f, problems) -> dict:
                             f"fletcher32={obj.fletcher32})")
     data = {}
     for name, obj in sets.items():
+        problem = chunk_problem(obj)
+        if problem:
+            problems.append(f"/{name}: {problem}; rebuild the table")
+            continue
         try:
             data[name] = np.asarray(obj[()])   # scalar datasets too
         except OSError as e:
@@ -356,7 +495,31 @@ def _group_problems(f, k, problems) -> dict:
                         f"kernel size {k}")
     problems += [f"/regularization: {n} MUST be >= 0" for n in ("lambda_smooth", "lambda_tail")
                  if _number(reg.get(n)) is not None and not _number(reg[n]) >= 0]
+    if "capture" in groups:
+        problems += _capture_problems(groups["capture"])
     return groups
+
+
+def _capture_problems(cap: dict) -> list[str]:
+    """Checklist item 10 for the optional /capture group (format 1.1, sec. 7)."""
+    problems = [f"/capture: required attribute {n} is missing" for n in _CAPTURE if n not in cap]
+    if "response" in cap and not (isinstance(cap["response"], str)
+                                  and _RESPONSE.match(cap["response"])):
+        problems.append(f"/capture: response {cap['response']!r} MUST be linear, srgb or "
+                        "gamma:<g>")
+    levels = [_number(cap.get(n)) for n in ("black_level", "white_level")]
+    if all(n in cap for n in ("black_level", "white_level")) and not (
+            None not in levels and np.isfinite(levels).all() and 0 <= levels[0] < levels[1]):
+        problems.append("/capture: black_level and white_level MUST be finite numbers with "
+                        "0 <= black_level < white_level")
+    if "channel" in cap and not isinstance(cap["channel"], str):
+        problems.append("/capture: channel MUST be a string")
+    size = [cap.get(n) for n in _CAPTURE_SIZE]
+    if any(v is not None for v in size) and not all(
+            isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0 for v in size):
+        problems.append("/capture: image_width_px and image_height_px MUST both be positive "
+                        "integers when either is present")
+    return problems
 
 
 def _inspect(f, path: str) -> tuple[list[str], TableFile | None]:
@@ -374,7 +537,20 @@ def _inspect(f, path: str) -> tuple[list[str], TableFile | None]:
                                                              d["h2"]):
         problems.append("root attribute table_id does not match the sha256 of /depth_m, /h3, "
                         "/h1, /h2 (data changed after writing)")
+    if not problems:
+        content = content_problem(f, {f"/{n}": v for n, v in d.items()})
+        problems += [content] if content else []
     return problems, TableFile(path, attrs, d, groups)
+
+
+def _inspect_safely(f, path: str) -> tuple[list[str], TableFile | None]:
+    """``_inspect``, with metadata that HDF5 cannot follow (a corrupted object header,
+    attribute or link) reported as one problem instead of raised."""
+    try:
+        return _inspect(f, path)
+    except (OSError, KeyError, RuntimeError, TypeError, ValueError) as e:
+        return [f"an object cannot be read, the file's metadata is corrupted "
+                f"({e.__class__.__name__}: {str(e).splitlines()[0] if str(e) else ''})"], None
 
 
 def _open(path):
@@ -392,8 +568,9 @@ def check_table(source) -> list[str]:
     writer all run it. Checks, in the order of the checklist (sec. 8): format and major
     version (nothing else when they fail), root attributes, dataset filters, Fletcher-32
     checksums, dataset dtypes/shapes, strictly increasing depths, unit-sum odd square
-    kernels, residuals, the /camera (f_number_1 > f_number_2), /regularization and
-    /provenance attributes, and the table_id. Never raises for a bad file.
+    kernels, residuals, the /camera (f_number_1 > f_number_2), /regularization,
+    /provenance and /capture attributes, the table_id and the content hash (sec. 5.1).
+    Never raises for a bad file.
 
     Parameters
     ----------
@@ -401,12 +578,12 @@ def check_table(source) -> list[str]:
         A file name, or a file already open for reading.
     """
     if isinstance(source, h5py.File):
-        return _inspect(source, source.filename)[0]
+        return _inspect_safely(source, source.filename)[0]
     f, problem = _open(source)
     if f is None:
         return [problem]
     with f:
-        return _inspect(f, str(source))[0]
+        return _inspect_safely(f, str(source))[0]
 
 
 def read_table_file(path) -> TableFile:
@@ -417,7 +594,7 @@ def read_table_file(path) -> TableFile:
     if f is None:
         raise TableError(path, [problem])
     with f:
-        problems, contents = _inspect(f, path)
+        problems, contents = _inspect_safely(f, path)
     if problems:
         raise TableError(path, problems)
     return contents
@@ -445,7 +622,8 @@ def load_table(path) -> Table:
                  depth_m=frozen(t.data["depth_m"]), h3=frozen(t.data["h3"]),
                  h1=frozen(t.data["h1"]), h2=frozen(t.data["h2"]),
                  residual=frozen(t.data["residual"]),
-                 depth_sigma_m=frozen(t.data.get("depth_sigma_m")), attrs=t.attrs)
+                 depth_sigma_m=frozen(t.data.get("depth_sigma_m")), attrs=t.attrs,
+                 capture=t.groups.get("capture"))
 
 
 # --------------------------------------------------------------------------- cost volume

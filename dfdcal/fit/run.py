@@ -163,7 +163,8 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
                     nominal_camera=ms.camera, family_config=lik.family.config(),
                     chosen_by="auto: lowest BIC" if model == "auto" else "user",
                     log_likelihood=mp.log_like, log_posterior=mp.log_post, comparison=comparison,
-                    residuals=_residuals(lik, mp), warnings=_warnings(chosen, mp))
+                    residuals=_residuals(lik, mp), warnings=_warnings(chosen, mp),
+                    capture=ms.settings, measurements_content_sha256=ms.content_sha256)
     rec.diagnostics = {
         "global_algorithm": global_algorithm, "local_algorithm": local_algorithm,
         "map_evaluations": int(sum(m.evaluations for _, m in fits.values())), "seed": int(seed),

@@ -1,16 +1,22 @@
 """measurements.h5: the artifact of `dfdcal measure`, read by `dfdcal fit` (docs/measurements-format.md).
 
-Layout (format_version 1.0)::
+Layout (format_version 1.1)::
 
     /                       attrs: format="dfdcal-measurements", format_version, dfdcal_version,
                                    chart_id, camera (JSON: focal_length_m, focus_distance_m,
-                                   pixel_pitch_m, f_numbers, response, black_level, white_level)
+                                   pixel_pitch_m, f_numbers, response, black_level, white_level),
+                                   content_sha256 (1.1)
+    /capture                (1.1) attrs: response, black_level, white_level, channel,
+                                   image_width_px, image_height_px (dfdcal.io.settings)
     /captures/<name>        attrs: distance_m, f_number, n_frames, images (JSON list)
     /captures/<name>/edges/<k>
         datasets: x_px, lsf, lsf_sigma, esf, freq_cy_per_px, mtf
         attrs:    angle_deg, center_xy_px, orientation, used, reject_reason
 
-This module is the only place that reads or writes the format.
+Every dataset is chunked with Fletcher-32 and the root ``content_sha256`` covers every
+object (docs/table-format.md sec. 5.1); both are verified on read. Files of format 1.0
+(no /capture, no content hash) are still read. This module is the only place that reads
+or writes the format.
 """
 
 from __future__ import annotations
@@ -26,11 +32,12 @@ from dfdcal import __version__
 from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.atomic import atomic_path
-from dfdcal.io.format import check_version
+from dfdcal.io.format import check_content, check_version, dataset, seal
+from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-measurements"
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"
 _ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
 _EDGE_ATTRS = ("angle_deg", "center_xy_px", "orientation", "used", "reject_reason")
 
@@ -72,6 +79,16 @@ class MeasurementSet:
     white_level: float = 65535.0
     chart_id: str = ""
     captures: list[CaptureMeasurement] = field(default_factory=list)
+    channel: str = ""                             # "" = not recorded (format 1.0)
+    image_size_px: tuple[int, int] | None = None  # (width, height); None = not recorded
+    #: the content hash of the file read (set by read_measurements; "" before writing)
+    content_sha256: str = ""
+
+    @property
+    def settings(self) -> CaptureSettings:
+        """The capture settings carried on to psf.h5 and the table."""
+        return CaptureSettings(self.response, self.black_level, self.white_level,
+                               self.channel, self.image_size_px)
 
 
 def _camera_json(ms: MeasurementSet) -> str:
@@ -80,11 +97,12 @@ def _camera_json(ms: MeasurementSet) -> str:
                          "white_level": ms.white_level})
 
 
-def write_measurements(path, ms: MeasurementSet) -> None:
-    """Write ``ms`` atomically (temporary file + rename)."""
+def write_measurements(path, ms: MeasurementSet) -> str:
+    """Write ``ms`` atomically (temporary file + rename); returns its content hash."""
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, dfdcal_version=__version__,
                        chart_id=ms.chart_id, camera=_camera_json(ms))
+        f.create_group("capture").attrs.update(ms.settings.to_attrs())
         caps = f.create_group("captures")
         for cap in ms.captures:
             g = caps.create_group(cap.name)
@@ -94,16 +112,19 @@ def write_measurements(path, ms: MeasurementSet) -> None:
             for k, e in enumerate(cap.edges):
                 eg = edges.create_group(str(k))
                 for name in _ARRAYS:
-                    eg.create_dataset(name, data=np.asarray(getattr(e, name), dtype=np.float64))
+                    dataset(eg, name, getattr(e, name), np.float64)
                 eg.attrs.update(e.extra)
                 eg.attrs.update(angle_deg=float(e.angle_deg),
                                 center_xy_px=np.asarray(e.center_xy_px, dtype=np.float64),
                                 orientation=e.orientation, used=bool(e.used),
                                 reject_reason=e.reject_reason)
+        return seal(f)
 
 
 def read_measurements(path) -> MeasurementSet:
-    """Read a measurements file; InputError names the file and what is wrong."""
+    """Read a measurements file; InputError names the file and what is wrong (one line:
+    unreadable, wrong format or version, content hash or Fletcher-32 checksum failing,
+    missing or malformed objects)."""
     path = Path(path)
     try:
         f = h5py.File(path, "r")
@@ -111,24 +132,43 @@ def read_measurements(path) -> MeasurementSet:
         raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
                          "pass the file written by `dfdcal measure`") from None
     with f:
-        check_version(path, f.attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
-        cam = json.loads(f.attrs["camera"])
-        ms = MeasurementSet(
-            camera=camera_codec.from_dict(cam),
-            response=cam.get("response", "linear"), black_level=cam.get("black_level", 0.0),
-            white_level=cam.get("white_level", 65535.0), chart_id=str(f.attrs.get("chart_id", "")))
-        for name, g in f["captures"].items():
-            cap = CaptureMeasurement(name, float(g.attrs["distance_m"]), float(g.attrs["f_number"]),
-                                     int(g.attrs["n_frames"]), json.loads(g.attrs["images"]))
-            for k in sorted(g["edges"], key=int):
-                eg = g["edges"][k]
-                arrays = {n: eg[n][()] for n in _ARRAYS}
-                extra = {a: (v.item() if hasattr(v, "item") else v)
-                         for a, v in eg.attrs.items() if a not in _EDGE_ATTRS}
-                cap.edges.append(EdgeMeasurement(
-                    **arrays, angle_deg=float(eg.attrs["angle_deg"]),
-                    center_xy_px=tuple(float(v) for v in eg.attrs["center_xy_px"]),
-                    orientation=str(eg.attrs["orientation"]), used=bool(eg.attrs["used"]),
-                    reject_reason=str(eg.attrs["reject_reason"]), extra=extra))
-            ms.captures.append(cap)
+        try:
+            check_version(path, f.attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
+            digest = check_content(path, f, "dfdcal measure")
+            ms = _read(f)
+        except InputError:
+            raise
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as e:
+            raise InputError(f"{path}: not a valid measurements file ({e.__class__.__name__}: "
+                             f"{str(e).splitlines()[0] if str(e) else ''}); pass the file "
+                             "written by `dfdcal measure`") from None
+    ms.content_sha256 = digest
+    return ms
+
+
+def _read(f) -> MeasurementSet:
+    """The MeasurementSet of an open file whose version and content hash were checked."""
+    cam = json.loads(f.attrs["camera"])
+    cs = (CaptureSettings.from_attrs(f["capture"].attrs) if "capture" in f else
+          CaptureSettings(cam.get("response", "linear"), cam.get("black_level", 0.0),
+                          cam.get("white_level", 65535.0)))
+    ms = MeasurementSet(
+        camera=camera_codec.from_dict(cam), response=cs.response,
+        black_level=cs.black_level, white_level=cs.white_level,
+        chart_id=str(f.attrs.get("chart_id", "")), channel=cs.channel,
+        image_size_px=cs.image_size_px)
+    for name, g in f["captures"].items():
+        cap = CaptureMeasurement(name, float(g.attrs["distance_m"]), float(g.attrs["f_number"]),
+                                 int(g.attrs["n_frames"]), json.loads(g.attrs["images"]))
+        for k in sorted(g["edges"], key=int):
+            eg = g["edges"][k]
+            arrays = {n: eg[n][()] for n in _ARRAYS}
+            extra = {a: (v.item() if hasattr(v, "item") else v)
+                     for a, v in eg.attrs.items() if a not in _EDGE_ATTRS}
+            cap.edges.append(EdgeMeasurement(
+                **arrays, angle_deg=float(eg.attrs["angle_deg"]),
+                center_xy_px=tuple(float(v) for v in eg.attrs["center_xy_px"]),
+                orientation=str(eg.attrs["orientation"]), used=bool(eg.attrs["used"]),
+                reject_reason=str(eg.attrs["reject_reason"]), extra=extra))
+        ms.captures.append(cap)
     return ms

@@ -1,12 +1,14 @@
 """psf.h5: the artifact of `dfdcal fit`, read by `dfdcal build-table` (docs/fit.md).
 
-This module is the only place that reads or writes the format. Layout (format_version 1.0)::
+This module is the only place that reads or writes the format. Layout (format_version 1.1)::
 
     /   attrs: format="dfdcal-psf", format_version, dfdcal_version, family,
                chosen_by ("auto: lowest BIC" | "user"), param_names (JSON),
                family_config (JSON, e.g. {"wavelength_m": 5.5e-07}),
                nominal_camera (JSON: focal_length_m, focus_distance_m, pixel_pitch_m, f_numbers),
-               measurements_sha256, measurements_path, command_line, created_utc, warnings (JSON)
+               measurements_sha256, measurements_path, command_line, created_utc, warnings (JSON),
+               measurements_content_sha256 (1.1), content_sha256 (1.1)
+    /capture                (1.1) the capture settings of the measurements (dfdcal.io.settings)
     /map                    dataset (d,): MAP of the physical parameters (param_names order);
                             attrs: noise_scale, log_likelihood, log_posterior
     /posterior/samples      dataset (n, d): thinned posterior samples of the physical parameters
@@ -26,6 +28,10 @@ This module is the only place that reads or writes the format. Layout (format_ve
 For the `measured` family, ``map`` holds the camera (focal length, focus distance, f-numbers)
 used to interpolate in the blur-radius domain and posterior draws are bootstrap resamples
 of the edges of every setting.
+
+Every dataset is chunked with Fletcher-32 and the root ``content_sha256`` covers every
+object (docs/table-format.md sec. 5.1); both are verified on read. 1.0 files (without
+/capture and hashes) are still read.
 """
 
 from __future__ import annotations
@@ -42,12 +48,13 @@ from dfdcal import __version__
 from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.atomic import atomic_path
-from dfdcal.io.format import check_version, utc_now
+from dfdcal.io.format import check_content, check_version, dataset, seal, utc_now
+from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.families import MeasuredLens, family_lens, get_family
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-psf"
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"
 
 
 def sha256_file(path) -> str:
@@ -92,10 +99,16 @@ class PSFRecord:
     residuals: list[dict] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     measured: MeasuredTable | None = None
+    #: the settings of the captures fitted (None: unknown, e.g. from a 1.0 measurements file)
+    capture: CaptureSettings | None = None
+    #: content hash of the measurements.h5 fitted ("" when there is none)
+    measurements_content_sha256: str = ""
 
 
 def _strings(values):
-    return np.array([str(v) for v in values], dtype=h5py.string_dtype())
+    """Fixed-length UTF-8 byte strings: variable-length strings cannot carry Fletcher-32."""
+    b = [str(v).encode("utf-8") for v in values]
+    return np.array(b, dtype=f"S{max([1] + [len(x) for x in b])}")
 
 
 def write_psf_file(path, rec: PSFRecord, measurements_path=None, command_line: str = "") -> None:
@@ -108,37 +121,40 @@ def write_psf_file(path, rec: PSFRecord, measurements_path=None, command_line: s
             family_config=json.dumps(rec.family_config), nominal_camera=json.dumps(camera_codec.to_dict(rec.nominal_camera, f_numbers="list")),
             measurements_sha256=sha, measurements_path=str(measurements_path or ""),
             command_line=command_line, warnings=json.dumps(rec.warnings),
-            created_utc=utc_now())
-        m = f.create_dataset("map", data=np.asarray(rec.map_theta, float))
+            created_utc=utc_now(), measurements_content_sha256=rec.measurements_content_sha256)
+        if rec.capture is not None:
+            f.create_group("capture").attrs.update(rec.capture.to_attrs())
+        m = dataset(f, "map", rec.map_theta, float)
         m.attrs.update(noise_scale=rec.noise_scale, log_likelihood=rec.log_likelihood,
                        log_posterior=rec.log_posterior)
         post = f.create_group("posterior")
-        post.create_dataset("samples", data=np.asarray(rec.samples, float).reshape(-1, len(rec.param_names)))
-        post.create_dataset("noise_scale", data=np.asarray(rec.sample_noise_scale, float))
-        post.create_dataset("log_prob", data=np.asarray(rec.sample_log_prob, float))
+        dataset(post, "samples", np.asarray(rec.samples, float).reshape(-1, len(rec.param_names)))
+        dataset(post, "noise_scale", rec.sample_noise_scale, float)
+        dataset(post, "log_prob", rec.sample_log_prob, float)
         diag = f.create_group("diagnostics")
         for key, value in rec.diagnostics.items():
             if isinstance(value, (list, tuple, np.ndarray)):
-                diag.create_dataset(key, data=np.asarray(value, float))
+                dataset(diag, key, value, float)
             else:
                 diag.attrs[key] = "" if value is None else value
         comp = f.create_group("comparison")
         if rec.comparison:
-            comp.create_dataset("family", data=_strings(r["family"] for r in rec.comparison))
+            dataset(comp, "family", _strings(r["family"] for r in rec.comparison))
             for key in ("n_params", "log_likelihood", "bic", "delta_bic", "waic"):
-                comp.create_dataset(key, data=np.array([r.get(key, np.nan) for r in rec.comparison], float))
+                dataset(comp, key, [r.get(key, np.nan) for r in rec.comparison], float)
         res = f.create_group("residuals")
         if rec.residuals:
-            res.create_dataset("capture", data=_strings(r["capture"] for r in rec.residuals))
+            dataset(res, "capture", _strings(r["capture"] for r in rec.residuals))
             for key in ("edge", "distance_m", "f_number", "chi2", "n_samples", "shift_px"):
-                res.create_dataset(key, data=np.array([r[key] for r in rec.residuals], float))
+                dataset(res, key, [r[key] for r in rec.residuals], float)
             norm = res.create_group("normalized")
             for i, r in enumerate(rec.residuals):
-                norm.create_dataset(str(i), data=np.asarray(r["normalized"], float))
+                dataset(norm, str(i), r["normalized"], float)
         if rec.measured is not None:
             g = f.create_group("measured")
             for key, value in rec.measured.__dict__.items():
-                g.create_dataset(key, data=np.asarray(value))
+                dataset(g, key, value)
+        seal(f)
 
 
 class PSFFile:
@@ -148,38 +164,43 @@ class PSFFile:
     ``nominal_camera``   the camera of the measurements file (manifest values)
     ``family``           model family name
     ``source_sha256``    sha256 of the psf.h5 file itself
+    ``content_sha256``   its content hash (stored in 1.1, computed for a 1.0 file)
+    ``capture``          the capture settings (CaptureSettings), None for a 1.0 file
     ``lens``             the MAP lens (dfdcal.optics.lens protocol; psf() takes nominal or
                          effective f-numbers)
     ``posterior_lenses(m, seed)``  m lenses drawn from the posterior samples
     """
 
-    def __init__(self, path):
+    def __init__(self, path, f: h5py.File, content_sha256: str):
+        """The contents of ``f``, open on ``path`` (use :func:`read_psf_file`)."""
         self.path = Path(path)
         self.source_sha256 = sha256_file(self.path)
-        with h5py.File(self.path, "r") as f:
-            a = f.attrs
-            self.family = str(a["family"])
-            self.chosen_by = str(a.get("chosen_by", ""))
-            self.param_names = tuple(json.loads(a["param_names"]))
-            self.family_config = json.loads(a["family_config"])
-            self.nominal_camera = camera_codec.from_dict(json.loads(a["nominal_camera"]))
-            self.measurements_sha256 = str(a["measurements_sha256"])
-            self.command_line = str(a["command_line"])
-            self.dfdcal_version = str(a["dfdcal_version"])
-            self.warnings = json.loads(a.get("warnings", "[]"))
-            self.map_theta = f["map"][()]
-            self.noise_scale = float(f["map"].attrs["noise_scale"])
-            self.samples = f["posterior/samples"][()]
-            self.sample_noise_scale = f["posterior/noise_scale"][()]
-            self.diagnostics = dict(f["diagnostics"].attrs)
-            self.diagnostics.update({k: v[()] for k, v in f["diagnostics"].items()})
-            self.comparison = [
-                {"family": fam.decode() if isinstance(fam, bytes) else str(fam),
-                 **{k: float(f["comparison"][k][i]) for k in f["comparison"] if k != "family"}}
-                for i, fam in enumerate(f["comparison"]["family"][()])] if "family" in f["comparison"] else []
-            self.residuals = {k: v[()] for k, v in f["residuals"].items() if isinstance(v, h5py.Dataset)}
-            self.measured = (MeasuredTable(**{k: v[()] for k, v in f["measured"].items()})
-                             if "measured" in f else None)
+        self.content_sha256 = content_sha256
+        a = f.attrs
+        self.family = str(a["family"])
+        self.chosen_by = str(a.get("chosen_by", ""))
+        self.param_names = tuple(json.loads(a["param_names"]))
+        self.family_config = json.loads(a["family_config"])
+        self.nominal_camera = camera_codec.from_dict(json.loads(a["nominal_camera"]))
+        self.measurements_sha256 = str(a["measurements_sha256"])
+        self.measurements_content_sha256 = str(a.get("measurements_content_sha256", ""))
+        self.capture = CaptureSettings.from_attrs(f["capture"].attrs) if "capture" in f else None
+        self.command_line = str(a["command_line"])
+        self.dfdcal_version = str(a["dfdcal_version"])
+        self.warnings = json.loads(a.get("warnings", "[]"))
+        self.map_theta = f["map"][()]
+        self.noise_scale = float(f["map"].attrs["noise_scale"])
+        self.samples = f["posterior/samples"][()]
+        self.sample_noise_scale = f["posterior/noise_scale"][()]
+        self.diagnostics = dict(f["diagnostics"].attrs)
+        self.diagnostics.update({k: v[()] for k, v in f["diagnostics"].items()})
+        self.comparison = [
+            {"family": fam.decode() if isinstance(fam, bytes) else str(fam),
+             **{k: float(f["comparison"][k][i]) for k in f["comparison"] if k != "family"}}
+            for i, fam in enumerate(f["comparison"]["family"][()])] if "family" in f["comparison"] else []
+        self.residuals = {k: v[()] for k, v in f["residuals"].items() if isinstance(v, h5py.Dataset)}
+        self.measured = (MeasuredTable(**{k: v[()] for k, v in f["measured"].items()})
+                         if "measured" in f else None)
         self.lens = self._lens(self.map_theta)
 
     @property
@@ -221,13 +242,22 @@ class PSFFile:
 
 
 def read_psf_file(path) -> PSFFile:
-    """Open a psf.h5 written by `dfdcal fit`; InputError names the file and what is wrong."""
+    """Open a psf.h5 written by `dfdcal fit`; InputError names the file and what is wrong
+    (one line: unreadable, wrong format or version, content hash or Fletcher-32 checksum
+    failing, missing or malformed objects)."""
     path = Path(path)
     try:
-        with h5py.File(path, "r") as f:
-            attrs = dict(f.attrs)
+        f = h5py.File(path, "r")
     except (FileNotFoundError, OSError) as e:
         raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
                          "pass the psf.h5 written by `dfdcal fit`") from None
-    check_version(path, attrs, FORMAT, FORMAT_VERSION, "dfdcal fit")
-    return PSFFile(path)
+    with f:
+        try:
+            check_version(path, f.attrs, FORMAT, FORMAT_VERSION, "dfdcal fit")
+            return PSFFile(path, f, check_content(path, f, "dfdcal fit"))
+        except InputError:
+            raise
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError, IndexError) as e:
+            raise InputError(f"{path}: not a valid psf.h5 ({e.__class__.__name__}: "
+                             f"{str(e).splitlines()[0] if str(e) else ''}); pass the psf.h5 "
+                             "written by `dfdcal fit`") from None

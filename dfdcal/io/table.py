@@ -1,4 +1,4 @@
-"""The h3 table format, version 1.0 (normative spec: docs/table-format.md): the writer.
+"""The h3 table format, version 1.1 (normative spec: docs/table-format.md): the writer.
 
 The format is read and validated by the stand-alone depth runtime
 (``dfdcal.depth.runtime``: ``check_table`` is the one validator, ``read_table_file`` the
@@ -28,7 +28,8 @@ from dfdcal.depth import runtime
 from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.atomic import atomic_path
-from dfdcal.io.format import utc_now
+from dfdcal.io.format import seal, utc_now
+from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.camera import Camera
 
 FORMAT = runtime.FORMAT
@@ -58,6 +59,12 @@ class TableData:
     format_version: str = FORMAT_VERSION
     dfdcal_version: str = __version__
     created_utc: str = ""
+    #: the settings of the calibration captures (/capture, format 1.1); None: unknown
+    capture: CaptureSettings | None = None
+    #: content hash of the source (sec. 5.1); "" = the source has none besides
+    #: ``source_sha256`` (a built-in model), which is then written for it
+    source_content_sha256: str = ""
+    content_sha256: str = ""        # of the file read (read_table); "" before writing
 
     @property
     def kernel_size(self) -> int:
@@ -80,7 +87,8 @@ def _dataset(f, name, data, dtype):
 def _write(f, table: TableData) -> None:
     f.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, dfdcal_version=__version__,
                    created_utc=utc_now(), table_id=table.table_id,
-                   source_sha256=table.source_sha256)
+                   source_sha256=table.source_sha256,
+                   source_content_sha256=table.source_content_sha256 or table.source_sha256)
     _dataset(f, "depth_m", table.depth_m, "<f8")
     for name in ("h3", "h3_profile", "residual", "residual_profile", "h1", "h2"):
         _dataset(f, name, getattr(table, name), "<f4")
@@ -89,6 +97,9 @@ def _write(f, table: TableData) -> None:
     f.create_group("camera").attrs.update(camera_codec.to_dict(table.camera))
     f.create_group("regularization").attrs.update(_plain(table.regularization))
     f.create_group("provenance").attrs.update(_plain(table.provenance))
+    if table.capture is not None:
+        f.create_group("capture").attrs.update(table.capture.to_attrs())
+    seal(f)
 
 
 def write_table(path, table: TableData) -> Path:
@@ -148,4 +159,7 @@ def read_table(path) -> TableData:
         regularization=t.groups["regularization"], provenance=t.groups["provenance"],
         source_sha256=a["source_sha256"], h1=d["h1"], h2=d["h2"],
         depth_sigma_m=d.get("depth_sigma_m"), format_version=a["format_version"],
-        dfdcal_version=a["dfdcal_version"], created_utc=a["created_utc"])
+        dfdcal_version=a["dfdcal_version"], created_utc=a["created_utc"],
+        capture=CaptureSettings.from_attrs(t.groups["capture"]) if "capture" in t.groups else None,
+        source_content_sha256=a.get("source_content_sha256", ""),
+        content_sha256=a.get("content_sha256", ""))

@@ -193,6 +193,18 @@ class MeasureResult:
         return "\n".join(lines)
 
 
+def _record_size(ms: MeasurementSet, cap, image: CaptureImage) -> None:
+    """Record the frame size (width, height) in ``ms``, the one size a calibration (and the
+    table built from it) applies to; InputError when a capture's frames have another."""
+    size = (int(image.mean.shape[1]), int(image.mean.shape[0]))
+    if ms.image_size_px is None:
+        ms.image_size_px = size
+    elif size != ms.image_size_px:
+        raise InputError(f"{cap.images[0]}: frame is {size[0]}x{size[1]} px but the earlier "
+                         f"captures are {ms.image_size_px[0]}x{ms.image_size_px[1]}; a "
+                         "calibration needs one image size (crop or re-shoot the capture)")
+
+
 def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=False,
                      progress: Progress | None = None, log=None) -> MeasureResult:
     """`dfdcal measure`: every capture of a manifest -> MeasurementSet (not yet written).
@@ -207,7 +219,7 @@ def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=
     man = load_manifest(manifest_path)
     chart = load_spec(man.target) if man.target is not None else None
     ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
-                        chart["chart_id"] if chart else "")
+                        chart["chart_id"] if chart else "", channel=channel)
     log = log or (lambda m: None)
     res = MeasureResult(ms, [], [])
     total = len(man.captures)
@@ -216,6 +228,7 @@ def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=
         try:
             image = load_capture(cap.images, man.response, man.black_level, man.white_level,
                                  channel)
+            _record_size(ms, cap, image)
             cm, summary, _ = measure_capture(cap, image, chart, man.camera)
         except InputError as e:
             if not skip_bad:

@@ -106,5 +106,6 @@ def build_table_file(request: TableRequest, progress: Progress | None = None) ->
             raise
         raise InputError(f"build-table: {e}") from None
     table.provenance["command_line"] = request.command_line(table.kernel_size, reg)
+    table.capture, table.source_content_sha256 = src.capture, src.content_sha256
     write_table(request.output, table)
     return table

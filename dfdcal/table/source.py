@@ -27,6 +27,8 @@ class Source:
     family: str
     source_sha256: str
     posterior: object = None      # callable (m, seed) -> list of lenses, or None
+    content_sha256: str = ""      # the psf.h5's content hash ("" for a built-in lens)
+    capture: object = None        # its capture settings (dfdcal.io.settings), or None
 
 
 def describe_sha256(lens) -> str:
@@ -46,4 +48,5 @@ def open_source(source: str) -> Source:
         return Source(lens, lens.family, describe_sha256(lens))
     from dfdcal.io.psffile import read_psf_file
     p = read_psf_file(source)
-    return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses)
+    return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses, p.content_sha256,
+                  p.capture)

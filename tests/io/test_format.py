@@ -7,7 +7,7 @@ import pytest
 
 from dfdcal.depth import runtime
 from dfdcal.errors import InputError
-from dfdcal.io.format import check_version, utc_now
+from dfdcal.io.format import check_version, seal, utc_now
 from dfdcal.io.measurements import MeasurementSet, read_measurements, write_measurements
 from dfdcal.io.psffile import read_psf_file, write_psf_file
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
@@ -53,6 +53,7 @@ def test_measurements_and_psf_readers_apply_the_version_check(kind, tmp_path):
             assert UTC.match(f.attrs["created_utc"])
     with h5py.File(path, "r+") as f:
         f.attrs["format_version"] = "1.3"
+        seal(f)              # as a 1.3 writer would: the version is part of the content hash
     read(path)
     with h5py.File(path, "r+") as f:
         f.attrs["format_version"] = "2.0"

@@ -16,6 +16,7 @@ import dfdcal.depth.runtime as runtime
 import dfdcal.io.table as tableio
 from dfdcal.cli import main
 from dfdcal.errors import InputError
+from dfdcal.io.format import seal
 from dfdcal.optics.lens import ThinLens
 from dfdcal.optics.camera import REFERENCE_CAMERA
 from _paths import REFERENCE_TABLE, ROOT
@@ -96,12 +97,14 @@ def test_newer_major_version_is_refused_with_a_clear_message(path, tmp_path):
     with h5py.File(bad, "r+") as f:
         f.attrs["format_version"] = "2.0"
     assert tableio.validate(bad) == [
-        "format_version 2.0 is newer than this reader (1.0): upgrade dfdcal to read it"]
+        f"format_version 2.0 is newer than this reader ({tableio.FORMAT_VERSION}): upgrade dfdcal "
+        "to read it"]
     with pytest.raises(InputError, match="newer than this reader"):
         tableio.read_table(bad)
     # a newer minor version of the same major is accepted
     with h5py.File(bad, "r+") as f:
         f.attrs["format_version"] = "1.7"
+        seal(f)              # as a 1.7 writer would: the version is part of the content hash
     assert tableio.validate(bad) == []
 
 
@@ -186,7 +189,7 @@ def test_h5ls_and_h5dump_read_the_table(table, path):
     assert re.search(rf"^/depth_m\s+Dataset \{{{K}\}}", ls, re.M), ls
     attr = subprocess.run(["h5dump", "-a", "/format_version", str(path)], capture_output=True,
                           text=True, check=True).stdout
-    assert '"1.0"' in attr
+    assert f'"{tableio.FORMAT_VERSION}"' in attr
     dump = subprocess.run(["h5dump", "-d", "/depth_m", "-m", "%.17g", str(path)],
                           capture_output=True, text=True, check=True).stdout
     values = [float(v) for v in re.findall(r"\d+\.\d+(?:e-?\d+)?", dump.split("DATA {")[1])]
