@@ -509,9 +509,9 @@ def _capture_problems(cap: dict) -> list[str]:
                         "gamma:<g>")
     levels = [_number(cap.get(n)) for n in ("black_level", "white_level")]
     if all(n in cap for n in ("black_level", "white_level")) and not (
-            None not in levels and np.isfinite(levels).all() and 0 <= levels[0] < levels[1]):
+            None not in levels and np.isfinite(levels).all() and levels[0] < levels[1]):
         problems.append("/capture: black_level and white_level MUST be finite numbers with "
-                        "0 <= black_level < white_level")
+                        "black_level < white_level")
     if "channel" in cap and not isinstance(cap["channel"], str):
         problems.append("/capture: channel MUST be a string")
     size = [cap.get(n) for n in _CAPTURE_SIZE]
