@@ -37,8 +37,11 @@ class CaptureSettings:
     @classmethod
     def from_attrs(cls, attrs) -> CaptureSettings:
         """The settings of a ``/capture`` group's attributes (as ``to_attrs`` writes them)."""
-        text = lambda v: v.decode() if isinstance(v, bytes) else str(v)  # noqa: E731
         size = (tuple(int(attrs[k]) for k in SIZE_KEYS)
                 if all(k in attrs for k in SIZE_KEYS) else None)
-        return cls(text(attrs["response"]), float(attrs["black_level"]),
-                   float(attrs["white_level"]), text(attrs.get("channel", "")), size)
+        return cls(_text(attrs["response"]), float(attrs["black_level"]),
+                   float(attrs["white_level"]), _text(attrs.get("channel", "")), size)
+
+
+def _text(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)

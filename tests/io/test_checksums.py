@@ -60,11 +60,16 @@ def chain(tmp_path_factory):
 def test_every_dataset_has_fletcher32_and_every_file_a_content_hash(chain):
     for kind, path in chain.items():
         with h5py.File(path, "r") as f:
-            sets = []
-            f.visititems(lambda n, o: sets.append(o) if isinstance(o, h5py.Dataset) else None)
+            sets = _datasets(f)
             assert sets and all(o.fletcher32 and o.chunks for o in sets), kind
             assert f.attrs["format_version"] == "1.1"
             assert f.attrs["content_sha256"] == runtime.content_sha256(f)
+
+
+def _datasets(f) -> list:
+    out = []
+    f.visititems(lambda name, obj: out.append(obj) if isinstance(obj, h5py.Dataset) else None)
+    return out
 
 
 def test_each_file_names_the_content_hash_of_its_input(chain):
@@ -124,10 +129,10 @@ def _same(a, b) -> bool:
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         a, b = np.asarray(a), np.asarray(b)
-        return a.shape == b.shape and a.dtype == b.dtype and bool(
-            np.all((a == b) | ((a != a) & (b != b))))
-    if isinstance(a, float) and a != a:
-        return b != b
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(
+            a, b, equal_nan=a.dtype.kind in "fc")
+    if isinstance(a, float) and np.isnan(a):
+        return isinstance(b, float) and np.isnan(b)
     return a == b
 
 
@@ -258,3 +263,21 @@ def test_a_table_built_without_a_source_file_still_has_both_hashes(tmp_path):
     tableio.write_table(tmp_path / "t.h5", t)
     back = tableio.read_table(tmp_path / "t.h5")
     assert back.source_content_sha256 == back.source_sha256 == t.source_sha256
+
+
+def test_cli_refuses_a_corrupted_input_in_one_line(chain, tmp_path, capsys):
+    """`dfdcal build-table` on a psf.h5 whose MAP was edited (the issue's 49.99 -> 48.03 mm
+    case): exit 2, one line, no table written."""
+    from dfdcal.cli import main
+
+    bad = tmp_path / "psf.h5"
+    bad.write_bytes(chain["psf"].read_bytes())
+    with h5py.File(bad, "r+") as f:
+        f["map"][0] = 0.0343
+    out = tmp_path / "t.h5"
+    with pytest.raises(SystemExit) as e:
+        main(["build-table", str(bad), "-o", str(out), "--near", "2.3", "--far", "2.6",
+              "--entries", "3", "--kernel-size", "11"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert e.value.code == 2 and len(err) == 1 and "content_sha256 does not match" in err[0]
+    assert not out.exists()
