@@ -281,3 +281,33 @@ def test_cli_refuses_a_corrupted_input_in_one_line(chain, tmp_path, capsys):
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert e.value.code == 2 and len(err) == 1 and "content_sha256 does not match" in err[0]
     assert not out.exists()
+
+
+def test_fit_file_carries_the_settings_and_names_the_measurements(tmp_path):
+    """`dfdcal fit` (dfdcal.fit.run.fit_file, MAP only) writes the measurements' settings
+    and content hash into psf.h5."""
+    from dfdcal.fit.run import fit_file
+
+    ms = simulate_measurements(ThinLens(CAMERA, 0.5), [2.2, 2.4, 2.6], edges_per_capture=2,
+                               seed=4)
+    ms = dataclasses.replace(ms, response="srgb", black_level=16.0, white_level=255.0,
+                             channel="r", image_size_px=(64, 48))
+    digest = write_measurements(tmp_path / "m.h5", ms)
+    fit_file(tmp_path / "m.h5", tmp_path / "psf.h5", model="gauss", n_steps=0)
+    psf = read_psf_file(tmp_path / "psf.h5")
+    assert psf.capture == CaptureSettings("srgb", 16.0, 255.0, "r", (64, 48))
+    assert psf.measurements_content_sha256 == digest == read_measurements(
+        tmp_path / "m.h5").content_sha256
+
+
+def test_the_shipped_reference_files_carry_the_settings_of_their_captures():
+    """Built by the recipe of tables/README.md (`dfdcal measure` of the simulated 640 x 480
+    16-bit captures): the settings `measure` recorded reached psf.h5 and the table."""
+    from _paths import REFERENCE_PSF, REFERENCE_TABLE
+
+    expected = CaptureSettings("linear", 0.0, 65535.0, "luma", (640, 480))
+    psf = read_psf_file(REFERENCE_PSF)
+    table = tableio.read_table(REFERENCE_TABLE)
+    assert psf.capture == table.capture == expected
+    assert table.source_content_sha256 == psf.content_sha256
+    assert len(psf.measurements_content_sha256) == 64
