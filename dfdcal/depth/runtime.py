@@ -11,6 +11,9 @@ turns a pair of linear images into a depth map:
     result = estimate_depth(table, image1, image2)      # image 1 = smaller aperture
     result.depth          # metres, NaN where no confident estimate
 
+The content hash of every dfdcal file of format 1.1 (``content_sha256``,
+docs/table-format.md sec. 5.1) is defined here too, so that this module verifies tables alone.
+
 Cost (``method``), for the window of N x N pixels centred on every output pixel:
 
 ``"ratio"``     eq. (72): i1 convolved with the entry's h3 with the kernel's borders inside
