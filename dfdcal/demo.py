@@ -112,7 +112,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     from dfdcal.depth.run import run_depth
     from dfdcal.fit.run import fit_file
     from dfdcal.plots.fit import write_plots
-    from dfdcal.io.images import write_float_map
+    from dfdcal.io.depthmaps import map_metadata, write_map
     from dfdcal.io.measurements import write_measurements
     from dfdcal.measure.capture import measure_manifest
     from dfdcal.measure.chart import design_for_camera, write_chart
@@ -184,7 +184,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
             res = run.result
             report.maps[(scene, tab, method)] = res.depth
             stem = out / "scenes" / scene / f"depth_{tab}_{method}"
-            write_float_map(stem.with_suffix(".tiff"), res.depth)
+            write_map(stem.with_suffix(".tiff"), res.depth, map_metadata("depth", "m", run.table.table_id))
             write_preview(stem.with_suffix(".png"), res.depth, f"{scene}: {_label(tab, method, report.family)}")
             if scene == "slanted":
                 report.scores[("alphabet", "alphabet sheet", tab, method)] = \

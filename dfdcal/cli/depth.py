@@ -1,28 +1,109 @@
-"""`dfdcal depth`: depth map from two images and an h3 table (eq. 72)."""
+"""`dfdcal depth`: depth maps from image pairs and an h3 table (eq. 72): one pair, a list of
+pairs, globs, or two videos."""
 
 from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
 
 import click
 
 from dfdcal.cli.bars import progress_bar
 from dfdcal.errors import InputError
 
+#: Extensions of each output option (dfdcal.io.depthmaps; previews are PNG).
+_EXTS = {"output": (".tif", ".tiff", ".npy"), "confidence": (".tif", ".tiff", ".npy"),
+         "sigma": (".tif", ".tiff", ".npy"), "depth_mm": (".png",), "colour": (".png",),
+         "preview": (".png",)}
+#: Default file suffix after the pair's name of the plot outputs given as a folder.
+_PLOT_SUFFIX = {"colour": "_colour.png", "preview": "_preview.png"}
+_OPTION = {"output": "-o", "depth_mm": "--depth-mm"}
 
-@click.command(short_help="Depth map from two images (small aperture, large aperture) and a table.")
+_EPILOG = """\b
+Sources of pairs (image 1 = smaller aperture, the table's f_number_1):
+  TABLE IMAGE1 IMAGE2 -o depth.tiff                      one pair
+  TABLE --pairs pairs.csv -o out/                        lines image1,image2[,output]
+  TABLE --glob "cap/*_f2.0.png" --partner _f2.0=_f1.3 -o out/
+                                                         image 2 named by substitution
+  TABLE --glob "a/*.png" --glob2 "b/*.png" -o out/       both sorted by name and zipped
+  TABLE --video f2.avi f1p3.avi -o out/                  frame by frame (or -o depth.tif/.npz:
+                                                         one stack, frames x H x W)
+\b
+With many pairs every output is a folder (files named after image 1's stem, the list's
+output column or frame_000123) or a template containing {name}, e.g. "out/{name}_c.tiff".
+A bad pair prints one error line and the others still run; the exit code is then 2
+(--fail-fast: stop at the first)."""
+
+
+def _check_exts(single: bool, stacked: bool, paths: dict) -> None:
+    for opt, value in paths.items():
+        if value is None:
+            continue
+        is_file = single or (opt == "output" and stacked) or "{name}" in value
+        exts = (".tif", ".tiff", ".npz") if opt == "output" and stacked else _EXTS[opt]
+        if is_file and Path(value.replace("{name}", "x")).suffix.lower() not in exts:
+            flag = _OPTION.get(opt, "--" + opt.replace("_", "-"))
+            raise InputError(f"{flag} {value}: the file name must end in {' or '.join(exts)}")
+
+
+def _pairs(images, pairs_file, pattern, partner, pattern2, video):
+    """(pairs, total, single) from exactly one source."""
+    from dfdcal.depth.batch import Pair, pairs_from_globs, pairs_from_list
+    from dfdcal.depth.run import video_pairs
+
+    given = [bool(images), bool(pairs_file), bool(pattern), bool(video)]
+    if sum(given) != 1:
+        raise InputError("give exactly one source of pairs: IMAGE1 IMAGE2, --pairs FILE, "
+                         "--glob PATTERN or --video V1 V2 (dfdcal depth --help)")
+    if images:
+        if len(images) != 2:
+            raise InputError(f"expected IMAGE1 IMAGE2 after the table, got {len(images)} image(s)")
+        return [Pair(Path(images[0]).stem, images[0], images[1])], 1, True
+    if pairs_file:
+        found = pairs_from_list(pairs_file)
+    elif pattern:
+        found = pairs_from_globs(pattern, partner, pattern2)
+    else:
+        return (*video_pairs(*video), False)
+    return found, len(found), False
+
+
+@click.command(short_help="Depth maps from image pairs (small aperture, large aperture) and a table.",
+               epilog=_EPILOG)
 @click.argument("table", type=click.Path(dir_okay=False))
-@click.argument("image1", type=click.Path(dir_okay=False))
-@click.argument("image2", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
-              help="Depth map in metres: float32 TIFF (.tif/.tiff) or .npy; NaN = no estimate.")
+@click.argument("images", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--pairs", "pairs_file", type=click.Path(dir_okay=False), default=None,
+              help="Text/CSV file of pairs, one image1,image2[,output] a line (# comments); "
+                   "relative paths are relative to the file.")
+@click.option("--glob", "pattern", default=None,
+              help="Image-1 files (quote the pattern), paired by --partner or --glob2.")
+@click.option("--partner", default=None, metavar="OLD=NEW",
+              help="With --glob: image 2 is image 1's file name with OLD replaced by NEW.")
+@click.option("--glob2", "pattern2", default=None,
+              help="With --glob: image-2 files; both lists sorted by name and zipped.")
+@click.option("--video", nargs=2, type=click.Path(dir_okay=False), default=None,
+              metavar="V1 V2", help="Two videos (image 1, image 2), paired frame by frame.")
+@click.option("-o", "--output", required=True,
+              help="Depth in metres, float32 (.tif/.tiff with units, nodata NaN and the "
+                   "table id; or .npy). Many pairs: a folder or a {name} template; videos "
+                   "also one .tif/.npz stack.")
 @click.option("--method", type=click.Choice(["ratio", "equalize", "inverse-filter"]),
               default=None,
               help="equalize: i1*h2 vs i2*h1 (default: the most accurate, "
                    "docs/runtime-methods.md); ratio: eq. (72) with the table's h3; "
                    "inverse-filter: the paper's baseline, eq. (41)-(62).")
-@click.option("--confidence", type=click.Path(dir_okay=False), default=None,
-              help="Also write the confidence map in [0, 1] (float32 TIFF or .npy).")
-@click.option("--preview", type=click.Path(dir_okay=False), default=None,
-              help="Also write a colour-mapped PNG of the depth with a colour bar in metres.")
+@click.option("--confidence", default=None, help="Also the confidence map in [0, 1] (TIFF/.npy).")
+@click.option("--sigma", default=None,
+              help="Also the 1-sigma depth uncertainty in metres from the table's "
+                   "/depth_sigma_m (TIFF/.npy; NaN where no depth).")
+@click.option("--depth-mm", "depth_mm", default=None,
+              help="Also a 16-bit PNG of the depth in millimetres (0 = no depth).")
+@click.option("--colour", default=None,
+              help="Also a colour PNG of the depth, pixel-aligned with the image (no axes; "
+                   "colours span the table's depth range).")
+@click.option("--preview", default=None,
+              help="Also a figure (PNG) of the depth with a colour bar in metres.")
 @click.option("--window", type=int, default=None,
               help="Window side N in pixels, larger than the kernels [default: 2k + 1; 64 for "
                    "inverse-filter].")
@@ -33,37 +114,92 @@ from dfdcal.errors import InputError
 @click.option("--white-level", type=float, default=None,
               help="White level in DN [default: 255 if every pixel is <= 255, else 65535]; "
               "matters for srgb/gamma responses (e.g. 4095 for 12-bit data in 16-bit files).")
-def depth(table, image1, image2, output, method, confidence, preview, window, response,
-          black_level, white_level):
-    """Depth map from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
-    aperture) with an h3 TABLE from `dfdcal build-table`."""
-    from pathlib import Path
+@click.option("--fail-fast", is_flag=True, help="Stop at the first pair that fails.")
+def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, method,
+          confidence, sigma, depth_mm, colour, preview, window, response, black_level,
+          white_level, fail_fast):
+    """Depth maps from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
+    aperture), or from many pairs, with an h3 TABLE from `dfdcal build-table`."""
+    from dfdcal.depth.batch import Outputs
+    from dfdcal.depth.run import FrameReader, run_pairs
 
-    import numpy as np
+    pairs, total, single = _pairs(images, pairs_file, pattern, partner, pattern2, video)
+    stacked = bool(video) and Path(output).suffix.lower() in (".tif", ".tiff", ".npz")
+    plots = {"colour": colour, "preview": preview}
+    _check_exts(single, stacked, {"output": output, "confidence": confidence, "sigma": sigma,
+                                  "depth_mm": depth_mm, **plots})
+    outputs = Outputs(None if stacked else output, confidence, sigma, depth_mm, single=single)
+    run = _Report(single, fail_fast)
+    with progress_bar("depth", "pair", leave=False) as (progress, _), _stack(stacked, output) as stack:
+        for outcome in run_pairs(table, pairs, outputs, method, window,
+                                 FrameReader(response, black_level, white_level), total,
+                                 stack=stack, keep_result=any(plots.values()), progress=progress):
+            if outcome.ok and any(plots.values()):
+                _write_plots(outcome, plots, single)
+            if not run.add(outcome):
+                run.finish(None)          # raises inside the stack: no partial stack file
+    run.finish(output if stacked else None)
 
-    from dfdcal.depth.run import run_depth
-    from dfdcal.io.images import write_float_map
 
-    for opt, path, exts in (("-o", output, (".tif", ".tiff", ".npy")),
-                            ("--confidence", confidence, (".tif", ".tiff", ".npy")),
-                            ("--preview", preview, (".png",))):
-        if path and Path(path).suffix.lower() not in exts:
-            raise InputError(f"{opt} {path}: the file name must end in {' or '.join(exts)}")
-    with progress_bar("depth", "tile", leave=False) as (progress, _):
-        run = run_depth(table, image1, image2, method, window, response, black_level,
-                        white_level, progress=progress)
-    for w in run.warnings:
-        click.echo(f"dfdcal: warning: {w}", err=True)
-    r = run.result
-    write_float_map(output, r.depth)
-    if confidence:
-        write_float_map(confidence, r.confidence)
-    if preview:
-        from dfdcal.plots.depth import write_preview
+def _stack(stacked: bool, output: str):
+    import contextlib
 
-        write_preview(preview, r.depth, f"{Path(image1).name}: {r.method}, window {r.window}")
-    ok = np.isfinite(r.depth)
-    rng = f", {np.nanmin(r.depth):.3f}-{np.nanmax(r.depth):.3f} m" if ok.any() else ""
-    click.echo(f"wrote {output}: {r.depth.shape[1]}x{r.depth.shape[0]}, method {r.method}, "
-               f"window {r.window}, {100 * ok.mean():.1f} % of pixels with depth{rng}, "
-               f"{int(r.at_end[ok].sum())} at a table end")
+    if not stacked:
+        return contextlib.nullcontext()
+    from dfdcal.io.depthmaps import MapStack, map_metadata
+
+    return MapStack(output, map_metadata("depth", "m", None, stack="frames"))
+
+
+def _write_plots(outcome, plots: dict, single: bool) -> None:
+    from dfdcal.depth.batch import NAME
+    from dfdcal.plots.depth import write_colour_png, write_preview
+
+    r = outcome.result
+    for kind, value in plots.items():
+        if value is None:
+            continue
+        path = value if single or NAME in value else str(Path(value) / f"{NAME}{_PLOT_SUFFIX[kind]}")
+        path = path.replace(NAME, outcome.name)
+        if kind == "colour":
+            write_colour_png(path, r.depth, outcome.table_range)
+        else:
+            write_preview(path, r.depth, f"{outcome.name}: {r.method}, window {r.window}")
+
+
+class _Report:
+    """Per-pair lines (stdout; errors on stderr) and the closing count / exit code."""
+
+    def __init__(self, single: bool, fail_fast: bool):
+        from tqdm import tqdm
+
+        self.write, self.single, self.fail_fast = tqdm.write, single, fail_fast
+        self.done = self.failed = 0
+        self.t0 = time.perf_counter()
+
+    def add(self, outcome) -> bool:
+        """Report one outcome; False when the run must stop."""
+        self.done += 1
+        for w in outcome.warnings:
+            self.write(f"dfdcal: warning: {outcome.name}: {w}", file=sys.stderr)
+        if not outcome.ok:
+            self.failed += 1
+            if self.single:
+                raise InputError(outcome.error)
+            self.write(f"dfdcal: error: {outcome.text()}", file=sys.stderr)
+            return not self.fail_fast
+        where = ", ".join(str(p) for p in outcome.paths.values())
+        self.write(f"{outcome.text()}" + (f" -> {where}" if where else ""), file=sys.stdout)
+        return True
+
+    def finish(self, stack_path) -> None:
+        if self.single:
+            return
+        dt = time.perf_counter() - self.t0
+        ok = self.done - self.failed
+        extra = f"; stack {stack_path}" if stack_path else ""
+        click.echo(f"depth: {ok} of {self.done} pairs in {dt:.1f} s "
+                   f"({self.done / dt if dt else 0:.2f} pairs/s){extra}")
+        if self.failed:
+            stopped = " (stopped: --fail-fast)" if self.fail_fast else ""
+            raise InputError(f"{self.failed} of {self.done} pairs failed, listed above{stopped}")

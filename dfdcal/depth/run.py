@@ -1,8 +1,11 @@
-"""`dfdcal depth` as a library call: files in, a depth result out.
+"""`dfdcal depth` as library calls: files in, depth results and map files out.
 
-Loads the table (dfdcal.depth.runtime.load_table), reads and linearizes both frames
-(dfdcal.io.images, dfdcal.io.response), runs the table runtime or the inverse-filtering
-baseline, and returns the result (the CLI writes the maps; dfdcal.plots.depth the preview).
+``run_depth`` is one pair (table path, two image paths) -> ``DepthRun``. ``run_pairs`` is
+many: the table is loaded once, one estimator is built per image shape
+(dfdcal.depth.batch.EstimatorCache), and an ``Outcome`` is yielded per pair as it finishes
+-- a bad pair gives an ``Outcome`` with its one-line error and the others still run. Frames
+are read and linearized here (dfdcal.io.images, dfdcal.io.response); pairs come from a list
+file, globs (dfdcal.depth.batch) or two videos (``video_pairs``).
 """
 
 from __future__ import annotations
@@ -12,11 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dfdcal.depth import runtime
+from dfdcal.depth.batch import (INVERSE_FILTER, EstimatorCache, Outputs, Pair, make_estimator,
+                                process_pair)
 from dfdcal.errors import InputError
+from dfdcal.progress import report
 
 #: The `dfdcal depth --method` choices: the runtime's cost criteria (table search, eq. 72
 #: and blur equalization) and the paper's inverse-filtering baseline (eq. 41-62).
-DEPTH_METHODS = (*runtime.COST_METHODS, "inverse-filter")
+DEPTH_METHODS = (*runtime.COST_METHODS, INVERSE_FILTER)
 
 
 @dataclass(frozen=True)
@@ -31,42 +37,111 @@ def white_level(*images) -> float:
     return 255.0 if max(float(np.max(i)) for i in images) <= 255 else 65535.0
 
 
-def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
-              response: str = "linear", black_level: float = 0.0, white=None,
-              progress=None) -> DepthRun:
-    """Depth map from two frames. Errors (bad table, sizes, window) raise InputError.
+@dataclass(frozen=True)
+class FrameReader:
+    """``reader(pair) -> (image1, image2)``: both frames (paths or DN arrays) as linear
+    float images (dfdcal.io.response.linearize); white level per pair when None."""
 
-    ``method`` is one of DEPTH_METHODS (default: the runtime's DEFAULT_COST_METHOD);
-    ``progress(done, total, what)`` is called as tiles (or rows of windows) finish.
-    """
-    from dfdcal.io.images import read_frame
-    from dfdcal.io.response import linearize
+    response: str = "linear"
+    black_level: float = 0.0
+    white: float | None = None
 
+    def __call__(self, pair: Pair):
+        from dfdcal.io.images import read_frame
+        from dfdcal.io.response import linearize
+
+        dn = [read_frame(p) if isinstance(p, str) else np.asarray(p, dtype=np.float64)
+              for p in (pair.image1, pair.image2)]
+        if dn[0].shape != dn[1].shape:
+            (h1, w1), (h2, w2) = dn[0].shape, dn[1].shape
+            raise InputError(f"{_label(pair.image1)} is {w1}x{h1} but {_label(pair.image2)} is "
+                             f"{w2}x{h2} pixels: the two frames must have the same size")
+        wl = self.white if self.white is not None else white_level(*dn)
+        return tuple(linearize(d, self.response, self.black_level, wl) for d in dn)
+
+
+def _label(image) -> str:
+    return image if isinstance(image, str) else "the frame"
+
+
+def load_table(table_path):
+    """The table (dfdcal.depth.runtime.load_table); a bad table is an InputError."""
+    try:
+        return runtime.load_table(table_path)
+    except runtime.TableError as e:
+        raise InputError(str(e)) from None
+
+
+def check_method(method: str | None) -> str:
     method = method or runtime.DEFAULT_COST_METHOD
     if method not in DEPTH_METHODS:
         raise InputError(f"--method {method!r} is not one of {', '.join(DEPTH_METHODS)}")
-    try:
-        table = runtime.load_table(table_path)
-    except runtime.TableError as e:
-        raise InputError(str(e)) from None
-    dn1, dn2 = read_frame(image1_path), read_frame(image2_path)
-    if dn1.shape != dn2.shape:
-        raise InputError(f"{image1_path} is {dn1.shape[1]}x{dn1.shape[0]} but {image2_path} is "
-                         f"{dn2.shape[1]}x{dn2.shape[0]} pixels: the two frames must have the same size")
-    wl = white if white is not None else white_level(dn1, dn2)
-    i1 = linearize(dn1, response, black_level, wl)
-    i2 = linearize(dn2, response, black_level, wl)
-    notes = []
+    return method
+
+
+def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
+              response: str = "linear", black_level: float = 0.0, white=None) -> DepthRun:
+    """Depth map from two frames. Errors (bad table, sizes, window) raise InputError.
+
+    ``method`` is one of DEPTH_METHODS (default: the runtime's DEFAULT_COST_METHOD).
+    """
+    method = check_method(method)
+    table = load_table(table_path)
+    i1, i2 = FrameReader(response, black_level, white)(Pair("", str(image1_path), str(image2_path)))
     msg = runtime.brightness_warning(table, i1, i2)
-    if msg:
-        notes.append(f"{image1_path}, {image2_path}: {msg}")
+    notes = (f"{image1_path}, {image2_path}: {msg}",) if msg else ()
     try:
-        if method == "inverse-filter":
-            from dfdcal.depth.baselines import inverse_filter_depth
-            res = inverse_filter_depth(table, i1, i2, window=window or 64, progress=progress)
-        else:
-            res = runtime.estimate_depth(table, i1, i2, window=window, method=method,
-                                         progress=progress)
+        res = make_estimator(table, i1.shape, method=method, window=window).estimate(i1, i2)
     except ValueError as e:
         raise InputError(f"{table_path} with {image1_path}: {e}") from None
-    return DepthRun(res, table, tuple(notes))
+    return DepthRun(res, table, notes)
+
+
+def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | None = None,
+              window=None, reader: FrameReader = FrameReader(), total: int | None = None,
+              stack=None, keep_result: bool = False, progress=None, **options):
+    """Yield an ``Outcome`` per pair of ``pairs`` (an iterable, consumed lazily: videos).
+
+    The table is loaded once (a bad table raises InputError before any pair); ``options``
+    go to the estimator (dfdcal.depth.batch.make_estimator). ``stack``: a
+    dfdcal.io.depthmaps.MapStack receiving every depth map in order (NaN for a failed
+    pair, so frame numbers stay aligned). ``progress(done, total, "pairs")`` after each
+    pair (``total`` None: unknown, e.g. a video without a frame count).
+    """
+    method = check_method(method)
+    cache = EstimatorCache(load_table(table_path), method=method, window=window, **options)
+    feed = _StackFeeder(stack) if stack is not None else None
+    for done, (index, pair) in enumerate(enumerate(pairs), start=1):
+        outcome = process_pair(cache, reader, pair, index, outputs,
+                               keep_result=keep_result or feed is not None)
+        if feed is not None:
+            feed.add(outcome.result.depth if outcome.ok else None)
+            outcome.result = outcome.result if keep_result else None
+        report(progress, done, total or done, "pairs")
+        yield outcome
+
+
+class _StackFeeder:
+    """Appends depth maps to a stack in order; a failed pair becomes a NaN map of the
+    stack's size (held back until the first good map gives that size)."""
+
+    def __init__(self, stack):
+        self.stack, self.shape, self.pending = stack, None, 0
+
+    def add(self, depth) -> None:
+        if depth is None and self.shape is None:
+            self.pending += 1
+            return
+        if depth is not None and self.shape is None:
+            self.shape = depth.shape
+            for _ in range(self.pending):
+                self.stack.append(np.full(self.shape, np.nan))
+        self.stack.append(depth if depth is not None else np.full(self.shape, np.nan))
+
+
+def video_pairs(video1, video2):
+    """(pairs, frame count or None): frame-by-frame pairs of two videos, read lazily."""
+    from dfdcal.io.video import frame_name, frame_pairs, paired_frame_count
+
+    total = paired_frame_count(video1, video2)
+    return (Pair(frame_name(n), f1, f2) for n, f1, f2 in frame_pairs(video1, video2)), total

@@ -1,4 +1,5 @@
-"""Reading camera frames (8/16-bit PNG, TIFF, JPEG through OpenCV) and writing float maps."""
+"""Reading camera frames (8/16-bit PNG, TIFF, JPEG through OpenCV) and writing integer images
+(float maps: dfdcal.io.depthmaps)."""
 
 from __future__ import annotations
 
@@ -23,10 +24,15 @@ def read_frame(path, channel: str = "luma") -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     if img is None:
         raise InputError(f"{path}: not a readable image (PNG, TIFF or JPEG expected)")
+    return to_grey(img, channel, path)
+
+
+def to_grey(img: np.ndarray, channel: str = "luma", source="image") -> np.ndarray:
+    """An OpenCV image (grey or BGR(A)) as float64 DN, 2-D: colour -> luma or one channel."""
     img = img.astype(np.float64)
     if img.ndim == 3:
         if channel not in CHANNELS:
-            raise InputError(f"{path}: channel {channel!r} is not one of {', '.join(CHANNELS)}")
+            raise InputError(f"{source}: channel {channel!r} is not one of {', '.join(CHANNELS)}")
         b, g, r = img[..., 0], img[..., 1], img[..., 2]  # OpenCV stores BGR(A)
         img = {"luma": LUMA[0] * r + LUMA[1] * g + LUMA[2] * b, "r": r, "g": g, "b": b}[channel]
     return img
@@ -41,18 +47,3 @@ def write_image(path, img: np.ndarray) -> None:
             raise InputError(f"{path}: cannot encode an image with this extension")
         tmp.write_bytes(buf.tobytes())
 
-
-def write_float_map(path, data: np.ndarray) -> None:
-    """float32 map to .tif/.tiff (tifffile) or .npy, atomically."""
-    import tifffile
-
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in (".tif", ".tiff", ".npy"):
-        raise InputError(f"{path}: output must end in .tif, .tiff or .npy")
-    with atomic_path(path) as tmp:
-        if ext == ".npy":
-            with open(tmp, "wb") as fh:
-                np.save(fh, data.astype(np.float32))
-        else:
-            tifffile.imwrite(tmp, data.astype(np.float32))

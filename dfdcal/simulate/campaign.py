@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from dfdcal.io.images import write_float_map, write_image
+from dfdcal.io.depthmaps import map_metadata, write_map
+from dfdcal.io.images import write_image
 from dfdcal.io.manifest import CaptureSpec, dump_manifest
 from dfdcal.optics.lens import Lens
 from dfdcal.progress import Progress, report
@@ -122,7 +123,7 @@ def simulate_scene(out_dir, kind: str, lens: Lens, sensor: Sensor = Sensor(), n_
              "depth_true": out_dir / "depth_true.tiff", "scene": out_dir / "scene.yaml"}
     for key, img in (("image1", i1), ("image2", i2)):
         write_image(paths[key], np.rint(img).astype(sensor.dtype))
-    write_float_map(paths["depth_true"], truth)
+    write_map(paths["depth_true"], truth, map_metadata("depth", "m"))
     cam = lens.camera
     paths["scene"].write_text(yaml.safe_dump({
         "scene": kind, "lens": repr(lens), "image1": "image1.png", "image2": "image2.png",
