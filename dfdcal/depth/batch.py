@@ -72,6 +72,15 @@ class EstimatorCache:
         self.table, self.options = table, options
         self._local = threading.local()
 
+    def __getstate__(self):           # pickled to Dask workers: the estimators are rebuilt there
+        return {"table": self.table, "options": self.options}
+
+    def __setstate__(self, state):
+        self.__init__(state["table"], **state["options"])
+
+    def __dask_tokenize__(self):
+        return self.table.table_id, repr(sorted(self.options.items()))
+
     def get(self, shape):
         built = self._local.__dict__.setdefault("by_shape", {})
         shape = tuple(shape)
