@@ -76,15 +76,15 @@ def _pairs(images, pairs_file, pattern, partner, pattern2, video):
 @click.option("--pairs", "pairs_file", type=click.Path(dir_okay=False), default=None,
               help="Text/CSV file of pairs, one image1,image2[,output] a line (# comments); "
                    "relative paths are relative to the file.")
-@click.option("--glob", "pattern", default=None,
+@click.option("--glob", "pattern", default=None, metavar="PATTERN",
               help="Image-1 files (quote the pattern), paired by --partner or --glob2.")
 @click.option("--partner", default=None, metavar="OLD=NEW",
               help="With --glob: image 2 is image 1's file name with OLD replaced by NEW.")
-@click.option("--glob2", "pattern2", default=None,
+@click.option("--glob2", "pattern2", default=None, metavar="PATTERN",
               help="With --glob: image-2 files; both lists sorted by name and zipped.")
 @click.option("--video", nargs=2, type=click.Path(dir_okay=False), default=None,
               metavar="V1 V2", help="Two videos (image 1, image 2), paired frame by frame.")
-@click.option("-o", "--output", required=True,
+@click.option("-o", "--output", required=True, metavar="PATH",
               help="Depth in metres, float32 (.tif/.tiff with units, nodata NaN and the "
                    "table id; or .npy). Many pairs: a folder or a {name} template; videos "
                    "also one .tif/.npz stack.")
@@ -93,16 +93,16 @@ def _pairs(images, pairs_file, pattern, partner, pattern2, video):
               help="equalize: i1*h2 vs i2*h1 (default: the most accurate, "
                    "docs/runtime-methods.md); ratio: eq. (72) with the table's h3; "
                    "inverse-filter: the paper's baseline, eq. (41)-(62).")
-@click.option("--confidence", default=None, help="Also the confidence map in [0, 1] (TIFF/.npy).")
-@click.option("--sigma", default=None,
+@click.option("--confidence", default=None, metavar="PATH", help="Also the confidence map in [0, 1] (TIFF/.npy).")
+@click.option("--sigma", default=None, metavar="PATH",
               help="Also the 1-sigma depth uncertainty in metres from the table's "
                    "/depth_sigma_m (TIFF/.npy; NaN where no depth).")
-@click.option("--depth-mm", "depth_mm", default=None,
+@click.option("--depth-mm", "depth_mm", default=None, metavar="PATH",
               help="Also a 16-bit PNG of the depth in millimetres (0 = no depth).")
-@click.option("--colour", default=None,
+@click.option("--colour", default=None, metavar="PATH",
               help="Also a colour PNG of the depth, pixel-aligned with the image (no axes; "
                    "colours span the table's depth range).")
-@click.option("--preview", default=None,
+@click.option("--preview", default=None, metavar="PATH",
               help="Also a figure (PNG) of the depth with a colour bar in metres.")
 @click.option("--window", type=int, default=None,
               help="Window side N in pixels, larger than the kernels [default: 2k + 1; 64 for "

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dfdcal.depth import runtime
-from dfdcal.depth.maps import Summary, sigma_map, summarize
+from dfdcal.depth.maps import RUNTIME_SIGMA_FIELDS, Summary, sigma_map, summarize
 from dfdcal.errors import InputError
 
 #: The inverse-filtering baseline (eq. 41-62), estimated through the same seam.
@@ -241,23 +241,39 @@ class Outcome:
         return f"{self.name}: {self.summary.text()}, {self.seconds:.2f} s"
 
 
+def check_outputs(table, outputs: Outputs | None) -> None:
+    """Refuse, before any pair runs, outputs the table cannot give (a sigma map needs
+    /depth_sigma_m or a runtime that reports its own uncertainty)."""
+    if outputs is not None and outputs.sigma is not None and table.depth_sigma_m is None \
+            and not runtime_reports_sigma():
+        raise InputError(f"{table.path}: the table has no /depth_sigma_m (built without "
+                         "posterior samples), so there is no sigma map: drop --sigma")
+
+
+def runtime_reports_sigma() -> bool:
+    """True when the runtime's DepthResult has its own per-pixel uncertainty field."""
+    fields = getattr(runtime.DepthResult, "__dataclass_fields__", {})
+    return any(name in fields for name in RUNTIME_SIGMA_FIELDS)
+
+
 def write_maps(table, result, paths: dict[str, Path]) -> None:
-    """Every requested map of one result, each with units, nodata and the table id."""
+    """Every requested map of one result, each with units, nodata and the table id; all
+    maps are computed before the first file is written."""
     from dfdcal.io.depthmaps import map_metadata, write_depth_mm_png, write_map
 
     tid = table.table_id
-    if "depth" in paths:
-        write_map(paths["depth"], result.depth, map_metadata("depth", "m", tid))
-    if "confidence" in paths:
-        write_map(paths["confidence"], result.confidence, map_metadata("confidence", "1", tid))
+    maps = {"depth": (result.depth, "depth", "m"), "confidence": (result.confidence, "confidence", "1")}
     if "sigma" in paths:
         sigma = sigma_map(table, result)
         if sigma is None:
-            raise InputError(f"{table.path}: the table has no /depth_sigma_m (built without "
-                             "posterior samples), so there is no sigma map: drop --sigma")
-        write_map(paths["sigma"], sigma, map_metadata("depth_sigma", "m", tid))
-    if "depth_mm" in paths:
-        write_depth_mm_png(paths["depth_mm"], result.depth)
+            raise InputError(f"{table.path}: no sigma map without /depth_sigma_m: drop --sigma")
+        maps["sigma"] = (sigma, "depth_sigma", "m")
+    for kind, path in paths.items():
+        if kind == "depth_mm":
+            write_depth_mm_png(path, result.depth)
+        else:
+            data, quantity, units = maps[kind]
+            write_map(path, data, map_metadata(quantity, units, tid))
 
 
 def process_pair(cache: EstimatorCache, reader, pair: Pair, index: int,

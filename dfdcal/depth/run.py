@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dfdcal.depth import runtime
-from dfdcal.depth.batch import (INVERSE_FILTER, EstimatorCache, Outputs, Pair, make_estimator,
-                                process_pair)
+from dfdcal.depth.batch import (INVERSE_FILTER, EstimatorCache, Outputs, Pair, check_outputs,
+                                make_estimator, process_pair)
 from dfdcal.errors import InputError
 from dfdcal.progress import report
 
@@ -109,7 +109,9 @@ def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | N
     pair (``total`` None: unknown, e.g. a video without a frame count).
     """
     method = check_method(method)
-    cache = EstimatorCache(load_table(table_path), method=method, window=window, **options)
+    table = load_table(table_path)
+    check_outputs(table, outputs)
+    cache = EstimatorCache(table, method=method, window=window, **options)
     feed = _StackFeeder(stack) if stack is not None else None
     for done, (index, pair) in enumerate(enumerate(pairs), start=1):
         outcome = process_pair(cache, reader, pair, index, outputs,
