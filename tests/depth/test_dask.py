@@ -33,12 +33,37 @@ def pair():
     return T.slanted_pair(shape=(150, 260), seed=3)
 
 
-@pytest.mark.parametrize("scheduler,method,window,chunks", [
-    ("synchronous", "equalize", None, (64, 80)),   # default window 2 m + 1 = 63
-    ("threads", "ratio", 44, (70, 96)),            # an even window: centred half a pixel up-left
+@pytest.fixture(scope="module")
+def other_camera(tmp_path_factory):
+    """Not the paper's camera: 25 mm, f/2.8 and f/1.8, 4 um pixels, focused at 0.6 m;
+    its table (13 px h3, 25 px h1/h2) and a slanted sheet 0.558-0.577 m in its range."""
+    import dfdcal.io.table as tableio
+    import dfdcal.simulate as simulate
+    import dfdcal.table.build as h3
+    from dfdcal.optics.camera import Camera
+    from dfdcal.optics.lens import ThinLens
+
+    lens = ThinLens(Camera(0.025, 0.6, 4e-6, (2.8, 1.8)), sigma_px=0.5)
+    path = tmp_path_factory.mktemp("t2") / "table.h5"
+    tableio.write_table(path, h3.build_table(lens, 0.555, 0.58, entries=12))
+    shape = (150, 260)
+    depth = simulate.slanted_plane_depth(shape, 0.577, 0.558)
+    tex = simulate.text_texture(shape, seed=5, letter_px=20)
+    i1, i2 = simulate.simulate_pair(tex, depth, lens, simulate.Sensor(), np.random.default_rng(5),
+                                    n_frames=4, vignetting=0.1)
+    return runtime.load_table(path), (i1, i2, depth)
+
+
+@pytest.mark.parametrize("camera,scheduler,method,window,chunks", [
+    ("reference", "synchronous", "equalize", None, (64, 80)),   # default window 2 m + 1 = 63
+    ("reference", "threads", "ratio", 44, (70, 96)),   # even window: centred half a pixel up-left
+    ("other", "threads", "equalize", None, (40, 57)),  # chunks < the 50 px overlap: merged
 ])
-def test_tiles_agree_with_the_untiled_map(table, pair, scheduler, method, window, chunks):
-    i1, i2, _ = pair
+def test_tiles_agree_with_the_untiled_map(request, camera, scheduler, method, window, chunks):
+    if camera == "reference":
+        table, (i1, i2, _) = request.getfixturevalue("table"), request.getfixturevalue("pair")
+    else:
+        table, (i1, i2, _) = request.getfixturevalue("other_camera")
     ref = runtime.estimate_depth(table, i1, i2, window=window, method=method)
     maps = depth_map_dask(table, i1, i2, chunks=chunks, method=method, window=window,
                           fields=("depth", "confidence", "index"), dtype=np.float64)
