@@ -79,6 +79,18 @@ def check_method(method: str | None) -> str:
     return method
 
 
+def check_window(table, method: str, window) -> None:
+    """Refuse a window the table's kernels do not fit in (N > k, eq. 72) once, before any
+    pair, rather than once per pair."""
+    if window is None or method == INVERSE_FILTER:
+        return
+    k = table.kernels(method)[0].shape[-1]
+    if window <= k:
+        raise InputError(f"--window {window} must be larger than the table's {k}x{k} kernels "
+                         f"for method {method!r} (eq. 72 needs N > k); the default is "
+                         f"{runtime.default_window(table, method)}")
+
+
 def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
               response: str = "linear", black_level: float = 0.0, white=None) -> DepthRun:
     """Depth map from two frames. Errors (bad table, sizes, window) raise InputError.
@@ -111,6 +123,7 @@ def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | N
     method = check_method(method)
     table = load_table(table_path)
     check_outputs(table, outputs)
+    check_window(table, method, window)
     cache = EstimatorCache(table, method=method, window=window, **options)
     feed = _StackFeeder(stack) if stack is not None else None
     for done, (index, pair) in enumerate(enumerate(pairs), start=1):

@@ -124,6 +124,7 @@ def test_glob_with_partner_and_templates(table_path, captures, tmp_path, capsys)
     (["--glob", "{d}/s*_f2.0.png", "--partner", "f2.0"], "OLD=NEW"),
     (["{d}/s0_f2.0.png", "--pairs", "{d}/pairs.csv"], "exactly one source"),
     (["{d}/s0_f2.0.png", "{d}/s0_f1.3.png", "--confidence", "{d}/c.jpg"], ".npy"),
+    (["--glob", "{d}/s*_f2.0.png", "--partner", "_f2.0=_f1.3", "--window", "9"], "larger than"),
 ])
 def test_bad_sources_exit_2_with_one_line(table_path, captures, tmp_path, capsys, args, word):
     d, _ = captures
