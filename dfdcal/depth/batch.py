@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import inspect
 import threading
 import time
 from dataclasses import dataclass, field
@@ -25,6 +26,9 @@ from dfdcal.errors import InputError
 INVERSE_FILTER = "inverse-filter"
 #: The baseline's window when none is given: the paper's N = 64.
 INVERSE_FILTER_WINDOW = 64
+#: Options that tune how, not what, an estimator computes (results do not depend on them):
+#: dropped for an estimator that does not take them.
+HINTS = ("threads",)
 
 
 class _EstimateDepthAdapter:
@@ -52,15 +56,22 @@ class _InverseFilterEstimator:
         return inverse_filter_depth(self.table, image1, image2, window=self.window)
 
 
+def _accepts(factory, name: str) -> bool:
+    params = inspect.signature(factory).parameters.values()
+    return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
+
+
 def make_estimator(table, shape, **options):
     """An object with ``.estimate(image1, image2) -> DepthResult`` for images of ``shape``.
 
     ``options``: method (``runtime.COST_METHODS`` or "inverse-filter"), window, mode and
-    whatever else the runtime's estimator takes (e.g. threads).
+    whatever else the runtime's estimator takes. ``HINTS`` (threads) are passed only to an
+    estimator that takes them.
     """
     if options.get("method") == INVERSE_FILTER:
         return _InverseFilterEstimator(table, shape, **options)
     factory = getattr(runtime, "DepthEstimator", None) or _EstimateDepthAdapter
+    options = {k: v for k, v in options.items() if k not in HINTS or _accepts(factory, k)}
     return factory(table, tuple(shape), **options)
 
 

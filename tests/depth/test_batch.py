@@ -1,0 +1,78 @@
+"""dfdcal.depth.batch: the estimator seam, pair lists, the estimator cache."""
+
+import threading
+
+import numpy as np
+import pytest
+
+import dfdcal.depth.batch as batch
+import dfdcal.depth.runtime as runtime
+from dfdcal.errors import InputError
+
+import _tables as T
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    return runtime.load_table(T.write(tmp_path_factory.mktemp("t") / "table.h5"))
+
+
+def test_seam_uses_the_runtimes_estimator_when_it_has_one(monkeypatch, table):
+    built = []
+
+    class Estimator:                     # the documented interface, without a threads option
+        def __init__(self, table, shape, method=None, window=None, mode="fast"):
+            built.append((shape, method, window, mode))
+
+    monkeypatch.setattr(runtime, "DepthEstimator", Estimator, raising=False)
+    est = batch.make_estimator(table, [60, 80], method="ratio", window=41, mode="exact", threads=1)
+    assert isinstance(est, Estimator) and built == [((60, 80), "ratio", 41, "exact")]
+    with pytest.raises(TypeError):       # real options are never dropped silently
+        batch.make_estimator(table, (60, 80), tile=64)
+
+
+def test_adapter_equals_estimate_depth(monkeypatch, table):
+    monkeypatch.delattr(runtime, "DepthEstimator", raising=False)
+    i1, i2, _ = T.slanted_pair(shape=(60, 90))
+    est = batch.make_estimator(table, i1.shape, method="ratio", window=T.WINDOW, threads=1)
+    ref = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method="ratio")
+    np.testing.assert_array_equal(est.estimate(i1, i2).depth, ref.depth)
+
+
+def test_cache_builds_once_per_shape_and_thread(monkeypatch, table):
+    made = []
+    monkeypatch.setattr(batch, "make_estimator", lambda t, shape, **o: made.append(shape) or object())
+    cache = batch.EstimatorCache(table, method="ratio")
+    a, b = cache.get((10, 20)), cache.get([10, 20])
+    assert a is b and cache.get((20, 10)) is not a
+    other = []
+    th = threading.Thread(target=lambda: other.append(cache.get((10, 20))))
+    th.start()
+    th.join()
+    assert other[0] is not a and made == [(10, 20), (20, 10), (10, 20)]
+
+
+def test_pair_list_comments_relative_paths_and_output_column(tmp_path):
+    lst = tmp_path / "sub" / "pairs.txt"
+    lst.parent.mkdir()
+    lst.write_text("# a comment\n\n a.png , b.png\nx/c.png,x/d.png,maps/c_depth.tiff\n")
+    p1, p2 = batch.pairs_from_list(lst)
+    assert (p1.name, p1.image1, p1.image2, p1.output) == (
+        "a", str(lst.parent / "a.png"), str(lst.parent / "b.png"), None)
+    assert p2.name == "c_depth" and p2.output == str(lst.parent / "maps/c_depth.tiff")
+
+
+@pytest.mark.parametrize("text,word", [("a.png\n", "line 1"), ("a.png,b.png,c,d\n", "line 1"),
+                                       ("# only\n", "no pairs"), ("a.png,b\nq/a.png,c\n", "twice")])
+def test_bad_pair_lists_name_the_line(tmp_path, text, word):
+    lst = tmp_path / "pairs.csv"
+    lst.write_text(text)
+    with pytest.raises(InputError, match=word) as e:
+        batch.pairs_from_list(lst)
+    assert "pairs.csv" in str(e.value)
+
+
+def test_outputs_folder_or_template(tmp_path):
+    pair = batch.Pair("p", "a.png", "b.png")
+    out = batch.Outputs(depth=str(tmp_path), confidence=str(tmp_path / "{name}-c.npy"))
+    assert out.paths(pair) == {"depth": tmp_path / "p.tiff", "confidence": tmp_path / "p-c.npy"}
