@@ -146,9 +146,9 @@ def _stack(stacked: bool, output: str):
 
     if not stacked:
         return contextlib.nullcontext()
-    from dfdcal.io.depthmaps import MapStack, map_metadata
+    from dfdcal.io.depthmaps import MapStack
 
-    return MapStack(output, map_metadata("depth", "m", None, stack="frames"))
+    return MapStack(output)
 
 
 def _write_plots(outcome, plots: dict, single: bool) -> None:

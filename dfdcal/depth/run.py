@@ -125,7 +125,12 @@ def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | N
     check_outputs(table, outputs)
     check_window(table, method, window)
     cache = EstimatorCache(table, method=method, window=window, **options)
-    feed = _StackFeeder(stack) if stack is not None else None
+    feed = None
+    if stack is not None:
+        from dfdcal.io.depthmaps import map_metadata
+
+        stack.meta = map_metadata("depth", "m", table.table_id, axes="frame, y, x")
+        feed = _StackFeeder(stack)
     for done, (index, pair) in enumerate(enumerate(pairs), start=1):
         outcome = process_pair(cache, reader, pair, index, outputs,
                                keep_result=keep_result or feed is not None)

@@ -160,8 +160,9 @@ def test_videos_give_a_stack_equal_to_frame_by_frame_estimates(table_path, video
                            "--window", T.WINDOW, "--method", "ratio"], capsys)
     assert code == 0, err
     data, meta = read_map(tmp_path / stack)
-    assert data.shape == (3, 80, 200) and meta["units"] == "m"
     table = runtime.load_table(table_path)
+    assert data.shape == (3, 80, 200) and meta["units"] == "m"
+    assert meta["table_id"] == table.table_id
     for n, (f1, f2) in enumerate(frames):     # the decoded frames are the written ones (lossless)
         ref = runtime.estimate_depth(table, f1, f2, window=T.WINDOW, method="ratio")
         np.testing.assert_allclose(data[n], ref.depth.astype(np.float32), rtol=1e-6, equal_nan=True)
