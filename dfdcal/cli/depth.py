@@ -12,10 +12,8 @@ import click
 from dfdcal.cli.bars import progress_bar
 from dfdcal.errors import InputError
 
-#: Extensions of each output option (dfdcal.io.depthmaps; previews are PNG).
-_EXTS = {"output": (".tif", ".tiff", ".npy"), "confidence": (".tif", ".tiff", ".npy"),
-         "sigma": (".tif", ".tiff", ".npy"), "depth_mm": (".png",), "colour": (".png",),
-         "preview": (".png",)}
+#: Extensions of the plot outputs (the maps': dfdcal.depth.batch.OUTPUT_KINDS).
+_PLOT_EXTS = (".png",)
 #: Default file suffix after the pair's name of the plot outputs given as a folder.
 _PLOT_SUFFIX = {"colour": "_colour.png", "preview": "_preview.png"}
 _OPTION = {"output": "-o", "depth_mm": "--depth-mm"}
@@ -37,11 +35,16 @@ A bad pair prints one error line and the others still run; the exit code is then
 
 
 def _check_exts(single: bool, stacked: bool, paths: dict) -> None:
+    from dfdcal.depth.batch import OUTPUT_KINDS
+    from dfdcal.io.depthmaps import STACK_EXTS
+
     for opt, value in paths.items():
         if value is None:
             continue
         is_file = single or (opt == "output" and stacked) or "{name}" in value
-        exts = (".tif", ".tiff", ".npz") if opt == "output" and stacked else _EXTS[opt]
+        kind = "depth" if opt == "output" else opt
+        exts = STACK_EXTS if opt == "output" and stacked else (
+            OUTPUT_KINDS[kind][1] if kind in OUTPUT_KINDS else _PLOT_EXTS)
         if is_file and Path(value.replace("{name}", "x")).suffix.lower() not in exts:
             flag = _OPTION.get(opt, "--" + opt.replace("_", "-"))
             raise InputError(f"{flag} {value}: the file name must end in {' or '.join(exts)}")

@@ -32,7 +32,8 @@ HINTS = ("threads",)
 
 
 class _EstimateDepthAdapter:
-    """``.estimate`` over ``runtime.estimate_depth`` for runtimes without DepthEstimator."""
+    """``.estimate`` over ``runtime.estimate_depth`` for runtimes without DepthEstimator
+    (``mode`` is accepted and ignored: estimate_depth has only its exact path)."""
 
     def __init__(self, table, shape, method=None, window=None, mode="fast", **options):
         self.table, self.shape = table, tuple(shape)
@@ -93,8 +94,9 @@ class EstimatorCache:
         return self.table.table_id, repr(sorted(self.options.items()))
 
     def get(self, shape):
-        built = self._local.__dict__.setdefault("by_shape", {})
-        shape = tuple(shape)
+        if not hasattr(self._local, "by_shape"):
+            self._local.by_shape = {}
+        built, shape = self._local.by_shape, tuple(shape)
         if shape not in built:
             built[shape] = make_estimator(self.table, shape, **self.options)
         return built[shape]
@@ -301,7 +303,7 @@ def process_pair(cache: EstimatorCache, reader, pair: Pair, index: int,
         paths = outputs.paths(pair) if outputs else {}
         write_maps(cache.table, result, paths)
     except (InputError, ValueError, OSError) as e:
-        where = pair.image1 if isinstance(pair.image1, str) else f"frame {pair.name}"
+        where = pair.image1 if isinstance(pair.image1, str) else pair.name
         text = str(e) if isinstance(e, InputError) else f"{where}: {e}"
         return Outcome(index, pair.name, time.perf_counter() - t0, error=text)
     depth_m = cache.table.depth_m
