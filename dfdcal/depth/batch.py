@@ -307,6 +307,7 @@ def process_pair(cache: EstimatorCache, reader, pair: Pair, index: int,
         text = str(e) if isinstance(e, InputError) else f"{where}: {e}"
         return Outcome(index, pair.name, time.perf_counter() - t0, error=text)
     depth_m = cache.table.depth_m
-    return Outcome(index, pair.name, time.perf_counter() - t0, summarize(result.depth), paths,
+    return Outcome(index, pair.name, time.perf_counter() - t0,
+                   summarize(result.depth, getattr(result, "at_end", None)), paths,
                    (msg,) if msg else (), result=result if keep_result else None,
                    table_range=(float(depth_m.min()), float(depth_m.max())))

@@ -46,20 +46,24 @@ def sigma_map(table, result) -> np.ndarray | None:
 
 @dataclass(frozen=True)
 class Summary:
-    """Coverage (fraction of pixels with depth), depth range (metres, NaN when empty)."""
+    """Coverage (fraction of pixels with depth), depth range (metres, NaN when empty) and
+    the pixels with depth whose minimum is at a table end (the true depth may lie beyond)."""
 
     width: int
     height: int
     coverage: float
     near_m: float
     far_m: float
+    at_end: int = 0
 
     def text(self) -> str:
         rng = f", {self.near_m:.3f}-{self.far_m:.3f} m" if self.coverage > 0 else ""
-        return f"{self.width}x{self.height}, {100 * self.coverage:.1f} % with depth{rng}"
+        end = f", {self.at_end} px at a table end" if self.at_end else ""
+        return f"{self.width}x{self.height}, {100 * self.coverage:.1f} % with depth{rng}{end}"
 
 
-def summarize(depth: np.ndarray) -> Summary:
+def summarize(depth: np.ndarray, at_end: np.ndarray | None = None) -> Summary:
     ok = np.isfinite(depth)
     near, far = (float(np.min(depth[ok])), float(np.max(depth[ok]))) if ok.any() else (np.nan, np.nan)
-    return Summary(depth.shape[1], depth.shape[0], float(ok.mean()), near, far)
+    ends = int(np.count_nonzero(at_end[ok])) if at_end is not None else 0
+    return Summary(depth.shape[1], depth.shape[0], float(ok.mean()), near, far, ends)
