@@ -13,9 +13,11 @@ floating-point rounding (tests/depth/test_dask.py).
 
 Threads: Dask already runs one task per worker thread, so each task's estimator must not
 start more. Every task runs under ``threadpoolctl.threadpool_limits(1)`` (BLAS / OpenMP
-pools) and builds its estimator with ``threads=1`` (the runtime's own tile threads and its
-scipy.fft workers; numpy's FFT is always single-threaded). Parallelism then comes from Dask:
-``num_workers`` threads, or distributed workers x ``--nthreads``.
+pools) and asks for its estimator with ``threads=1`` (numpy's FFT is always single-threaded;
+scipy.fft is single-threaded unless given ``workers``; today's ``estimate_depth`` still
+passes ``workers=-1`` with one tile thread: docs/runtime.md, "Threads per task").
+Parallelism then comes from Dask: ``num_workers`` threads, or distributed workers x
+``--nthreads``.
 """
 
 from __future__ import annotations
