@@ -115,7 +115,7 @@ def _pair_task(item, cache, reader, outputs):
     return _limited(process_pair, cache, reader, pair, index, outputs)
 
 
-def depth_bag(table, pairs, outputs: Outputs | None = None, reader: FrameReader = FrameReader(),
+def depth_bag(table, pairs, outputs: Outputs | None = None, reader: FrameReader | None = None,
               method: str | None = None, window: int | None = None,
               npartitions: int | None = None, **options) -> db.Bag:
     """A bag of ``dfdcal.depth.batch.Outcome`` (one per pair, in order) for a big batch.
@@ -128,4 +128,4 @@ def depth_bag(table, pairs, outputs: Outputs | None = None, reader: FrameReader 
     cache = _task_cache(table, method, window, options)
     items = list(enumerate(pairs))
     bag = db.from_sequence(items, npartitions=npartitions or min(len(items), 100) or 1)
-    return bag.map(_pair_task, cache=cache, reader=reader, outputs=outputs)
+    return bag.map(_pair_task, cache=cache, reader=reader or FrameReader(), outputs=outputs)

@@ -110,7 +110,7 @@ def run_depth(table_path, image1_path, image2_path, method: str | None = None, w
 
 
 def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | None = None,
-              window=None, reader: FrameReader = FrameReader(), total: int | None = None,
+              window=None, reader: FrameReader | None = None, total: int | None = None,
               stack=None, keep_result: bool = False, progress=None, **options):
     """Yield an ``Outcome`` per pair of ``pairs`` (an iterable, consumed lazily: videos).
 
@@ -132,7 +132,7 @@ def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | N
         stack.meta = map_metadata("depth", "m", table.table_id, axes="frame, y, x")
         feed = _StackFeeder(stack)
     for done, (index, pair) in enumerate(enumerate(pairs), start=1):
-        outcome = process_pair(cache, reader, pair, index, outputs,
+        outcome = process_pair(cache, reader or FrameReader(), pair, index, outputs,
                                keep_result=keep_result or feed is not None)
         if feed is not None:
             feed.add(outcome.result.depth if outcome.ok else None)
