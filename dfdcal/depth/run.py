@@ -1,8 +1,11 @@
-"""`dfdcal depth` as a library call: files in, a depth result out.
+"""`dfdcal depth` as library calls: files in, depth results and map files out.
 
-Loads the table (dfdcal.depth.runtime.load_table), reads and linearizes both frames
-(dfdcal.io.images, dfdcal.io.response), runs the table runtime or the inverse-filtering
-baseline, and returns the result (the CLI writes the maps; dfdcal.plots.depth the preview).
+``run_depth`` is one pair (table path, two image paths) -> ``DepthRun``. ``run_pairs`` is
+many: the table is loaded once, one estimator is built per image shape
+(dfdcal.depth.batch.EstimatorCache), and an ``Outcome`` is yielded per pair as it finishes
+-- a bad pair gives an ``Outcome`` with its one-line error and the others still run. Frames
+are read and linearized here (dfdcal.io.images, dfdcal.io.response); pairs come from a list
+file, globs (dfdcal.depth.batch) or two videos (``video_pairs``).
 
 A table of format 1.1 carries the settings of its calibration captures (/capture:
 response, black and white level, channel, image size): the frames are read and linearized
@@ -17,11 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dfdcal.depth import runtime
+from dfdcal.depth.batch import (INVERSE_FILTER, EstimatorCache, Outputs, Pair, check_outputs,
+                                make_estimator, process_pair)
 from dfdcal.errors import InputError
+from dfdcal.progress import report
 
 #: The `dfdcal depth --method` choices: the runtime's cost criteria (table search, eq. 72
 #: and blur equalization) and the paper's inverse-filtering baseline (eq. 41-62).
-DEPTH_METHODS = (*runtime.COST_METHODS, "inverse-filter")
+DEPTH_METHODS = (*runtime.COST_METHODS, INVERSE_FILTER)
 
 
 @dataclass(frozen=True)
@@ -36,81 +42,181 @@ def white_level(*images) -> float:
     return 255.0 if max(float(np.max(i)) for i in images) <= 255 else 65535.0
 
 
+@dataclass(frozen=True)
+class FrameReader:
+    """``reader(pair) -> (image1, image2)``: both frames (paths or DN arrays) as linear
+    float images (dfdcal.io.response.linearize); white level per pair when None."""
+
+    response: str = "linear"
+    black_level: float = 0.0
+    white: float | None = None
+    channel: str = "luma"
+    #: (width, height) of the calibration captures, or None; checked unless allowed
+    size: tuple[int, int] | None = None
+    allow_size_mismatch: bool = False
+
+    def __call__(self, pair: Pair):
+        from dfdcal.io.images import read_frame
+        from dfdcal.io.response import linearize
+
+        dn = [read_frame(p, self.channel) if isinstance(p, str)
+              else np.asarray(p, dtype=np.float64) for p in (pair.image1, pair.image2)]
+        if dn[0].shape != dn[1].shape:
+            (h1, w1), (h2, w2) = dn[0].shape, dn[1].shape
+            raise InputError(f"{_label(pair.image1)} is {w1}x{h1} but {_label(pair.image2)} is "
+                             f"{w2}x{h2} pixels: the two frames must have the same size")
+        h, w = dn[0].shape
+        if self.size is not None and (w, h) != self.size and not self.allow_size_mismatch:
+            raise InputError(f"{_label(pair.image1)} is {w}x{h} pixels but the table was "
+                             f"calibrated at {self.size[0]}x{self.size[1]} (its /capture); pass "
+                             "frames of that size, or --allow-size-mismatch")
+        wl = self.white if self.white is not None else white_level(*dn)
+        return tuple(linearize(d, self.response, self.black_level, wl) for d in dn)
+
+
 #: Linearization defaults for a table without /capture (format 1.0): linear response,
 #: no black level, white level from the data (``white_level``).
 _DEFAULTS = {"response": "linear", "black_level": 0.0, "white_level": None}
 
 
-def _linearization(table, given: dict, notes: list) -> dict:
-    """response, black_level, white_level: the ones ``given`` (not None), else the table's
-    /capture, else _DEFAULTS; a note for every given value the table contradicts."""
+def frame_reader(table, response=None, black_level=None, white=None,
+                 allow_size_mismatch: bool = False) -> tuple[FrameReader, list[str]]:
+    """The ``FrameReader`` for ``table``, and notes for the user.
+
+    ``response``, ``black_level``, ``white`` are the ones given (not None), else the
+    table's /capture settings, else _DEFAULTS; a note for every given value the table
+    contradicts. The channel and the image size come from /capture when present.
+    """
     cap = table.capture or {}
-    out = {}
+    given = {"response": response, "black_level": black_level, "white_level": white}
+    notes, lin = [], {}
     for key, default in _DEFAULTS.items():
         value, stored = given[key], cap.get(key)
         if value is not None and stored is not None and value != stored:
             notes.append(f"--{key.replace('_', '-')} {value} differs from {stored}, the setting "
                          f"of the calibration captures ({table.path} /capture); using {value}")
-        out[key] = value if value is not None else stored if stored is not None else default
-    return out
+        lin[key] = value if value is not None else stored if stored is not None else default
+    size = ((int(cap["image_width_px"]), int(cap["image_height_px"]))
+            if "image_width_px" in cap else None)
+    if size is not None and allow_size_mismatch:
+        notes.append(f"frames of another size than the calibration's {size[0]}x{size[1]} are "
+                     "accepted (--allow-size-mismatch): the table's PSFs may not fit them")
+    return FrameReader(lin["response"], lin["black_level"], lin["white_level"],
+                       cap.get("channel") or "luma", size, allow_size_mismatch), notes
 
 
-def _check_size(table, dn, image_path, allow: bool, notes: list) -> None:
-    """InputError (a note with ``allow``) when the frames are not the calibration's size."""
-    cap = table.capture or {}
-    if "image_width_px" not in cap:
+def _label(image) -> str:
+    return image if isinstance(image, str) else "the frame"
+
+
+def load_table(table_path):
+    """The table (dfdcal.depth.runtime.load_table); a bad table is an InputError."""
+    try:
+        return runtime.load_table(table_path)
+    except runtime.TableError as e:
+        raise InputError(str(e)) from None
+
+
+def check_method(method: str | None) -> str:
+    method = method or runtime.DEFAULT_COST_METHOD
+    if method not in DEPTH_METHODS:
+        raise InputError(f"--method {method!r} is not one of {', '.join(DEPTH_METHODS)}")
+    return method
+
+
+def check_window(table, method: str, window) -> None:
+    """Refuse a window the table's kernels do not fit in (N > k, eq. 72) once, before any
+    pair, rather than once per pair."""
+    if window is None or method == INVERSE_FILTER:
         return
-    want = (int(cap["image_width_px"]), int(cap["image_height_px"]))
-    if (dn.shape[1], dn.shape[0]) != want:
-        msg = (f"{image_path} is {dn.shape[1]}x{dn.shape[0]} pixels but the table was "
-               f"calibrated at {want[0]}x{want[1]} ({table.path} /capture)")
-        if not allow:
-            raise InputError(f"{msg}; pass frames of that size, or --allow-size-mismatch")
-        notes.append(msg)
+    k = table.kernels(method)[0].shape[-1]
+    if window <= k:
+        raise InputError(f"--window {window} must be larger than the table's {k}x{k} kernels "
+                         f"for method {method!r} (eq. 72 needs N > k); the default is "
+                         f"{runtime.default_window(table, method)}")
 
 
 def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
               response: str | None = None, black_level: float | None = None, white=None,
-              progress=None, allow_size_mismatch: bool = False) -> DepthRun:
+              allow_size_mismatch: bool = False) -> DepthRun:
     """Depth map from two frames. Errors (bad table, sizes, window) raise InputError.
 
     ``method`` is one of DEPTH_METHODS (default: the runtime's DEFAULT_COST_METHOD);
-    ``response``, ``black_level``, ``white`` (white level) default to the table's /capture
-    settings (module docstring); ``allow_size_mismatch`` turns the size check into a
-    warning. ``progress(done, total, what)`` is called as tiles (or rows of windows) finish.
+    ``response``, ``black_level``, ``white`` default to the table's /capture settings
+    (``frame_reader``); ``allow_size_mismatch`` accepts frames of another size.
     """
-    from dfdcal.io.images import read_frame
-    from dfdcal.io.response import linearize
-
-    method = method or runtime.DEFAULT_COST_METHOD
-    if method not in DEPTH_METHODS:
-        raise InputError(f"--method {method!r} is not one of {', '.join(DEPTH_METHODS)}")
-    try:
-        table = runtime.load_table(table_path)
-    except runtime.TableError as e:
-        raise InputError(str(e)) from None
-    notes = []
-    lin = _linearization(table, {"response": response, "black_level": black_level,
-                                 "white_level": white}, notes)
-    channel = (table.capture or {}).get("channel") or "luma"
-    dn1, dn2 = read_frame(image1_path, channel), read_frame(image2_path, channel)
-    if dn1.shape != dn2.shape:
-        raise InputError(f"{image1_path} is {dn1.shape[1]}x{dn1.shape[0]} but {image2_path} is "
-                         f"{dn2.shape[1]}x{dn2.shape[0]} pixels: the two frames must have the same size")
-    _check_size(table, dn1, image1_path, allow_size_mismatch, notes)
-    wl = lin["white_level"] if lin["white_level"] is not None else white_level(dn1, dn2)
-    i1 = linearize(dn1, lin["response"], lin["black_level"], wl)
-    i2 = linearize(dn2, lin["response"], lin["black_level"], wl)
+    method = check_method(method)
+    table = load_table(table_path)
+    reader, notes = frame_reader(table, response, black_level, white, allow_size_mismatch)
+    i1, i2 = reader(Pair("", str(image1_path), str(image2_path)))
     msg = runtime.brightness_warning(table, i1, i2)
-    if msg:
-        notes.append(f"{image1_path}, {image2_path}: {msg}")
+    notes = tuple(notes) + ((f"{image1_path}, {image2_path}: {msg}",) if msg else ())
     try:
-        if method == "inverse-filter":
-            from dfdcal.depth.baselines import inverse_filter_depth
-            res = inverse_filter_depth(table, i1, i2, window=window or 64, progress=progress)
-        else:
-            res = runtime.estimate_depth(table, i1, i2, window=window, method=method,
-                                         progress=progress)
+        res = make_estimator(table, i1.shape, method=method, window=window).estimate(i1, i2)
     except ValueError as e:
         raise InputError(f"{table_path} with {image1_path}: {e}") from None
-    return DepthRun(res, table, tuple(notes))
+    return DepthRun(res, table, notes)
+
+
+def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | None = None,
+              window=None, linearization: dict | None = None, total: int | None = None,
+              stack=None, keep_result: bool = False, progress=None, log=None, **options):
+    """Yield an ``Outcome`` per pair of ``pairs`` (an iterable, consumed lazily: videos).
+
+    The table is loaded once (a bad table raises InputError before any pair); ``options``
+    go to the estimator (dfdcal.depth.batch.make_estimator). ``linearization``: keyword
+    arguments of ``frame_reader`` (response, black_level, white, allow_size_mismatch);
+    ``log(message)`` receives its notes once. ``stack``: a
+    dfdcal.io.depthmaps.MapStack receiving every depth map in order (NaN for a failed
+    pair, so frame numbers stay aligned). ``progress(done, total, "pairs")`` after each
+    pair (``total`` None: unknown, e.g. a video without a frame count).
+    """
+    method = check_method(method)
+    table = load_table(table_path)
+    check_outputs(table, outputs)
+    check_window(table, method, window)
+    cache = EstimatorCache(table, method=method, window=window, **options)
+    reader, notes = frame_reader(table, **(linearization or {}))
+    for note in notes:
+        if log is not None:
+            log(note)
+    feed = None
+    if stack is not None:
+        from dfdcal.io.depthmaps import map_metadata
+
+        stack.meta = map_metadata("depth", "m", table.table_id, axes="frame, y, x")
+        feed = _StackFeeder(stack)
+    for done, (index, pair) in enumerate(enumerate(pairs), start=1):
+        outcome = process_pair(cache, reader, pair, index, outputs,
+                               keep_result=keep_result or feed is not None)
+        if feed is not None:
+            feed.add(outcome.result.depth if outcome.ok else None)
+            outcome.result = outcome.result if keep_result else None
+        report(progress, done, total or done, "pairs")
+        yield outcome
+
+
+class _StackFeeder:
+    """Appends depth maps to a stack in order; a failed pair becomes a NaN map of the
+    stack's size (held back until the first good map gives that size)."""
+
+    def __init__(self, stack):
+        self.stack, self.shape, self.pending = stack, None, 0
+
+    def add(self, depth) -> None:
+        if depth is None and self.shape is None:
+            self.pending += 1
+            return
+        if depth is not None and self.shape is None:
+            self.shape = depth.shape
+            for _ in range(self.pending):
+                self.stack.append(np.full(self.shape, np.nan))
+        self.stack.append(depth if depth is not None else np.full(self.shape, np.nan))
+
+
+def video_pairs(video1, video2):
+    """(pairs, frame count or None): frame-by-frame pairs of two videos, read lazily."""
+    from dfdcal.io.video import frame_name, frame_pairs, paired_frame_count
+
+    total = paired_frame_count(video1, video2)
+    return (Pair(frame_name(n), f1, f2) for n, f1, f2 in frame_pairs(video1, video2)), total
