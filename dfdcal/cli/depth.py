@@ -138,7 +138,8 @@ def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, 
                                   "depth_mm": depth_mm, **plots})
     outputs = Outputs(None if stacked else output, confidence, sigma, depth_mm, single=single)
     run = _Report(single, fail_fast)
-    with progress_bar("depth", "pair", leave=False) as (progress, _), _stack(stacked, output) as stack:
+    bar = progress_bar("depth", "pair", leave=False, enabled=not single)
+    with bar as (progress, _), _stack(stacked, output) as stack:
         linearization = {"response": response, "black_level": black_level,
                          "white": white_level, "allow_size_mismatch": allow_size_mismatch}
         for outcome in run_pairs(table, pairs, outputs, method, window, linearization, total,

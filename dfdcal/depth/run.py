@@ -98,9 +98,6 @@ def frame_reader(table, response=None, black_level=None, white=None,
         lin[key] = value if value is not None else stored if stored is not None else default
     size = ((int(cap["image_width_px"]), int(cap["image_height_px"]))
             if "image_width_px" in cap else None)
-    if size is not None and allow_size_mismatch:
-        notes.append(f"frames of another size than the calibration's {size[0]}x{size[1]} are "
-                     "accepted (--allow-size-mismatch): the table's PSFs may not fit them")
     return FrameReader(lin["response"], lin["black_level"], lin["white_level"],
                        cap.get("channel") or "luma", size, allow_size_mismatch), notes
 
@@ -136,6 +133,12 @@ def check_window(table, method: str, window) -> None:
                          f"{runtime.default_window(table, method)}")
 
 
+def _size_note(what: str, reader: FrameReader) -> str:
+    w, h = reader.size
+    return (f"{what} but the table was calibrated at {w}x{h} (--allow-size-mismatch): its "
+            "PSFs were measured at that resolution and may not fit")
+
+
 def run_depth(table_path, image1_path, image2_path, method: str | None = None, window=None,
               response: str | None = None, black_level: float | None = None, white=None,
               allow_size_mismatch: bool = False) -> DepthRun:
@@ -149,6 +152,8 @@ def run_depth(table_path, image1_path, image2_path, method: str | None = None, w
     table = load_table(table_path)
     reader, notes = frame_reader(table, response, black_level, white, allow_size_mismatch)
     i1, i2 = reader(Pair("", str(image1_path), str(image2_path)))
+    if reader.size is not None and (i1.shape[1], i1.shape[0]) != reader.size:
+        notes.append(_size_note(f"{image1_path} is {i1.shape[1]}x{i1.shape[0]} pixels", reader))
     msg = runtime.brightness_warning(table, i1, i2)
     notes = tuple(notes) + ((f"{image1_path}, {image2_path}: {msg}",) if msg else ())
     try:
@@ -177,6 +182,8 @@ def run_pairs(table_path, pairs, outputs: Outputs | None = None, method: str | N
     check_window(table, method, window)
     cache = EstimatorCache(table, method=method, window=window, **options)
     reader, notes = frame_reader(table, **(linearization or {}))
+    if reader.size is not None and reader.allow_size_mismatch:
+        notes.append(_size_note("frames of any size are accepted", reader))
     for note in notes:
         if log is not None:
             log(note)

@@ -1,6 +1,7 @@
 """`dfdcal depth` over many pairs: list files, globs, videos; one table load, one estimator
 per image shape, per-pair lines, bad pairs reported and skipped, exit code 2."""
 
+import _tables as T
 import cv2
 import numpy as np
 import pytest
@@ -8,8 +9,7 @@ import pytest
 import dfdcal.depth.batch as batch
 import dfdcal.depth.runtime as runtime
 from dfdcal.io.depthmaps import read_map
-
-import _tables as T
+from dfdcal.io.format import seal
 
 SEEDS = (0, 1, 2)
 
@@ -200,6 +200,7 @@ def test_sigma_map_from_the_tables_depth_sigma(table_path, captures, tmp_path, c
     with h5py.File(with_sigma, "a") as f:
         f.create_dataset("depth_sigma_m", data=np.linspace(1e-3, 2e-3, T.ENTRIES),
                          compression="gzip", shuffle=True, fletcher32=True)
+        seal(f)                  # as the writer would: the new dataset is part of the hash
     code, _, err = _cli(["depth", with_sigma, *args], capsys)
     assert code == 0, err
     depth, _ = read_map(tmp_path / "d.tiff")
