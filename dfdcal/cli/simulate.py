@@ -10,11 +10,12 @@ from dfdcal.cli.options import camera_options, make_camera
 
 def sim_options(f):
     """Lens and sensor options shared by the simulate commands."""
-    from dfdcal.optics.lens import LENS_KINDS
+    from dfdcal.simulate.lenses import SIMULATED_LENSES
 
     opts = [
-        click.option("--psf", "psf_kind", type=click.Choice(LENS_KINDS), default="pillbox-gauss",
-                     show_default=True, help="Simulated lens PSF."),
+        click.option("--psf", "psf_kind", type=click.Choice(SIMULATED_LENSES), default="pillbox-gauss",
+                     show_default=True, help="Simulated lens PSF: a radial model, or a 2-D pupil "
+                     "lens (pupil, sa+-0.5/1.5 spherical aberration, lca colour, apodized)."),
         click.option("--sigma-px", type=float, default=0.5, show_default=True,
                      help="Gaussian blur added to the pillbox (pillbox-gauss)."),
         click.option("--frames", type=int, default=4, show_default=True, help="Noisy frames per capture."),
@@ -34,13 +35,13 @@ def sim_options(f):
 
 def _sim_setup(focal_length_mm, focus_m, f1, f2, pixel_um, psf_kind, sigma_px, bits,
                read_noise_e, full_well_e):
-    from dfdcal.optics.lens import make_lens
     from dfdcal.simulate import Sensor
+    from dfdcal.simulate.lenses import simulated_lens
 
     cam = make_camera(focal_length_mm, focus_m, f1, f2, pixel_um)
     sensor = Sensor(full_well_e=full_well_e, read_noise_e=read_noise_e, bit_depth=int(bits),
                     reference_f_number=f2)
-    return make_lens(cam, psf_kind, sigma_px), sensor
+    return simulated_lens(cam, psf_kind, sigma_px), sensor
 
 
 @click.group(short_help="Simulated captures of a chart, or a 3-D scene with its true depth.")

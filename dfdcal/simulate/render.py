@@ -53,11 +53,16 @@ class Scaled(RadialPSF):
         return self.base.variance_px2() * self.factor**2
 
 
-def psf_kernel(psf: RadialPSF, supersample: int = 1) -> np.ndarray:
+def psf_kernel(psf, supersample: int = 1) -> np.ndarray:
     """Unit-sum kernel covering the PSF, sampled at 1/supersample px (sample-integrated).
 
     The unit sum conserves flux: defocus redistributes the light, it does not absorb it.
+    A PSF that is not a RadialPSF (the 2-D pupil PSFs of dfdcal.simulate.pupil) supplies
+    its own kernel at this sampling, ``psf.sampled_kernel(supersample)``.
     """
+    if not isinstance(psf, RadialPSF):
+        k = psf.sampled_kernel(supersample)
+        return k / k.sum()
     scaled = psf if supersample == 1 else Scaled(psf, supersample)
     # odd size covering the support, plus one pixel (supersample samples) and a sample of
     # margin on each side for the pixel aperture and the sub-sample integration
