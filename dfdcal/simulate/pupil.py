@@ -268,7 +268,8 @@ def monochromatic_intensity(lens: PupilLens, distance_m: float, f_number: float,
     Fraunhofer pattern of the exit pupil at coordinates x / (lambda z_i), Goodman sec. 6.1),
     so du = pitch / n needs dx = lambda z_i n / (size pitch). The pupil function of a rotationally symmetric W is
     even in x and y, so its DFT is the sum of two type-I cosine transforms (of the real and
-    imaginary parts) over one quadrant: the same numbers as the full 2-D FFT, 4x cheaper.
+    imaginary parts) over one quadrant: the same numbers as the full 2-D FFT, 4x cheaper;
+    single precision (relative rounding ~1e-7 of the peak) halves the cost again.
     """
     cam, lam = lens.camera, wavelength_nm * 1e-9
     w = lens.aperture_radius_m(f_number)
@@ -281,9 +282,11 @@ def monochromatic_intensity(lens: PupilLens, distance_m: float, f_number: float,
     phase = 2.0 * np.pi * r2 * (a2 + r2 * (a4 + r2 * a6))
     amp = pupil_amplitude(rho, step, lens.apodization)
     m = size // 2 + 1
-    re = sfft.dctn(amp * np.cos(phase), type=1, s=(m, m), workers=1)
-    im = sfft.dctn(amp * np.sin(phase), type=1, s=(m, m), workers=1)
-    inten = re**2 + im**2
+    inten = np.zeros((m, m))
+    for part in (amp * np.cos(phase), amp * np.sin(phase)):
+        # rows beyond the pupil are zero: transform the pupil's rows first, then the columns
+        rows = sfft.dct(part.astype(np.float32), type=1, n=m, axis=1, workers=1)
+        inten += sfft.dct(rows, type=1, n=m, axis=0, workers=1).astype(np.float64) ** 2
     wq = _even_weights(m)
     return inten / (wq @ inten @ wq)
 

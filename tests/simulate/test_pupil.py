@@ -74,7 +74,7 @@ def test_in_focus_mtf_is_the_diffraction_mtf_of_a_circular_pupil():
         tol = 2 * tail_fraction(1.0 / cutoff, n_fft / p.fine / 2) + 1.0 / pupil_samples
         np.testing.assert_allclose(mtf, goodman, atol=tol)
         # nothing beyond the cutoff of the sampled pupil (its edge ramp reaches 1 + 1/Np)
-        assert np.all(mtf[freq > cutoff * (1 + 1.5 / pupil_samples)] < 1e-9)
+        assert np.all(mtf[freq > cutoff * (1 + 1.5 / pupil_samples)] < 1e-6)  # float32 DCTs
 
 
 def test_large_defocus_approaches_the_geometric_pillbox():
