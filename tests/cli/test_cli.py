@@ -58,3 +58,15 @@ def test_bad_manifest_exits_2_with_one_line(tmp_path):
     r = run("measure", str(bad), "-o", str(tmp_path / "m.h5"))
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "manifest.yaml" in r.stderr
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_simulate_scene_with_a_pupil_lens(tmp_path):
+    """`--psf` takes the 2-D pupil lens variants (dfdcal.simulate.lenses), here on a 35 mm
+    f/4-f/2.8 camera with 6 um pixels."""
+    r = run("simulate", "scene", str(tmp_path), "--scene", "step", "--psf", "sa-0.5",
+            "--size", "96", "64", "--focal-length-mm", "35", "--f1", "4", "--f2", "2.8",
+            "--pixel-um", "6", "--frames", "1")
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "scene.yaml").read_text()
+    assert "PupilLens" in text and "w040_waves=-0.5" in text
+    assert (tmp_path / "image1.png").exists() and (tmp_path / "image2.png").exists()
