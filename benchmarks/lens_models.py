@@ -16,13 +16,16 @@ lens's own PSFs (dfdcal.table.oracle): the floor a calibrated table is measured 
 (lens, work_dir) -> table file path. Writes docs/lens-models.md and
 docs/img/lens-models-bias.png.
 
-    python benchmarks/lens_models.py [--variants sa+1.5,rim] [--entries 64]
+    python benchmarks/lens_models.py [--variants sa+1.5,rim] [--entries 64] [--jobs 2]
+
+Variants are independent and run in ``--jobs`` worker processes (default 2, one per core).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from concurrent.futures import ProcessPoolExecutor
 import tempfile
 import time
 from pathlib import Path
@@ -159,11 +162,14 @@ def main(argv=None):
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--entries", type=int, default=64)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "lens-models.md")
+    ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows, curves = [], {}
-    for name in args.variants.split(","):
-        r, b = score_variant(name, args.entries)
+    names = args.variants.split(",")
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        results = list(pool.map(score_variant, names, [args.entries] * len(names)))
+    for r, b in results:
         rows += r
         for (kind, label), c in b.items():
             curves.setdefault(kind, {})[label] = c

@@ -119,9 +119,10 @@ class PupilLens:
         if len(self.wavelengths_nm) != len(self.weights) or not self.wavelengths_nm:
             raise ValueError("wavelengths_nm and weights must be non-empty and of equal length")
         if min(self.weights) < 0 or sum(self.weights) <= 0:
-            raise ValueError(f"spectral weights must be >= 0 with a positive sum, got {self.weights}")
+            raise ValueError(f"spectral weights must be >= 0 with a positive sum, "
+                             f"got {self.weights}")
 
-    def psf(self, distance_m: float, f_number: float) -> "PupilPSF":
+    def psf(self, distance_m: float, f_number: float) -> PupilPSF:
         """The polychromatic PSF at this setting (cached per (distance, f-number))."""
         return _cached_psf(self, float(distance_m), float(f_number))
 
@@ -133,7 +134,8 @@ class PupilLens:
         """(W020, W040, W060) in metres of optical path for one wavelength (module docstring)."""
         cam, w = self.camera, self.aperture_radius_m(f_number)
         F, zi, Do = cam.focal_length_m, cam.sensor_distance_m, float(distance_m)
-        za = F * Do / (Do - F) + self.lca_um_per_100nm * 1e-6 * (wavelength_nm - REFERENCE_WAVELENGTH_NM) / 100.0
+        shift = self.lca_um_per_100nm * 1e-6 * (wavelength_nm - REFERENCE_WAVELENGTH_NM) / 100.0
+        za = F * Do / (Do - F) + shift
         w020 = 0.5 * w**2 * (1.0 / zi - 1.0 / za)
         scale = (self.reference_f_number or cam.f_numbers[1]) / f_number
         lam0 = REFERENCE_WAVELENGTH_NM * 1e-9
@@ -210,8 +212,9 @@ class PupilPSF:
         """
         n, N = self.fine, self.projection.size
         f = sfft.rfftfreq(N, d=1.0 / n)
-        H = (sfft.rfft(self.projection) * np.sinc(f * np.cos(angle_rad)) * np.sinc(f * np.sin(angle_rad))
-             * np.exp(-2.0 * (np.pi * self.sensor_sigma_px * f) ** 2))
+        box = np.sinc(f * np.cos(angle_rad)) * np.sinc(f * np.sin(angle_rad))
+        gauss = np.exp(-2.0 * (np.pi * self.sensor_sigma_px * f) ** 2)
+        H = sfft.rfft(self.projection) * box * gauss
         line = sfft.fftshift(sfft.irfft(H, N)) * n
         grid = (np.arange(N) - N // 2) / n
         return np.interp(np.asarray(x_px, float), grid, line, left=0.0, right=0.0)
@@ -232,7 +235,8 @@ def fine_sampling(lens: PupilLens, distance_m: float, f_number: float) -> tuple[
     lam_min, lam_max = min(lens.wavelengths_nm), max(lens.wavelengths_nm)
     cutoff = 1.0 / lens.airy_px(f_number, lam_min)
     n = FINE_MULTIPLE * int(np.ceil(NYQUIST * cutoff / FINE_MULTIPLE))
-    support = (lens.ray_radius_px(distance_m, f_number) + MARGIN_AIRY * lens.airy_px(f_number, lam_max)
+    support = (lens.ray_radius_px(distance_m, f_number)
+               + MARGIN_AIRY * lens.airy_px(f_number, lam_max)
                + GAUSS_SUPPORT_SD * lens.sensor_sigma_px)
     period = 2 * int(np.ceil(support + MARGIN_PX)) + 1
     while sfft.next_fast_len(n * period) != n * period:
@@ -266,9 +270,10 @@ def monochromatic_intensity(lens: PupilLens, distance_m: float, f_number: float,
 
     Image spacing du = lambda z_i / (size dx) for pupil spacing dx (the amplitude PSF is the
     Fraunhofer pattern of the exit pupil at coordinates x / (lambda z_i), Goodman sec. 6.1),
-    so du = pitch / n needs dx = lambda z_i n / (size pitch). The pupil function of a rotationally symmetric W is
-    even in x and y, so its DFT is the sum of two type-I cosine transforms (of the real and
-    imaginary parts) over one quadrant: the same numbers as the full 2-D FFT, 4x cheaper;
+    so du = pitch / n needs dx = lambda z_i n / (size pitch). The pupil function of a
+    rotationally symmetric W is even in x and y, so its DFT is the sum of two type-I cosine
+    transforms (of the real and imaginary parts) over one quadrant: the same numbers as the
+    full 2-D FFT, 4x cheaper;
     single precision (relative rounding ~1e-7 of the peak) halves the cost again.
     """
     cam, lam = lens.camera, wavelength_nm * 1e-9

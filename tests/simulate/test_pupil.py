@@ -35,9 +35,41 @@ def test_kernels_hold_all_but_the_diffraction_tail_of_the_energy():
             # tail, of the Airy asymptote's order (spread along the blur circle's rim under
             # defocus, same order of energy): allow twice the asymptote
             assert 1.0 - 2 * tail_fraction(lens.airy_px(f, 650.0), r) < k.sum() <= 1.0 + 1e-9
-        # the LSF is a projection of the same PSF: unit area over the period
+        # the LSF is a projection of the same PSF: unit area over the period, and at
+        # integer offsets the column sums of the pixel kernel (up to the cropped tail)
         x = np.arange(-p.projection.size // 2, p.projection.size // 2) / p.fine
         assert np.sum(p.lsf(x)) / p.fine == pytest.approx(1.0, abs=1e-9)
+        k = p.sampled_kernel(1)
+        xi = np.arange(k.shape[0]) - k.shape[0] // 2
+        np.testing.assert_allclose(p.lsf(xi), k.sum(axis=0), atol=1e-3 * k.sum(axis=0).max())
+        np.testing.assert_allclose(p.lsf(xi, np.pi / 2), p.lsf(xi), atol=1e-12)
+
+
+def test_sensor_gaussian_adds_its_variance():
+    """Convolution adds variances: the LSF's second moment over the FFT period (pixel box and
+    sensor Gaussian applied in the Fourier domain) grows by sigma^2, and so does that of the
+    pixel kernel's central part (same crop for both; the Gaussian moves a little of the
+    diffraction tail across the crop, hence 5 %)."""
+    d, f, sigma = 0.9, 2.0, 0.7
+    base = PupilLens(REFERENCE_CAMERA, w040_waves=0.5).psf(d, f)
+    blurred = PupilLens(REFERENCE_CAMERA, w040_waves=0.5, sensor_sigma_px=sigma).psf(d, f)
+    x = np.arange(-base.projection.size // 2, base.projection.size // 2) / base.fine
+
+    def lsf_var(p):
+        y = p.lsf(x)
+        return np.sum(y * x**2) / np.sum(y)
+
+    # the blurred tail wraps around the period edge (where x^2 is largest): 2 %
+    assert lsf_var(blurred) - lsf_var(base) == pytest.approx(sigma**2, rel=0.02)
+    assert lsf_var(base) == pytest.approx(base.lsf_variance_px2(), rel=0.02)
+    m = base.sampled_kernel(1).shape[0]
+    xi = np.arange(m) - m // 2
+
+    def kernel_var(p):
+        col = p.kernel(m).sum(axis=0)
+        return np.sum(col * xi**2) / col.sum()
+
+    assert kernel_var(blurred) - kernel_var(base) == pytest.approx(sigma**2, rel=0.05)
 
 
 def test_in_focus_psf_is_the_airy_pattern():
