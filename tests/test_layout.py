@@ -74,11 +74,10 @@ def test_only_the_edges_draw():
 
 def test_runtime_is_a_stand_alone_leaf():
     tree = ast.parse((PACKAGE / "depth" / "runtime.py").read_text())
-    external = {t.split(".")[0] for t in _imports(tree)}
-    # scipy.fft is used when present, numpy.fft otherwise (tests/depth/test_runtime.py runs it
-    # without scipy)
-    assert external <= {"numpy", "h5py", "scipy", "hashlib", "re", "json", "math", "os", "stat",
-                        "dataclasses", "concurrent", "__future__", "typing", "functools"}, external
+    external = {t.split(".")[0] for t in _imports(tree)} - set(sys.stdlib_module_names)
+    # numpy + h5py; scipy.fft is used when present, numpy.fft otherwise
+    # (tests/depth/test_runtime.py runs it without scipy)
+    assert external <= {"numpy", "h5py", "scipy"}, external
 
 
 def test_modules_are_short():
