@@ -54,9 +54,11 @@ TEMPLATE_DPI = 150
 #: (the right pose scores > 0.8 under blur, 2:1 light, JPEG and occluded markers; a pose on
 #: clutter or a wrong chart scores < 0.5).
 MIN_CORRELATION = 0.6
-#: Two distinct verified hypotheses whose template correlations differ by less than this
-#: are too close to call (the markers, the only asymmetric feature, are not told apart).
-MIN_CORRELATION_GAP = 0.02
+#: Two distinct verified poses whose template correlations over the four corner squares
+#: (three markers and the empty corner: the only asymmetric part of the chart) differ by
+#: less than this are too close to call. A marker blob against an empty corner changes
+#: that correlation by ~0.5 even when blurred to a featureless blob; noise moves it < 0.05.
+MIN_CORNER_GAP = 0.15
 #: Accepted ratio of the measured to the predicted image scale (a wrong chart size or
 #: distance shows up as a scale error; focal length and distance are known to a few %).
 SCALE_RATIO = (0.8, 1.25)
@@ -95,6 +97,7 @@ class _Candidate:
     rms: float
     n_in_view: int = 0
     correlation: float = -1.0
+    corner_correlation: float = -1.0
     problems: list[str] = field(default_factory=list)
 
 
@@ -118,10 +121,24 @@ def _project(H, P):
     return cv2.perspectiveTransform(np.asarray(P, np.float64).reshape(-1, 1, 2), H).reshape(-1, 2)
 
 
+def _corr(a, b):
+    a, b = a - a.mean(), b - b.mean()
+    return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum() + 1e-30))
+
+
+def _corner_squares(spec):
+    """The marker squares and the empty fourth corner's square (the TL marker's mirror
+    image): the only places where the grid's symmetric poses differ."""
+    W, Hh = spec["width_mm"], spec["height_mm"]
+    sq = [np.asarray(m["corners_mm"], float) for m in spec["markers"]]
+    return sq + [np.array([W, Hh]) - sq[0][[2, 3, 0, 1]]]
+
+
 def _template_correlation(smoothed, spec, H, sigma):
     """Normalized correlation of the chart image, warped by H and blurred by ``sigma``,
-    with the image (``smoothed``: blurred by the same sigma) over the part of the chart
-    inside the image."""
+    with the image (``smoothed``: blurred by the same sigma), over the part of the chart
+    inside the image and over its four corner squares alone (:func:`_corner_squares`;
+    -1 where too few pixels): (whole, corners)."""
     chart = _chart_image(spec)
     hc, wc = chart.shape
     s = np.array([[spec["width_mm"] / wc, 0, 0.5 * spec["width_mm"] / wc],
@@ -130,11 +147,16 @@ def _template_correlation(smoothed, spec, H, sigma):
     tpl = cv2.warpPerspective(chart, H @ s, size, flags=cv2.INTER_LINEAR, borderValue=np.nan)
     valid = np.isfinite(tpl)
     if valid.sum() < MIN_TEMPLATE_PIXELS:
-        return -1.0
-    a = cv2.GaussianBlur(np.where(valid, tpl, 0).astype(np.float32), (0, 0), sigma)[valid]
-    b = smoothed[valid]
-    a, b = a - a.mean(), b - b.mean()
-    return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum() + 1e-30))
+        return -1.0, -1.0
+    # normalized convolution: the template's blur does not darken it at the chart border
+    blur = lambda v: cv2.GaussianBlur(v.astype(np.float32), (0, 0), sigma)  # noqa: E731
+    a = blur(np.where(valid, tpl, 0)) / np.maximum(blur(valid), 1e-6)
+    corners = np.zeros(valid.shape, np.uint8)
+    cv2.fillPoly(corners, [np.rint(_project(H, q)).astype(np.int32) for q in _corner_squares(spec)],
+                 1)
+    sel = valid & corners.astype(bool)
+    whole = _corr(a[valid], smoothed[valid])
+    return whole, (_corr(a[sel], smoothed[sel]) if sel.sum() >= MIN_TEMPLATE_PIXELS else -1.0)
 
 
 _CHART_CACHE: dict = {}
@@ -264,7 +286,7 @@ def _verify(c: _Candidate, img, spec, spec_rects, ours, foreign, expected):
 
 
 def _verify_template(c: _Candidate, smoothed, spec, sigma):
-    c.correlation = _template_correlation(smoothed, spec, c.H, sigma)
+    c.correlation, c.corner_correlation = _template_correlation(smoothed, spec, c.H, sigma)
     if c.correlation < MIN_CORRELATION:
         c.problems.append(f"template correlation {c.correlation:.2f} < {MIN_CORRELATION:g}")
 
@@ -327,7 +349,9 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
         _verify(c, img, spec, spec_rects, ours, foreign, expected_px_per_mm)
         if not c.problems:     # the template (a full-image warp) only for the survivors
             _verify_template(c, smoothed, spec, sigma)
-    ok = sorted((c for c in cands if not c.problems), key=lambda c: -c.correlation)
+    # the pose explaining the most rectangles; among those, the markers' blobs decide
+    ok = sorted((c for c in cands if not c.problems),
+                key=lambda c: (-len(c.pairs), -c.corner_correlation, -c.correlation))
     if not ok:
         best = min(cands, key=lambda c: (len(c.problems), -len(c.pairs)), default=None)
         if best is not None and best.correlation == -1.0 and _orientation_ok(best.H, spec):
@@ -335,15 +359,16 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
         raise ChartNotFound(_failure(spec, ours, foreign, quads, best))
     best = ok[0]
     notes = []
-    if len(ok) > 1:
-        gap = best.correlation - ok[1].correlation
-        if gap < MIN_CORRELATION_GAP:
+    if len(ok) > 1 and len(ok[1].pairs) == len(best.pairs):
+        gap = best.corner_correlation - ok[1].corner_correlation
+        if gap < MIN_CORNER_GAP:
             raise ChartNotFound(
                 f"chart {spec['chart_id']}: {len(ours)} of {len(spec_ids)} markers decoded; two "
-                f"poses fit equally well (template correlation {best.correlation:.2f} vs "
-                f"{ok[1].correlation:.2f}): orientation ambiguous, markers hidden or too blurred?")
-        notes.append(f"orientation from the chart template: correlation "
-                     f"{best.correlation:.2f} vs {ok[1].correlation:.2f}")
+                f"poses fit equally well (template correlation at the markers "
+                f"{best.corner_correlation:.2f} vs {ok[1].corner_correlation:.2f}): orientation "
+                "ambiguous, markers hidden, or the chart's corners out of frame?")
+        notes.append(f"orientation from the markers' blobs in the chart template: correlation "
+                     f"{best.corner_correlation:.2f} vs {ok[1].corner_correlation:.2f}")
     method = ("markers" if not best.pairs else
               "markers+rectangles" if ours else "rectangles+template")
     return Detection(best.H, sorted(ours), len(best.pairs), best.rms, best.correlation,

@@ -102,7 +102,9 @@ def render_chart(chart_png, chart_size_mm, lens: Lens, distance_m: float, f_numb
 
     The chart is warped onto a grid ``supersample`` times finer than the pixels, blurred
     by the scatter model (:func:`dfdcal.simulate.render.render_depth`; a tilted chart with
-    each pixel's own plane depth) and block-averaged to pixels; ``vignetting`` applies
+    each pixel's own plane depth) and block-averaged to pixels. ``background`` is the
+    reflectance around the chart: a number, or an ``image_shape`` image on the chart's
+    plane (:func:`dfdcal.simulate.stress.clutter`). ``vignetting`` applies
     :func:`dfdcal.simulate.sensor.vignetting_gain`.
 
     Returns
@@ -122,9 +124,13 @@ def render_chart(chart_png, chart_size_mm, lens: Lens, distance_m: float, f_numb
                          [0, chart_size_mm[1] / hc, 0.5 * chart_size_mm[1] / hc], [0, 0, 1.0]])
     img_to_fine = np.array([[s, 0, (s - 1) / 2.0], [0, s, (s - 1) / 2.0], [0, 0, 1.0]])
     M = img_to_fine @ H @ px_to_mm
+    bg = np.asarray(background, float)
     fine = cv2.warpPerspective(chart, M, (image_shape[1] * s, image_shape[0] * s),
                                flags=cv2.INTER_AREA if s == 1 else cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=float(background))
+                               borderMode=cv2.BORDER_CONSTANT,
+                               borderValue=float(bg) if bg.ndim == 0 else np.nan)
+    if bg.ndim:     # a background image (pixel resolution) on the chart's plane
+        fine = np.where(np.isnan(fine), np.repeat(np.repeat(bg, s, 0), s, 1), fine)
     if tilt_deg == (0.0, 0.0) or np.allclose(tilt_deg, 0):
         depth = np.full(fine.shape, float(distance_m))
     else:
