@@ -130,16 +130,57 @@ def _locate_chart(cap, image: CaptureImage, chart, camera):
     return det, located
 
 
+def _grow(P, m):
+    """The convex polygon ``P`` (clockwise or not) with every side moved out by ``m``
+    (in by -m): each corner moves along the sum of its sides' normals, scaled so that both
+    sides move by m (exact for any convex polygon)."""
+    P = np.asarray(P, float)
+    c = P.mean(0)
+    out = []
+    for k in range(len(P)):
+        normals = []
+        for a, b in ((P[k - 1], P[k]), (P[k], P[(k + 1) % len(P)])):
+            u = (b - a) / np.linalg.norm(b - a)
+            n = np.array([u[1], -u[0]])
+            normals.append(n if n @ (a - c) > 0 else -n)
+        n1, n2 = normals
+        out.append(P[k] + m * (n1 + n2) / (1.0 + n1 @ n2))
+    return np.array(out)
+
+
+def _blocked(shape, chart, det, own_rect):
+    """Label image (:data:`dfdcal.measure.strip.BLOCKED_LABELS`) of what may disturb the
+    strips of rectangle ``own_rect``'s edges: the other rectangles and the markers, each
+    grown by the chart's design blur radius (their blur reaches that far), and everything
+    outside the chart shrunk by it (the background beyond the chart is unknown)."""
+    m = float(chart["max_blur_radius_mm"])
+    W, Hh = chart["width_mm"], chart["height_mm"]
+    lab = np.full(shape, 4, np.uint8)
+    poly = lambda P: [np.rint(det.to_px(P)).astype(np.int32)]  # noqa: E731
+    cv2.fillPoly(lab, poly(_grow([[0, 0], [W, 0], [W, Hh], [0, Hh]], -m)), 0)
+    for r in chart["rectangles"]:
+        if r["id"] != own_rect:
+            cv2.fillPoly(lab, poly(_grow(r["corners_mm"], m)), 2)
+    for mk in chart["markers"]:
+        cv2.fillPoly(lab, poly(_grow(mk["corners_mm"], m)), 3)
+    return lab
+
+
 def _chart_edges(image: CaptureImage, chart, det):
-    """Every edge of the chart, measured in its strip mapped into the image by ``det``."""
-    analyses = []
+    """Every edge of the chart, measured in its strip mapped into the image by ``det``;
+    a strip cut by the image border, another rectangle, a marker or the chart's border is
+    trimmed to its clean rows or rejected (:func:`dfdcal.measure.edge.measure_edge`)."""
+    analyses, blocked = [], {}
     for edge in chart["edges"]:
         p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
         mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
         W = chart["roi_half_width_mm"]
         q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
         half = float(np.linalg.norm(q[1] - q[0]))
-        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half))
+        if edge["rect"] not in blocked:
+            blocked[edge["rect"]] = _blocked(image.mean.shape, chart, det, edge["rect"])
+        analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half,
+                                     blocked=blocked[edge["rect"]]))
     return analyses
 
 

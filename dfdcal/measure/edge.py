@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dfdcal.io.measurements import EdgeMeasurement
-from dfdcal.measure.strip import EdgeFit, Strip, extract_strip, fit_edge
+from dfdcal.measure.strip import EdgeFit, Strip, describe_cut, extract_strip, fit_edge
 
 #: ESF bins per pixel along the edge normal (ISO 12233's 4x oversampling).
 ESF_OVERSAMPLE = 4
@@ -292,21 +292,31 @@ def _mtf50(freq, mtf):
     return float(freq[i - 1] + (mtf[i - 1] - 0.5) / (mtf[i - 1] - mtf[i]) * (freq[i] - freq[i - 1]))
 
 
-def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None) -> EdgeAnalysis:
-    """Measure one edge predicted along p0-p1 (image px) within ``half_width_px`` of it."""
+def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None,
+                 blocked=None) -> EdgeAnalysis:
+    """Measure one edge predicted along p0-p1 (image px) within ``half_width_px`` of it.
+    ``blocked`` marks pixels disturbed by other features (:func:`extract_strip`): the strip
+    is trimmed to its clean rows (a warning), or rejected if fewer than MIN_ROWS remain."""
     if clipped is None:
         clipped = np.zeros(img.shape, bool)
-    strip = extract_strip(img, var, clipped, p0, p1, half_width_px, box)
+    strip = extract_strip(img, var, clipped, p0, p1, half_width_px, box, blocked)
     a, b = np.asarray(p0, float), np.asarray(p1, float)
+    cut = describe_cut(strip)
     if len(strip.rows) < MIN_ROWS:
         centre = tuple(float(v) for v in 0.5 * (a + b))
-        return _unmeasured(f"region too short: {len(strip.rows)} complete rows inside the image "
-                           f"< {MIN_ROWS}", centre, strip.transposed)
+        why = (f"strip cut by {cut}: {len(strip.rows)} clean rows < {MIN_ROWS}" if cut else
+               f"region too short: {len(strip.rows)} complete rows inside the image < {MIN_ROWS}")
+        return _unmeasured(why, centre, strip.transposed)
     if strip.transposed:
         a, b = a[::-1], b[::-1]
     slope = (b[0] - a[0]) / (b[1] - a[1])
     line0 = lambda r: a[0] + (np.asarray(r, float) - a[1]) * slope  # noqa: E731
-    return analyse_strip(strip, line0, half_width_px)
+    res = analyse_strip(strip, line0, half_width_px)
+    if cut:
+        res.warnings.append(f"strip trimmed to {len(strip.rows)} of {strip.n_nominal} rows: "
+                            f"cut by {cut}")
+        res.measurement.extra["warnings"] = json.dumps(res.warnings)
+    return res
 
 
 def _unmeasured(reason, centre, transposed) -> EdgeAnalysis:

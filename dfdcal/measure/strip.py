@@ -10,7 +10,7 @@ passes re-centre the windows. The rest of the method (ESF, LSF, MTF) is
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,6 +21,11 @@ FIT_PASSES = 3
 OUTLIER_MADS, OUTLIER_PASSES = 4.0, 3
 #: The quadratic term is kept only when it exceeds this many sigma (a curved edge).
 CURVATURE_SIGMAS = 3.0
+#: What a label of the ``blocked`` image of :func:`extract_strip` stands for (0 = clear);
+#: rows whose strip runs out of the image are counted under IMAGE_BORDER.
+IMAGE_BORDER = 1
+BLOCKED_LABELS = {IMAGE_BORDER: "the image border", 2: "another rectangle", 3: "a marker",
+                  4: "the chart's border"}
 
 
 @dataclass
@@ -35,12 +40,18 @@ class Strip:
     var: np.ndarray | None
     clipped: np.ndarray
     transposed: bool
+    n_nominal: int = 0                # rows of the segment before any was dropped
+    cut: dict = field(default_factory=dict)   # label -> rows dropped (BLOCKED_LABELS)
 
 
-def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
+def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None, blocked=None) -> Strip:
     """Sheared strip of pixels within ``half_width_px`` (normal distance) of segment p0-p1.
 
     ``p0``, ``p1`` are (x, y) image px; ``box`` = (x, y, w, h) limits the pixels used.
+    ``blocked`` (int image, 0 = clear, else a key of BLOCKED_LABELS) marks pixels disturbed
+    by something other than the edge (another rectangle, a marker, the chart's border, each
+    grown by the blur): a row whose strip touches one is dropped, so the strip is trimmed to
+    its clean part; ``Strip.cut`` counts the dropped rows per label.
     Near-horizontal edges are handled by transposing, so rows always cross the edge.
     """
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
@@ -49,6 +60,7 @@ def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
         img, p0, p1 = img.T, p0[::-1], p1[::-1]
         var = None if var is None else var.T
         clipped = clipped.T
+        blocked = None if blocked is None else blocked.T
         if box is not None:
             box = (box[1], box[0], box[3], box[2])
     if p0[1] > p1[1]:
@@ -59,15 +71,29 @@ def extract_strip(img, var, clipped, p0, p1, half_width_px, box=None) -> Strip:
         x_lo, y_lo = max(0, box[0]), max(0, box[1])
         x_hi, y_hi = min(w - 1, box[0] + box[2] - 1), min(h - 1, box[1] + box[3] - 1)
     slope = (p1[0] - p0[0]) / (p1[1] - p0[1])
-    rows = np.arange(max(int(np.ceil(p0[1])), y_lo), min(int(np.floor(p1[1])), y_hi) + 1)
+    r0, r1 = int(np.ceil(p0[1])), int(np.floor(p1[1]))
+    rows = np.arange(max(r0, y_lo), min(r1, y_hi) + 1)
     half_cols = int(np.ceil(half_width_px * np.hypot(1.0, slope))) + 1
     centre = np.rint(p0[0] + (rows - p0[1]) * slope).astype(int)
     cols = centre[:, None] + np.arange(-half_cols, half_cols + 1)[None, :]
     complete = (cols[:, 0] >= x_lo) & (cols[:, -1] <= x_hi)   # rows crossing the whole strip
+    n_nominal = max(r1 - r0 + 1, 0)
+    cut = {IMAGE_BORDER: n_nominal - int(complete.sum())} if n_nominal > complete.sum() else {}
     rows, cols = rows[complete], cols[complete]
     rr = rows[:, None]
+    if blocked is not None and rows.size:
+        worst = blocked[rr, cols].max(axis=1)
+        for label in np.unique(worst[worst > 0]):
+            cut[int(label)] = cut.get(int(label), 0) + int(np.sum(worst == label))
+        rows, cols = rows[worst == 0], cols[worst == 0]
+        rr = rows[:, None]
     return Strip(rows, cols, img[rr, cols], None if var is None else var[rr, cols],
-                 clipped[rr, cols], transposed)
+                 clipped[rr, cols], transposed, n_nominal, cut)
+
+
+def describe_cut(strip: Strip) -> str:
+    """'cut by the image border (12 rows), a marker (5 rows)' or '' if nothing was cut."""
+    return ", ".join(f"{BLOCKED_LABELS[k]} ({n} rows)" for k, n in sorted(strip.cut.items()))
 
 
 def _row_centroids(strip: Strip, line, half_cols):
