@@ -148,19 +148,31 @@ def _grow(P, m):
     return np.array(out)
 
 
-def _blocked(shape, chart, det, own_rect):
+def _band(p0, p1, m):
+    """The rectangle within ``m`` of the segment p0-p1 (chart mm), ends included."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    u = (p1 - p0) / np.linalg.norm(p1 - p0)
+    n = np.array([-u[1], u[0]])
+    return np.array([p0 - m * (u + n), p1 + m * (u - n), p1 + m * (u + n), p0 - m * (u - n)])
+
+
+def _blocked(shape, chart, det, edge):
     """Label image (:data:`dfdcal.measure.strip.BLOCKED_LABELS`) of what may disturb the
-    strips of rectangle ``own_rect``'s edges: the other rectangles and the markers, each
-    grown by the chart's design blur radius (their blur reaches that far), and everything
-    outside the chart shrunk by it (the background beyond the chart is unknown)."""
+    strip of ``edge``: the other rectangles and the markers, each grown by the chart's
+    design blur radius (their blur reaches that far), the other sides of its own rectangle
+    (a strip seen at a steep angle to the pixel rows reaches past its rectangle's corner)
+    and everything outside the chart shrunk by it (the background is unknown)."""
     m = float(chart["max_blur_radius_mm"])
     W, Hh = chart["width_mm"], chart["height_mm"]
     lab = np.full(shape, 4, np.uint8)
     poly = lambda P: [np.rint(det.to_px(P)).astype(np.int32)]  # noqa: E731
     cv2.fillPoly(lab, poly(_grow([[0, 0], [W, 0], [W, Hh], [0, Hh]], -m)), 0)
     for r in chart["rectangles"]:
-        if r["id"] != own_rect:
+        if r["id"] != edge["rect"]:
             cv2.fillPoly(lab, poly(_grow(r["corners_mm"], m)), 2)
+    for e in chart["edges"]:
+        if e["rect"] == edge["rect"] and e["id"] != edge["id"]:
+            cv2.fillPoly(lab, poly(_band(e["p0_mm"], e["p1_mm"], m)), 5)
     for mk in chart["markers"]:
         cv2.fillPoly(lab, poly(_grow(mk["corners_mm"], m)), 3)
     return lab
@@ -168,19 +180,18 @@ def _blocked(shape, chart, det, own_rect):
 
 def _chart_edges(image: CaptureImage, chart, det):
     """Every edge of the chart, measured in its strip mapped into the image by ``det``;
-    a strip cut by the image border, another rectangle, a marker or the chart's border is
-    trimmed to its clean rows or rejected (:func:`dfdcal.measure.edge.measure_edge`)."""
-    analyses, blocked = [], {}
+    a strip cut by the image border, another rectangle, a marker, its rectangle's other
+    sides or the chart's border is trimmed to its clean rows or rejected
+    (:func:`dfdcal.measure.edge.measure_edge`)."""
+    analyses = []
     for edge in chart["edges"]:
         p0, p1 = det.to_px([edge["roi_p0_mm"], edge["roi_p1_mm"]])
         mid = 0.5 * (np.asarray(edge["roi_p0_mm"]) + np.asarray(edge["roi_p1_mm"]))
         W = chart["roi_half_width_mm"]
         q = det.to_px([mid, mid + W * np.asarray(edge["normal_to_light"])])
         half = float(np.linalg.norm(q[1] - q[0]))
-        if edge["rect"] not in blocked:
-            blocked[edge["rect"]] = _blocked(image.mean.shape, chart, det, edge["rect"])
         analyses.append(measure_edge(image.mean, image.var, image.clipped, p0, p1, half,
-                                     blocked=blocked[edge["rect"]]))
+                                     blocked=_blocked(image.mean.shape, chart, det, edge)))
     return analyses
 
 

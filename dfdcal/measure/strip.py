@@ -25,7 +25,7 @@ CURVATURE_SIGMAS = 3.0
 #: rows whose strip runs out of the image are counted under IMAGE_BORDER.
 IMAGE_BORDER = 1
 BLOCKED_LABELS = {IMAGE_BORDER: "the image border", 2: "another rectangle", 3: "a marker",
-                  4: "the chart's border"}
+                  4: "the chart's border", 5: "its rectangle's other sides"}
 
 
 @dataclass

@@ -25,7 +25,7 @@ import numpy as np
 
 from dfdcal.io.response import linearize
 from dfdcal.optics.lens import Lens
-from dfdcal.simulate.chart import render_chart
+from dfdcal.simulate.chart import chart_pose, render_chart
 from dfdcal.simulate.sensor import Sensor, expose
 
 #: Rec. 709 / sRGB luminance weights of linear R, G, B.
@@ -163,3 +163,30 @@ def _expose(irr, case: StressCase, rng, n_frames):
         frames = [fr.reshape(irr.shape) for fr in frames]
     lin = np.mean([linearize(fr, sensor.response, 0.0, sensor.white_level_dn) for fr in frames], 0)
     return to_luminance(lin) if lin.shape[-1] == 3 else lin[..., 0]
+
+
+def depth_at(case: StressCase, spec, camera, image_shape, xy) -> np.ndarray:
+    """True depth (m) of the chart plane along the rays of image points ``xy`` (px) of a
+    :func:`stress_capture` image: the pose of :func:`dfdcal.simulate.chart.chart_pose`."""
+    big = (image_shape[0] + 2 * FRAME_MARGIN_PX, image_shape[1] + 2 * FRAME_MARGIN_PX)
+    _, normal, centre = chart_pose(camera, (spec["width_mm"], spec["height_mm"]),
+                                   case.distance_m, big, case.rotation_deg, case.tilt_deg,
+                                   case.offset_px)
+    k = camera.sensor_distance_m / camera.pixel_pitch_m
+    p = np.atleast_2d(np.asarray(xy, float)) - ((image_shape[1] - 1) / 2, (image_shape[0] - 1) / 2)
+    rays = np.column_stack([p / k, np.ones(len(p))])
+    return float(normal @ centre) / (rays @ normal)
+
+
+def true_mtf(case: StressCase, lens: Lens, depth_m, freq, angle_rad) -> np.ndarray:
+    """The MTF an edge at ``depth_m`` should measure along its normal ``angle_rad``: the
+    true PSF's OTF (pixel aperture included) sliced along the normal, which is the
+    transfer of the edge's LSF (its projection). In colour, the luminance LSF is the
+    weighted sum of the channels' LSFs, so its OTF is the weighted sum of theirs."""
+    fx, fy = np.asarray(freq) * np.cos(angle_rad), np.asarray(freq) * np.sin(angle_rad)
+    if not case.colour:
+        return np.abs(lens.psf(depth_m, case.f_number).transfer(fx, fy))
+    w = np.asarray(LUMA_709) * np.asarray(WARM_LIGHT)
+    otf = sum(wc * lens.psf(depth_m, case.f_number * s).transfer(fx, fy)
+              for wc, s in zip(w, COLOUR_BLUR_SCALE))
+    return np.abs(otf) / w.sum()
