@@ -59,6 +59,10 @@ MIN_CORRELATION = 0.6
 #: less than this are too close to call. A marker blob against an empty corner changes
 #: that correlation by ~0.5 even when blurred to a featureless blob; noise moves it < 0.05.
 MIN_CORNER_GAP = 0.15
+#: Below this correlation over the corner squares the pose puts markers where the image
+#: has none (e.g. a decoded marker seeding the grid's 180-degree twin). The right pose
+#: scores > 0.75 even with every marker half covered; a symmetric twin scores < 0.5.
+MIN_CORNER_CORRELATION = 0.6
 #: Accepted ratio of the measured to the predicted image scale (a wrong chart size or
 #: distance shows up as a scale error; focal length and distance are known to a few %).
 SCALE_RATIO = (0.8, 1.25)
@@ -75,6 +79,7 @@ class Detection:
     n_rects: int                      # rectangles matched
     reprojection_rms_px: float
     correlation: float                # blurred chart template vs image
+    corner_correlation: float         # the same over the marker corners (-1: out of view)
     method: str                       # "markers+rectangles" | "rectangles+template" | "markers"
     notes: list[str] = field(default_factory=list)
 
@@ -289,6 +294,9 @@ def _verify_template(c: _Candidate, smoothed, spec, sigma):
     c.correlation, c.corner_correlation = _template_correlation(smoothed, spec, c.H, sigma)
     if c.correlation < MIN_CORRELATION:
         c.problems.append(f"template correlation {c.correlation:.2f} < {MIN_CORRELATION:g}")
+    elif -1.0 < c.corner_correlation < MIN_CORNER_CORRELATION:
+        c.problems.append(f"template correlation at the markers {c.corner_correlation:.2f} < "
+                          f"{MIN_CORNER_CORRELATION:g} (markers where the pose puts none)")
 
 
 def _chart_outline(spec):
@@ -372,4 +380,4 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
     method = ("markers" if not best.pairs else
               "markers+rectangles" if ours else "rectangles+template")
     return Detection(best.H, sorted(ours), len(best.pairs), best.rms, best.correlation,
-                     method, notes)
+                     best.corner_correlation, method, notes)

@@ -63,3 +63,37 @@ def test_detection_rejects_a_blank_image_and_a_wrong_spec(spec, tmp_path):
         CAM, *REFERENCE_RANGE, 130, 90, dpi=100)) and tmp_path / "chart.yaml"))
     with pytest.raises(ChartNotFound):
         detect_chart(img, other, float(CAM.magnification(0.85) / CAM.pixel_pitch_m * 1e-3))
+
+
+def test_a_marker_with_blurred_corners_does_not_block_the_rectangles(spec, monkeypatch):
+    """Issue 10: one marker decoded in a blurred capture, its corners pulled inwards (a
+    blurred square's decoded corners sit inside it) and skewed by 2 px: its homography
+    misses the rectangles, which must then be tried on their own. The markers-first
+    detection failed here with 'found 2 dark rectangle(s) but they do not match'."""
+    import dfdcal.measure.detect as detect
+
+    img, H = _capture(0.80, 1.3)
+    m = spec["markers"][2]
+    true = cv2.perspectiveTransform(np.asarray(m["corners_mm"], float).reshape(-1, 1, 2),
+                                    H).reshape(-1, 2)
+    blurred = true.mean(0) + 0.92 * (true - true.mean(0)) + [[2.0, -2.0], [0, 0], [0, 0], [0, 0]]
+    monkeypatch.setattr(detect, "_decode_markers", lambda im: {m["id"]: blurred})
+    det = detect_chart(img, spec, float(CAM.magnification(0.80) / CAM.pixel_pitch_m * 1e-3))
+    assert det.n_rects == 2 and det.marker_ids == [m["id"]]
+    assert _max_px_error(det, H) < 0.3
+
+
+def test_a_marker_decoded_where_no_pose_puts_it_is_reported(spec, monkeypatch):
+    """A decoded marker that contradicts every pose the rectangles allow (here: a marker id
+    of the chart placed in the empty corner) is not overruled silently: detection fails
+    with one line naming what was found."""
+    import dfdcal.measure.detect as detect
+
+    img, H = _capture(0.80, 1.3)
+    W, Hh = spec["width_mm"], spec["height_mm"]
+    tl = np.asarray(spec["markers"][0]["corners_mm"], float)
+    empty = np.array([W, Hh]) - tl[[2, 3, 0, 1]]
+    where = cv2.perspectiveTransform(empty.reshape(-1, 1, 2), H).reshape(-1, 2)
+    monkeypatch.setattr(detect, "_decode_markers", lambda im: {spec["markers"][0]["id"]: where})
+    with pytest.raises(ChartNotFound, match=r"1 of 3 markers decoded.*marker \d+ decoded"):
+        detect_chart(img, spec)
