@@ -361,7 +361,8 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
     ok = sorted((c for c in cands if not c.problems),
                 key=lambda c: (-len(c.pairs), -c.corner_correlation, -c.correlation))
     if not ok:
-        best = min(cands, key=lambda c: (len(c.problems), -len(c.pairs)), default=None)
+        best = min(cands, key=lambda c: (len(c.problems), c.correlation == -1.0, -len(c.pairs)),
+                   default=None)
         if best is not None and best.correlation == -1.0 and _orientation_ok(best.H, spec):
             _verify_template(best, smoothed, spec, sigma)
         raise ChartNotFound(_failure(spec, ours, foreign, quads, best))

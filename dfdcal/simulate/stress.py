@@ -136,8 +136,8 @@ def stress_capture(case: StressCase, chart: np.ndarray, spec, lens: Lens, image_
     big = (image_shape[0] + 2 * FRAME_MARGIN_PX, image_shape[1] + 2 * FRAME_MARGIN_PX)
     bg = clutter(big, rng, case.clutter) if case.clutter else 0.5
     size = (spec["width_mm"], spec["height_mm"])
-    pose = dict(rotation_deg=case.rotation_deg, tilt_deg=case.tilt_deg,
-                center_offset_px=case.offset_px, supersample=supersample)
+    pose = {"rotation_deg": case.rotation_deg, "tilt_deg": case.tilt_deg,
+            "center_offset_px": case.offset_px, "supersample": supersample}
     channels = range(3) if case.colour else [1]
     irr = []
     for c in channels:

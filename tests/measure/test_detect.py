@@ -70,7 +70,7 @@ def test_a_marker_with_blurred_corners_does_not_block_the_rectangles(spec, monke
     blurred square's decoded corners sit inside it) and skewed by 2 px: its homography
     misses the rectangles, which must then be tried on their own. The markers-first
     detection failed here with 'found 2 dark rectangle(s) but they do not match'."""
-    import dfdcal.measure.detect as detect
+    from dfdcal.measure import detect
 
     img, H = _capture(0.80, 1.3)
     m = spec["markers"][2]
@@ -87,7 +87,7 @@ def test_a_marker_decoded_where_no_pose_puts_it_is_reported(spec, monkeypatch):
     """A decoded marker that contradicts every pose the rectangles allow (here: a marker id
     of the chart placed in the empty corner) is not overruled silently: detection fails
     with one line naming what was found."""
-    import dfdcal.measure.detect as detect
+    from dfdcal.measure import detect
 
     img, H = _capture(0.80, 1.3)
     W, Hh = spec["width_mm"], spec["height_mm"]
