@@ -151,3 +151,25 @@ def test_curved_edge_gets_a_quadratic_fit_and_a_wavy_one_is_rejected():
         else:
             assert "straightness" in res.measurement.reject_reason
 
+
+
+def test_a_strip_cut_by_a_neighbour_is_trimmed_or_rejected_with_the_reason():
+    """Rows whose strip touches a blocked pixel (here a 'marker' over the upper part of the
+    edge, and the image border below a cropped frame) are dropped: the rest measures the
+    true MTF; too few clean rows reject the edge naming what cut it."""
+    psf = pillbox_gauss(4.0, 0.5)
+    img, var, clipped = noisy_edge(psf, 5.0)
+    p0, p1 = segment(5.0)
+    blocked = np.zeros(SHAPE, np.uint8)
+    blocked[:int(CENTRE[1]) - 40, :] = 3                       # a marker's blur above
+    res = measure_edge(img, var, clipped, p0, p1, 2.25 * 4 + 4, blocked=blocked)
+    assert any("cut by a marker" in w for w in res.warnings)
+    assert res.measurement.extra["n_rows"] < 240 - 70
+    check_accuracy(psf, 5.0, res)
+    # a frame cropped just below the edge's first rows, and the marker above: < MIN_ROWS left
+    crop = int(CENTRE[1]) - 30
+    res = measure_edge(img[:crop], var[:crop], clipped[:crop], p0, p1, 2.25 * 4 + 4,
+                       blocked=blocked[:crop])
+    m = res.measurement
+    assert not m.used and m.reject_reason.startswith("strip cut by the image border")
+    assert "a marker" in m.reject_reason
