@@ -48,6 +48,10 @@ MARKER_RADIUS = 0.5
 TEMPLATE_SIGMA_MIN_PX, TEMPLATE_SIGMA_FRACTION = 2.0, 0.04
 #: Fewest valid template pixels for a meaningful correlation.
 MIN_TEMPLATE_PIXELS = 100
+#: The corner squares say nothing when the part of them in view holds no marker (only the
+#: empty corner, or slivers): their template's std (reflectance, 0..1) must exceed this; a
+#: marker in view gives ~0.3 even blurred.
+MIN_CORNER_CONTRAST = 0.1
 #: The chart template is rendered at this resolution (dpi) at most: enough for a template.
 TEMPLATE_DPI = 150
 #: Below this correlation with the template the image does not show the chart of the spec
@@ -143,7 +147,7 @@ def _template_correlation(smoothed, spec, H, sigma):
     """Normalized correlation of the chart image, warped by H and blurred by ``sigma``,
     with the image (``smoothed``: blurred by the same sigma), over the part of the chart
     inside the image and over its four corner squares alone (:func:`_corner_squares`;
-    -1 where too few pixels): (whole, corners)."""
+    -1 where too few pixels or no marker of the pose in view): (whole, corners)."""
     chart = _chart_image(spec)
     hc, wc = chart.shape
     s = np.array([[spec["width_mm"] / wc, 0, 0.5 * spec["width_mm"] / wc],
@@ -161,7 +165,9 @@ def _template_correlation(smoothed, spec, H, sigma):
                  1)
     sel = valid & corners.astype(bool)
     whole = _corr(a[valid], smoothed[valid])
-    return whole, (_corr(a[sel], smoothed[sel]) if sel.sum() >= MIN_TEMPLATE_PIXELS else -1.0)
+    if sel.sum() < MIN_TEMPLATE_PIXELS or np.std(a[sel]) < MIN_CORNER_CONTRAST:
+        return whole, -1.0          # no marker of the pose in view: the corners cannot tell
+    return whole, _corr(a[sel], smoothed[sel])
 
 
 _CHART_CACHE: dict = {}
