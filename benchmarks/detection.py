@@ -144,14 +144,14 @@ def figures(results, img_dir):
         pts = [(r["R"], r["mtf_err"]) for (g, c, ln), recs in results.items() if ln == lname
                for r in recs if r["found"] and np.isfinite(r.get("mtf_err", np.nan))]
         ax[0].plot(*np.array(pts).T, mk, alpha=0.6, label=f"{lname} lens")
-        rot = [(c.rotation_deg - 7, r["rms"]) for (g, c, ln), recs in results.items()
+        rot = [(c.rotation_deg, r["rms"]) for (g, c, ln), recs in results.items()
                if ln == lname and g == "rotation" for r in recs if r["found"]]
         if rot:
             ax[1].plot(*np.array(rot).T, mk, alpha=0.6, label=f"{lname} lens")
     ax[0].set_xlabel("blur radius R at the chart centre [px]")
     ax[0].set_ylabel("max |MTF - true MTF| over used edges, f <= 0.5 cy/px")
     ax[0].set_title("MTF error, lenses outside the fitted families")
-    ax[1].set_xlabel("chart rotation [deg] (+7)")
+    ax[1].set_xlabel("chart rotation about the optical axis [deg]")
     ax[1].set_ylabel("corner rms vs true pose [px]")
     ax[1].set_title("detection accuracy over the full circle")
     for a in ax:

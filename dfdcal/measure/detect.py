@@ -361,10 +361,16 @@ def detect_chart(img, spec, expected_px_per_mm=None) -> Detection:
     smoothed = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
     for c in cands:
         _verify(c, img, spec, spec_rects, ours, foreign, expected_px_per_mm)
-        if not c.problems:     # the template (a full-image warp) only for the survivors
+    # the template (a full-image warp) for the survivors, most rectangles explained first,
+    # down to the first count at which one verifies (a pose explaining fewer cannot win)
+    for n in sorted({len(c.pairs) for c in cands if not c.problems}, reverse=True):
+        group = [c for c in cands if not c.problems and len(c.pairs) == n]
+        for c in group:
             _verify_template(c, smoothed, spec, sigma)
+        if any(not c.problems for c in group):
+            break
     # the pose explaining the most rectangles; among those, the markers' blobs decide
-    ok = sorted((c for c in cands if not c.problems),
+    ok = sorted((c for c in cands if not c.problems and c.correlation > -1.0),
                 key=lambda c: (-len(c.pairs), -c.corner_correlation, -c.correlation))
     if not ok:
         best = min(cands, key=lambda c: (len(c.problems), c.correlation == -1.0, -len(c.pairs)),

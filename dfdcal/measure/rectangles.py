@@ -109,15 +109,18 @@ def _quad_from_contour(contour, sm):
     return np.array(corners)
 
 
-def _dark_quads(sm, dark):
+def _dark_quads(sm, dark, known=()):
     """Quadrilaterals of the blobs of the boolean mask ``dark`` in image ``sm`` that do not
-    touch the image border (a cut rectangle has no fourth side), largest first."""
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(dark.astype(np.uint8), connectivity=8)
+    touch the image border (a cut rectangle has no fourth side), largest first; blobs at
+    one of the ``known`` quads are skipped."""
+    n, lab, stats, cents = cv2.connectedComponentsWithStats(dark.astype(np.uint8), connectivity=8)
     h, w = sm.shape
     cands = []
     for i in range(1, n):
         x, y, bw, bh, area = stats[i]
         if x == 0 or y == 0 or x + bw >= w or y + bh >= h or area < MIN_BLOB_AREA_PX:
+            continue
+        if any(np.linalg.norm(cents[i] - q.mean(0)) < SAME_QUAD * quad_size(q) for q in known):
             continue
         contours, _ = cv2.findContours((lab[y:y + bh, x:x + bw] == i).astype(np.uint8),
                                        cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -148,8 +151,5 @@ def find_rectangles(img):
     lo, hi = np.percentile(sm, LEVEL_PERCENTILES)
     quads = []
     for frac in THRESHOLD_FRACTIONS:
-        for q in _dark_quads(sm, sm < lo + frac * (hi - lo)):
-            if all(np.linalg.norm(q.mean(0) - o.mean(0)) > SAME_QUAD * quad_size(o)
-                   for o in quads):
-                quads.append(q)
+        quads += _dark_quads(sm, sm < lo + frac * (hi - lo), quads)
     return sorted(quads, key=lambda q: -quad_size(q))
