@@ -27,7 +27,7 @@ import numpy as np
 
 import dfdcal.plots  # noqa: F401  (selects the Agg backend)
 from dfdcal.io.chartspec import load_spec
-from dfdcal.measure.capture import CaptureImage, _chart_edges
+from dfdcal.measure.capture import CaptureImage, measure_chart_edges
 from dfdcal.measure.chart import ChartDesign, write_chart
 from dfdcal.measure.detect import ChartNotFound, detect_chart
 from dfdcal.optics.camera import Camera
@@ -98,7 +98,7 @@ def run_case(case, lens, spec, raster, seed):
     rec.update(found=True, markers=len(det.marker_ids), n_rects=det.n_rects,
                right=det.n_rects == len(rects) and err is not None,
                rms=float(np.sqrt(np.mean(np.sum(err**2, 1)))) if err is not None else np.nan)
-    analyses = _chart_edges(CaptureImage(img, None, np.zeros(img.shape, bool), 1), spec, det)
+    analyses = measure_chart_edges(CaptureImage(img, None, np.zeros(img.shape, bool), 1), spec, det)
     in_view = [a for e, a in zip(spec["edges"], analyses) if e["rect"] in rects]
     mtf_err, m50_err = [], []
     for a in analyses:

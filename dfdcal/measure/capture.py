@@ -178,7 +178,7 @@ def _blocked(shape, chart, det, edge):
     return lab
 
 
-def _chart_edges(image: CaptureImage, chart, det):
+def measure_chart_edges(image: CaptureImage, chart, det):
     """Every edge of the chart, measured in its strip mapped into the image by ``det``;
     a strip cut by the image border, another rectangle, a marker, its rectangle's other
     sides or the chart's border is trimmed to its clean rows or rejected
@@ -217,7 +217,7 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
         det, located = None, f"roi {list(cap.roi)}"
     else:
         det, located = _locate_chart(cap, image, chart, camera)
-        analyses = _chart_edges(image, chart, det)
+        analyses = measure_chart_edges(image, chart, det)
     cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
                             [str(p) for p in cap.images], [a.measurement for a in analyses])
     return cm, _summary(cap, analyses, located), det

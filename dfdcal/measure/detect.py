@@ -297,6 +297,7 @@ def _verify(c: _Candidate, img, spec, spec_rects, ours, foreign, expected):
 
 
 def _verify_template(c: _Candidate, smoothed, spec, sigma):
+    """The template checks: whole-chart and corner-square correlations (module docstring)."""
     c.correlation, c.corner_correlation = _template_correlation(smoothed, spec, c.H, sigma)
     if c.correlation < MIN_CORRELATION:
         c.problems.append(f"template correlation {c.correlation:.2f} < {MIN_CORRELATION:g}")

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dfdcal.io.chartspec import load_spec
-from dfdcal.measure.capture import CaptureImage, _chart_edges
+from dfdcal.measure.capture import CaptureImage, measure_chart_edges
 from dfdcal.measure.chart import ChartDesign, write_chart
 from dfdcal.measure.detect import ChartNotFound, detect_chart
 from dfdcal.optics.camera import Camera
@@ -120,7 +120,7 @@ def _check_edges(spec, lens, case, img, det, visible):
     """The edges of the rectangles in view are measured: a rejection says why, and at least
     MIN_USED of them are used (a strip cut by the border or a neighbour is trimmed or
     rejected, not kept). Every used edge's MTF matches the true PSF's at its depth."""
-    analyses = _chart_edges(CaptureImage(img, None, np.zeros(img.shape, bool), 1), spec, det)
+    analyses = measure_chart_edges(CaptureImage(img, None, np.zeros(img.shape, bool), 1), spec, det)
     in_view = [a for e, a in zip(spec["edges"], analyses) if e["rect"] in visible]
     assert all(a.measurement.used or a.measurement.reject_reason for a in in_view)
     assert sum(a.measurement.used for a in in_view) >= MIN_USED * len(in_view)
