@@ -47,6 +47,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import stat
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -153,8 +154,8 @@ class TableFile:
 
     path: str
     attrs: dict                  # root attributes (strings decoded, numbers as Python scalars)
-    data: dict                   # every root dataset, in the file's dtype
-    groups: dict                 # every root group's attributes: {"camera": {...}, ...}
+    data: dict                   # the datasets of sec. 4 present, in the file's dtype
+    groups: dict                 # the sec. 7 groups' attributes: {"camera": {...}, ...}
 
 
 _ROOT = ("dfdcal_version", "created_utc", "table_id", "source_sha256")
@@ -187,6 +188,140 @@ def _attr(v):
     if isinstance(v, (bytes, str)):
         return _text(v)
     return v.item() if isinstance(v, np.generic) else v
+
+
+# --------------------------------------------------------------------------- hostile files
+# Every reader of a dfdcal HDF5 file (this module's and dfdcal.io's) opens it with
+# ``open_hdf5``, reaches objects with ``member`` and checks ``dataset_problem`` and
+# ``safe_attrs`` before reading anything, so that no file can make it allocate more than the
+# caps below, follow a link, or read an attribute of an unexpected type (docs/hardening.md).
+
+#: Caps on what a table may declare (docs/table-format.md sec. 2.3). Entries: the default is
+#: 64 and 1/D-uniform entries finer than 1/4096 of the range are below any depth resolution.
+MAX_ENTRIES = 4096
+#: Kernel sizes k and m: a 1023 px kernel is a blur diameter of ~1000 px, five times the
+#: largest kernel `dfdcal plan` recommends for any range it accepts.
+MAX_KERNEL = 1023
+#: Bytes of all datasets a reader reads (declared shape x item size): 2 GiB is 8 x the
+#: largest table of the caps above that has a sensible shape (K = 256, k = m = 511).
+MAX_READ_BYTES = 2 << 30
+#: Links in one group and attributes on one object: the formats have fewer than 40 of each.
+MAX_MEMBERS = 4096
+MAX_ATTRS = 256
+#: One attribute's declared bytes (command lines and JSON parameters are < 10 KiB).
+MAX_ATTR_BYTES = 1 << 20
+
+
+class Unreadable(str):
+    """The value ``safe_attrs`` gives an attribute it refused to read: a string saying why,
+    so that a check of the attribute's type or format fails naming the reason."""
+
+    def __repr__(self):
+        return f"<{self}>"
+
+
+def open_hdf5(path):
+    """(h5py.File open for reading, None) or (None, the reason it cannot be opened). Only a
+    regular file is opened: a FIFO or device would block or never end."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as e:
+        return None, f"cannot be read ({e.strerror or e.__class__.__name__})"
+    if not stat.S_ISREG(mode):
+        return None, "is not a regular file (a folder, FIFO or device); pass an HDF5 file"
+    try:
+        return h5py.File(path, "r"), None
+    except (OSError, ValueError, RuntimeError) as e:
+        return None, f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).splitlines()[0]})"
+
+
+_LINK_KINDS = {h5py.h5l.TYPE_SOFT: "soft", h5py.h5l.TYPE_EXTERNAL: "external"}
+
+
+def member(group, name: str):
+    """(object, None) for a hard link ``name`` of ``group``; (None, None) when there is no
+    such link; (None, reason) for a soft, external or user-defined link, which is never
+    followed (it could point to any file, or to a FIFO that blocks the reader)."""
+    try:
+        kind = group.id.links.get_info(name.encode()).type
+    except (KeyError, RuntimeError, ValueError):
+        return None, None
+    if kind != h5py.h5l.TYPE_HARD:
+        return None, (f"is a {_LINK_KINDS.get(kind, 'user-defined')} link; links are refused "
+                      "(write the object itself)")
+    try:
+        return group[name], None
+    except (KeyError, OSError, RuntimeError, ValueError, TypeError) as e:
+        return None, f"cannot be opened ({e.__class__.__name__}: {str(e).splitlines()[0]})"
+
+
+def member_names(group) -> tuple[list[str] | None, str | None]:
+    """(link names of ``group``, None), or (None, reason) when it has more than
+    ``MAX_MEMBERS``; the names are not resolved (no link is followed)."""
+    try:
+        n = group.id.get_num_objs()
+    except (OSError, RuntimeError, ValueError) as e:
+        return None, f"its members cannot be listed ({e.__class__.__name__})"
+    if n > MAX_MEMBERS:
+        return None, f"has {n} members, more than the cap of {MAX_MEMBERS}"
+    return list(group.keys()), None
+
+
+def dataset_problem(ds, max_bytes: int, kinds: str = "fiu") -> str | None:
+    """None when ``ds`` may be read: its data are in this file (not virtual, no external
+    storage), its numpy kind is in ``kinds`` ("S" for strings) and its declared size and
+    chunk size are at most ``max_bytes``; else the reason. Reads metadata only."""
+    try:
+        if ds.is_virtual or ds.id.get_create_plist().get_external_count():
+            return "keeps its data in other files (virtual or external storage); refused"
+        dt, shape, chunks = ds.dtype, ds.shape, ds.chunks
+    except (OSError, RuntimeError, ValueError, TypeError) as e:
+        return f"has an unsupported type or layout ({e.__class__.__name__}: {str(e).splitlines()[0]})"
+    string = "S" in kinds and h5py.check_string_dtype(dt) is not None
+    if not (string or (dt.kind in kinds and dt.fields is None and dt.itemsize <= 8)):
+        return f"has type {dt}, expected {'a string' if kinds == 'S' else 'numbers'}"
+    if shape is None:
+        return "has no data (null dataspace)"
+    size = max(int(np.prod(shape, dtype=object)), int(np.prod(chunks or (), dtype=object)))
+    if size * dt.itemsize > max_bytes:
+        return (f"declares {' x '.join(map(str, shape)) or 'scalar'} {dt} values "
+                f"({size * dt.itemsize / 2**20:.0f} MiB), above the reader's cap of "
+                f"{max_bytes / 2**20:.0f} MiB")
+    return None
+
+
+def _attr_problem(aid) -> str | None:
+    """Why an attribute (low-level h5py AttrID) is not a plain string, number or small
+    numeric array, from its metadata; None when it may be read."""
+    dt, shape = aid.dtype, aid.shape
+    if h5py.check_string_dtype(dt) is None and not (dt.kind in "fiub" and dt.fields is None):
+        return f"has type {dt}, not a string or number"
+    if shape is None or len(shape) > 1:
+        return f"has shape {shape}, not a scalar or a list"
+    if int(np.prod(shape)) * dt.itemsize > MAX_ATTR_BYTES:
+        return f"declares more than {MAX_ATTR_BYTES} bytes"
+    return None
+
+
+def safe_attrs(obj) -> tuple[dict, str | None]:
+    """({name: value}, None) for an object's attributes, each checked by its metadata before
+    it is read: strings decoded, numbers as Python scalars, small lists as arrays; an
+    attribute of another type or shape, or that cannot be read, is an ``Unreadable``.
+    (``{}``, reason) when the object has more than ``MAX_ATTRS`` attributes."""
+    try:
+        n = len(obj.attrs)
+    except (OSError, RuntimeError, ValueError) as e:
+        return {}, f"its attributes cannot be listed ({e.__class__.__name__})"
+    if n > MAX_ATTRS:
+        return {}, f"has {n} attributes, more than the cap of {MAX_ATTRS}"
+    out = {}
+    for name in obj.attrs.keys():
+        try:
+            problem = _attr_problem(h5py.h5a.open(obj.id, name.encode()))
+            out[name] = Unreadable(problem) if problem else _attr(obj.attrs[name])
+        except (OSError, RuntimeError, ValueError, TypeError, KeyError) as e:
+            out[name] = Unreadable(f"cannot be read ({e.__class__.__name__})")
+    return out, None
 
 
 def _number(v) -> float | None:
@@ -229,35 +364,61 @@ def _root_problems(attrs: dict) -> list[str]:
     return problems
 
 
-def _read_datasets(f, problems) -> dict:
-    """Checklist items 4-5: every dataset's filters, then its data, read fully so that HDF5
-    verifies the Fletcher-32 checksum of every chunk."""
-    sets = {name: obj for name, obj in f.items() if isinstance(obj, h5py.Dataset)}
-    for name, obj in sets.items():
-        if not (obj.chunks and obj.compression == "gzip" and obj.shuffle and obj.fletcher32):
-            problems.append(f"/{name}: MUST be stored with gzip + shuffle + fletcher32 "
-                            f"(has compression={obj.compression}, shuffle={obj.shuffle}, "
-                            f"fletcher32={obj.fletcher32})")
-    data = {}
-    for name, obj in sets.items():
-        try:
-            data[name] = np.asarray(obj[()])   # scalar datasets too
-        except OSError as e:
-            problems.append(f"/{name}: cannot be read, its Fletcher-32 checksum or compressed "
-                            f"data is corrupted ({str(e).splitlines()[0]}); rebuild the table")
-    return data
+_OPTIONAL = ("depth_sigma_m",)
 
 
-def _required(f, data, name, problems):
-    """The data of a required dataset, or None after saying why there is none (an
-    unreadable dataset was reported when it was read)."""
-    if name in data:
-        return data[name]
-    if name not in f:
-        problems.append(f"/{name}: required dataset is missing")
-    elif not isinstance(f[name], h5py.Dataset):
-        problems.append(f"/{name}: MUST be a dataset")
+def _shape_problem(name: str, ds) -> str | None:
+    """Caps on a table dataset's declared shape (sec. 2.3): rank <= 3, K <= MAX_ENTRIES,
+    kernel sides <= MAX_KERNEL; checked before its data are read."""
+    shape = ds.shape or ()
+    if len(shape) > 3:
+        return f"has {len(shape)} dimensions; no table dataset has more than 3"
+    if shape and shape[0] > MAX_ENTRIES:
+        return f"declares {shape[0]} entries, more than the cap of {MAX_ENTRIES}"
+    if any(n > MAX_KERNEL for n in shape[1:]):
+        return f"declares kernels of {' x '.join(map(str, shape[1:]))} px, above the cap of {MAX_KERNEL}"
     return None
+
+
+def _read_dataset(name: str, ds, budget: int, problems) -> np.ndarray | None:
+    """One table dataset's data, after its metadata passed the checks of sec. 2.2-2.3;
+    None after saying why not. Read fully, so that HDF5 verifies every chunk's Fletcher-32."""
+    if not isinstance(ds, h5py.Dataset):
+        problems.append(f"/{name}: MUST be a dataset")
+        return None
+    problem = dataset_problem(ds, budget) or _shape_problem(name, ds)
+    if problem:
+        problems.append(f"/{name}: {problem}")
+        return None
+    if not (ds.chunks and ds.compression == "gzip" and ds.shuffle and ds.fletcher32):
+        problems.append(f"/{name}: MUST be stored with gzip + shuffle + fletcher32 "
+                        f"(has compression={ds.compression}, shuffle={ds.shuffle}, "
+                        f"fletcher32={ds.fletcher32})")
+    try:
+        return np.asarray(ds[()])   # scalar datasets too
+    except (OSError, RuntimeError, ValueError, TypeError) as e:
+        problems.append(f"/{name}: cannot be read, its Fletcher-32 checksum or compressed "
+                        f"data is corrupted ({str(e).splitlines()[0]}); rebuild the table")
+    return None
+
+
+def _read_datasets(f, problems) -> dict:
+    """Checklist items 4-6: the datasets of sec. 4 (other datasets are ignored, sec. 2),
+    each reached without following links, checked by its metadata and then read."""
+    data, budget = {}, MAX_READ_BYTES
+    for name in (*_REQUIRED, *_OPTIONAL):
+        ds, problem = member(f, name)
+        if problem:
+            problems.append(f"/{name}: {problem}")
+        elif ds is None:
+            if name in _REQUIRED:
+                problems.append(f"/{name}: required dataset is missing")
+        else:
+            a = _read_dataset(name, ds, budget, problems)
+            if a is not None:
+                data[name] = a
+                budget -= a.nbytes
+    return data
 
 
 def _check_kernels(name, a, ndim, problems, size=None) -> bool:
@@ -304,9 +465,9 @@ def _check_depth(depth, problems) -> int | None:
     return None
 
 
-def _dataset_problems(f, d: dict, problems) -> int | None:
+def _dataset_problems(d: dict, problems) -> int | None:
     """Checklist items 6-9 on the data read (``d``); returns the h3 kernel size k."""
-    req = {n: _required(f, d, n, problems) for n in _REQUIRED}
+    req = {n: d.get(n) for n in _REQUIRED}
     K = _check_depth(req["depth_m"], problems)
     k = req["h3"].shape[1] if _check_kernels("h3", req["h3"], 3, problems) else None
     _check_kernels("h3_profile", req["h3_profile"], 2, problems, size=k)
@@ -328,15 +489,20 @@ def _dataset_problems(f, d: dict, problems) -> int | None:
 
 
 def _group_problems(f, k, problems) -> dict:
-    """Checklist item 10: /camera, /regularization, /provenance; returns every root
-    group's attributes."""
-    groups = {name: {a: _attr(v) for a, v in obj.attrs.items()}
-              for name, obj in f.items() if isinstance(obj, h5py.Group)}
+    """Checklist item 10: /camera, /regularization, /provenance; returns their attributes
+    (other groups are ignored, sec. 2)."""
+    groups = {}
     for g, names in _GROUPS.items():
-        if g not in groups:
-            problems.append(f"/{g}: required group is missing")
+        obj, problem = member(f, g)
+        if problem is None and obj is not None and not isinstance(obj, h5py.Group):
+            problem = "MUST be a group"
+        if problem is None and obj is not None:
+            groups[g], problem = safe_attrs(obj)
+        if problem or obj is None:
+            problems.append(f"/{g}: {problem or 'required group is missing'}")
+            continue
         problems += [f"/{g}: required attribute {n} is missing"
-                     for n in names if g in groups and n not in groups[g]]
+                     for n in names if n not in groups[g]]
     cam = groups.get("camera", {})
     if all(n in cam for n in _CAMERA):
         vals = {n: _number(cam[n]) for n in _CAMERA}
@@ -362,13 +528,13 @@ def _group_problems(f, k, problems) -> dict:
 def _inspect(f, path: str) -> tuple[list[str], TableFile | None]:
     """The checklist of docs/table-format.md sec. 8, in order, on an open file; with the
     contents read on the way."""
-    attrs = {a: _attr(v) for a, v in f.attrs.items()}
-    fatal = version_problem(attrs)
+    attrs, fatal = safe_attrs(f)
+    fatal = fatal and f"root group: {fatal}" or version_problem(attrs)
     if fatal:
         return [fatal], None
     problems = _root_problems(attrs)
     d = _read_datasets(f, problems)
-    k = _dataset_problems(f, d, problems)
+    k = _dataset_problems(d, problems)
     groups = _group_problems(f, k, problems)
     if not problems and _text(attrs["table_id"]) != table_id(d["depth_m"], d["h3"], d["h1"],
                                                              d["h2"]):
@@ -377,12 +543,18 @@ def _inspect(f, path: str) -> tuple[list[str], TableFile | None]:
     return problems, TableFile(path, attrs, d, groups)
 
 
-def _open(path):
-    """(open h5py.File, None) or (None, the reason it cannot be opened)."""
+#: What h5py and numpy may raise on a file that defeats the checks above (a corrupt B-tree,
+#: heap or type message): the validator reports it instead of raising.
+_READ_ERRORS = (OSError, RuntimeError, ValueError, TypeError, KeyError, IndexError,
+                MemoryError, OverflowError, UnicodeError)
+
+
+def _checked(f, path: str) -> tuple[list[str], TableFile | None]:
+    """``_inspect``, with any reading error reported as a problem (one line)."""
     try:
-        return h5py.File(path, "r"), None
-    except (FileNotFoundError, OSError) as e:
-        return None, f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).splitlines()[0]})"
+        return _inspect(f, path)
+    except _READ_ERRORS as e:
+        return [f"cannot be read ({e.__class__.__name__}: {str(e).splitlines()[0] if str(e) else ''})"], None
 
 
 def check_table(source) -> list[str]:
@@ -401,23 +573,23 @@ def check_table(source) -> list[str]:
         A file name, or a file already open for reading.
     """
     if isinstance(source, h5py.File):
-        return _inspect(source, source.filename)[0]
-    f, problem = _open(source)
+        return _checked(source, source.filename)[0]
+    f, problem = open_hdf5(source)
     if f is None:
         return [problem]
     with f:
-        return _inspect(f, str(source))[0]
+        return _checked(f, str(source))[0]
 
 
 def read_table_file(path) -> TableFile:
     """The contents of a table file as stored, after ``check_table`` found no problem;
     raises ``TableError`` (naming the file and every problem) otherwise."""
     path = str(path)
-    f, problem = _open(path)
+    f, problem = open_hdf5(path)
     if f is None:
         raise TableError(path, [problem])
     with f:
-        problems, contents = _inspect(f, path)
+        problems, contents = _checked(f, path)
     if problems:
         raise TableError(path, problems)
     return contents
