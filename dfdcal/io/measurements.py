@@ -23,10 +23,10 @@ import h5py
 import numpy as np
 
 from dfdcal import __version__
-from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.atomic import atomic_path
 from dfdcal.io.format import check_version
+from dfdcal.io.h5read import H5Reader, Unreadable
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-measurements"
@@ -103,32 +103,48 @@ def write_measurements(path, ms: MeasurementSet) -> None:
 
 
 def read_measurements(path) -> MeasurementSet:
-    """Read a measurements file; InputError names the file and what is wrong."""
+    """Read a measurements file; InputError names the file and what is wrong. Hostile files
+    are refused from their metadata (links, sizes, types: dfdcal.io.h5read)."""
     path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except (FileNotFoundError, OSError) as e:
-        raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
-                         "pass the file written by `dfdcal measure`") from None
-    with f:
-        check_version(path, f.attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
-        cam = json.loads(f.attrs["camera"])
+    with H5Reader(path, "pass the file written by `dfdcal measure`") as r:
+        f = r.file
+        attrs = r.attrs(f)
+        check_version(path, attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
+        cam = r.value(attrs, "camera", "/", "json")
         ms = MeasurementSet(
             camera=camera_codec.from_dict(cam),
             response=cam.get("response", "linear"), black_level=cam.get("black_level", 0.0),
-            white_level=cam.get("white_level", 65535.0), chart_id=str(f.attrs.get("chart_id", "")))
-        for name, g in f["captures"].items():
-            cap = CaptureMeasurement(name, float(g.attrs["distance_m"]), float(g.attrs["f_number"]),
-                                     int(g.attrs["n_frames"]), json.loads(g.attrs["images"]))
-            for k in sorted(g["edges"], key=int):
-                eg = g["edges"][k]
-                arrays = {n: eg[n][()] for n in _ARRAYS}
-                extra = {a: (v.item() if hasattr(v, "item") else v)
-                         for a, v in eg.attrs.items() if a not in _EDGE_ATTRS}
-                cap.edges.append(EdgeMeasurement(
-                    **arrays, angle_deg=float(eg.attrs["angle_deg"]),
-                    center_xy_px=tuple(float(v) for v in eg.attrs["center_xy_px"]),
-                    orientation=str(eg.attrs["orientation"]), used=bool(eg.attrs["used"]),
-                    reject_reason=str(eg.attrs["reject_reason"]), extra=extra))
-            ms.captures.append(cap)
+            white_level=cam.get("white_level", 65535.0),
+            chart_id=r.value(attrs, "chart_id", "/", "text", ""))
+        captures = r.get(f, "captures")
+        for name in r.names(captures):
+            ms.captures.append(_read_capture(r, r.get(captures, name)))
     return ms
+
+
+def _read_capture(r: H5Reader, g) -> CaptureMeasurement:
+    a = r.attrs(g)
+    cap = CaptureMeasurement(g.name.rsplit("/", 1)[-1], float(r.value(a, "distance_m", g.name, "number")),
+                             float(r.value(a, "f_number", g.name, "number")),
+                             int(r.value(a, "n_frames", g.name, "number")),
+                             r.value(a, "images", g.name, "json"))
+    edges = r.get(g, "edges")
+    names = r.names(edges)
+    if not all(k.isdigit() for k in names):
+        r.fail(edges.name, "edge groups MUST be named 0, 1, 2, ...")
+    for k in sorted(names, key=int):
+        eg = r.get(edges, k)
+        ea = r.attrs(eg)
+        arrays = {n: r.floats(eg, n, ndim=1) for n in _ARRAYS}
+        center = ea.get("center_xy_px")
+        if not (isinstance(center, np.ndarray) and center.shape == (2,) and center.dtype.kind in "fiu"):
+            r.fail(eg.name, "attribute center_xy_px MUST be two numbers")
+        extra = {n: v for n, v in ea.items()
+                 if n not in _EDGE_ATTRS and not isinstance(v, Unreadable)}
+        cap.edges.append(EdgeMeasurement(
+            **arrays, angle_deg=float(r.value(ea, "angle_deg", eg.name, "number")),
+            center_xy_px=tuple(float(v) for v in center),
+            orientation=r.value(ea, "orientation", eg.name, "text"),
+            used=bool(r.value(ea, "used", eg.name, "number")),
+            reject_reason=r.value(ea, "reject_reason", eg.name, "text"), extra=extra))
+    return cap

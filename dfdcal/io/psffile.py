@@ -43,6 +43,7 @@ from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.atomic import atomic_path
 from dfdcal.io.format import check_version, utc_now
+from dfdcal.io.h5read import H5Reader
 from dfdcal.optics.families import MeasuredLens, family_lens, get_family
 from dfdcal.optics.camera import Camera
 
@@ -69,6 +70,10 @@ class MeasuredTable:
     support_px: np.ndarray
     edge_otf: np.ndarray           # (E, K) every used edge, for the bootstrap
     edge_setting: np.ndarray       # (E,) setting index of each edge
+
+
+#: The datasets of /measured, one per MeasuredTable field.
+MEASURED_FIELDS = tuple(MeasuredTable.__dataclass_fields__)
 
 
 @dataclass
@@ -155,32 +160,50 @@ class PSFFile:
 
     def __init__(self, path):
         self.path = Path(path)
-        self.source_sha256 = sha256_file(self.path)
-        with h5py.File(self.path, "r") as f:
-            a = f.attrs
-            self.family = str(a["family"])
-            self.chosen_by = str(a.get("chosen_by", ""))
-            self.param_names = tuple(json.loads(a["param_names"]))
-            self.family_config = json.loads(a["family_config"])
-            self.nominal_camera = camera_codec.from_dict(json.loads(a["nominal_camera"]))
-            self.measurements_sha256 = str(a["measurements_sha256"])
-            self.command_line = str(a["command_line"])
-            self.dfdcal_version = str(a["dfdcal_version"])
-            self.warnings = json.loads(a.get("warnings", "[]"))
-            self.map_theta = f["map"][()]
-            self.noise_scale = float(f["map"].attrs["noise_scale"])
-            self.samples = f["posterior/samples"][()]
-            self.sample_noise_scale = f["posterior/noise_scale"][()]
-            self.diagnostics = dict(f["diagnostics"].attrs)
-            self.diagnostics.update({k: v[()] for k, v in f["diagnostics"].items()})
-            self.comparison = [
-                {"family": fam.decode() if isinstance(fam, bytes) else str(fam),
-                 **{k: float(f["comparison"][k][i]) for k in f["comparison"] if k != "family"}}
-                for i, fam in enumerate(f["comparison"]["family"][()])] if "family" in f["comparison"] else []
-            self.residuals = {k: v[()] for k, v in f["residuals"].items() if isinstance(v, h5py.Dataset)}
-            self.measured = (MeasuredTable(**{k: v[()] for k, v in f["measured"].items()})
-                             if "measured" in f else None)
-        self.lens = self._lens(self.map_theta)
+        with H5Reader(self.path, "pass the psf.h5 written by `dfdcal fit`") as r:
+            self._read(r)
+            # hashed after the guarded open: a FIFO or device is refused, never read
+            self.source_sha256 = sha256_file(self.path)
+            self.lens = self._lens(self.map_theta)
+
+    def _read(self, r: H5Reader) -> None:
+        """Every object of the format through the checked accessors of dfdcal.io.h5read."""
+        f = r.file
+        a = r.attrs(f)
+        check_version(self.path, a, FORMAT, FORMAT_VERSION, "dfdcal fit")
+        self.family = r.value(a, "family", "/", "text")
+        self.chosen_by = r.value(a, "chosen_by", "/", "text", "")
+        self.param_names = tuple(str(n) for n in r.value(a, "param_names", "/", "json"))
+        self.family_config = r.value(a, "family_config", "/", "json")
+        self.nominal_camera = camera_codec.from_dict(r.value(a, "nominal_camera", "/", "json"))
+        self.measurements_sha256 = r.value(a, "measurements_sha256", "/", "text")
+        self.command_line = r.value(a, "command_line", "/", "text")
+        self.dfdcal_version = r.value(a, "dfdcal_version", "/", "text")
+        self.warnings = r.value(a, "warnings", "/", "json", [])
+        self.map_theta = r.floats(f, "map", ndim=1)
+        self.noise_scale = float(r.value(r.attrs(r.get(f, "map", h5py.Dataset)), "noise_scale",
+                                         "/map", "number"))
+        post = r.get(f, "posterior")
+        self.samples = r.floats(post, "samples", ndim=2)
+        self.sample_noise_scale = r.floats(post, "noise_scale", ndim=1)
+        diag = r.get(f, "diagnostics")
+        self.diagnostics = dict(r.attrs(diag))
+        self.diagnostics.update({k: r.floats(diag, k) for k in r.names(diag)})
+        comp = r.get(f, "comparison")
+        names = r.names(comp)
+        self.comparison = []
+        if "family" in names:
+            cols = {k: r.floats(comp, k, ndim=1) for k in names if k != "family"}
+            fams = np.atleast_1d(r.data(comp, "family", kinds="S"))
+            self.comparison = [{"family": fam.decode() if isinstance(fam, bytes) else str(fam),
+                                **{k: float(v[i]) for k, v in cols.items()}}
+                               for i, fam in enumerate(fams)]
+        res = r.get(f, "residuals")
+        self.residuals = {k: r.data(res, k, kinds="fiuS") for k in r.names(res)
+                          if isinstance(r.get(res, k, (h5py.Dataset, h5py.Group)), h5py.Dataset)}
+        g = r.get(f, "measured", required=False)
+        self.measured = (None if g is None else
+                         MeasuredTable(**{k: np.asarray(r.data(g, k)) for k in MEASURED_FIELDS}))
 
     @property
     def camera(self) -> Camera:
@@ -222,12 +245,4 @@ class PSFFile:
 
 def read_psf_file(path) -> PSFFile:
     """Open a psf.h5 written by `dfdcal fit`; InputError names the file and what is wrong."""
-    path = Path(path)
-    try:
-        with h5py.File(path, "r") as f:
-            attrs = dict(f.attrs)
-    except (FileNotFoundError, OSError) as e:
-        raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
-                         "pass the psf.h5 written by `dfdcal fit`") from None
-    check_version(path, attrs, FORMAT, FORMAT_VERSION, "dfdcal fit")
     return PSFFile(path)
