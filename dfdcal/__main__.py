@@ -1,5 +1,5 @@
 """`python -m dfdcal` runs the CLI."""
 
-from dfdcal.cli import main
+from dfdcal.launch import main
 
 main()

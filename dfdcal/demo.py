@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from dfdcal.depth.evaluate import PAPER, DepthError, depth_error
+from dfdcal.io.atomic import output_dir
 from dfdcal.optics.lens import AberratedLens
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE
 from dfdcal.optics.plan import plan_range
@@ -122,8 +123,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     from dfdcal.plots.measure import plot_captures
     from dfdcal.table.request import TableRequest, build_table_file
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)
     cam, (near, far) = REFERENCE_CAMERA, REFERENCE_RANGE
     lens = AberratedLens(cam)
     sensor = Sensor()

@@ -9,6 +9,7 @@ on stderr and exit code 2, never a traceback. Progress bars exist only here
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
@@ -46,13 +47,18 @@ for _command in (plan, target, simulate, measure, fit, build_table_cmd, inspect,
 
 
 def main(argv=None):
-    """Console entry point: InputError / OpticsError -> one line on stderr, exit 2."""
+    """Console entry point: InputError / OpticsError -> one line on stderr, exit 2; any other
+    error from reading a hostile input file (h5py, numpy, ...) -> one line, exit 2
+    (``DFDCAL_TRACEBACK=1`` shows the traceback instead); Ctrl-C -> KeyboardInterrupt, for
+    :mod:`dfdcal.launch` to report."""
     try:
         cli.main(args=argv, prog_name="dfdcal", standalone_mode=False)
     except (InputError, OpticsError) as e:
         click.echo(f"dfdcal: error: {e}", err=True)
         sys.exit(2)
-    except click.exceptions.Abort:
+    except click.exceptions.Abort as e:
+        if isinstance(e.__context__, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
         click.echo("dfdcal: aborted", err=True)
         sys.exit(1)
     except click.ClickException as e:
@@ -60,3 +66,10 @@ def main(argv=None):
         sys.exit(e.exit_code)
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
+    except Exception as e:  # noqa: BLE001 - the promise: no traceback on any input
+        if os.environ.get("DFDCAL_TRACEBACK"):
+            raise
+        first = str(e).splitlines()[0] if str(e) else ""
+        click.echo(f"dfdcal: error: {e.__class__.__name__}: {first} (an input file the "
+                   "checks did not catch; DFDCAL_TRACEBACK=1 shows where)", err=True)
+        sys.exit(2)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
+from dfdcal.cli.options import output_options
 
 
 @click.command("build-table", short_help="Regularized h3 table (eq. 80-82) from a psf.h5 -> table.h5.")
+@output_options
 @click.argument("source")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
               help="Table file to write (HDF5, docs/table-format.md).")

@@ -5,10 +5,12 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
+from dfdcal.cli.options import output_options
 from dfdcal.errors import InputError
 
 
 @click.command(short_help="Depth map from two images (small aperture, large aperture) and a table.")
+@output_options
 @click.argument("table", type=click.Path(dir_okay=False))
 @click.argument("image1", type=click.Path(dir_okay=False))
 @click.argument("image2", type=click.Path(dir_okay=False))

@@ -5,10 +5,11 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
-from dfdcal.cli.options import command_line
+from dfdcal.cli.options import command_line, output_options
 
 
 @click.command(short_help="Fit PSF models (MAP + posterior) to measurements.h5 -> psf.h5.")
+@output_options
 @click.argument("measurements", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="psf.h5 to write (atomically).")

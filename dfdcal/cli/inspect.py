@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import click
 
+from dfdcal.cli.options import output_options
+
 
 @click.command(short_help="Summary of an h3 table (camera, range, residuals); --plot for a kernel montage.")
+@output_options
 @click.argument("table", type=click.Path(exists=True, dir_okay=False))
 @click.option("--plot", type=click.Path(dir_okay=False), default=None,
               help="Write a PNG montage of kernels across the range.")

@@ -5,9 +5,11 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
+from dfdcal.cli.options import output_options
 
 
 @click.command(short_help="Edge ESF/LSF/MTF of every capture -> measurements.h5.")
+@output_options
 @click.argument("manifest", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default="measurements.h5",
               show_default=True, help="Measurements file (docs/measurements-format.md).")

@@ -53,3 +53,33 @@ def command_line(ctx, params=None) -> str:
         elif v is not None and v is not False:
             parts += [max(p.opts, key=len), str(v)]
     return " ".join(shlex.quote(x) for x in parts)
+
+
+#: Parameter names of the output files and folders of the commands (checked up front).
+OUTPUT_FILES = ("output", "confidence", "preview", "plot")
+OUTPUT_DIRS = ("out_dir", "plots_dir")
+
+
+def output_options(f):
+    """``--mkdir`` and ``--follow-symlinks`` for a command that writes files: without them
+    a missing output folder or a symbolic link at an output path is refused with one line
+    (dfdcal.io.atomic.output_policy)."""
+    import functools
+
+    @functools.wraps(f)
+    def run(*args, mkdir, follow_symlinks, **kw):
+        from dfdcal.io.atomic import check_output, check_output_dir, output_policy
+
+        with output_policy(mkdir=mkdir, follow_symlinks=follow_symlinks):
+            for name in OUTPUT_FILES:
+                if kw.get(name):
+                    check_output(kw[name])      # refused before any work, not after it
+            for name in OUTPUT_DIRS:
+                if kw.get(name):
+                    check_output_dir(kw[name])
+            return f(*args, **kw)
+
+    run = click.option("--follow-symlinks", is_flag=True,
+                       help="Write to the file an output symlink points at (default: refuse).")(run)
+    return click.option("--mkdir", is_flag=True,
+                        help="Create missing output folders (default: refuse).")(run)

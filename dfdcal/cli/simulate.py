@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from dfdcal.cli.bars import progress_bar
-from dfdcal.cli.options import camera_options, make_camera
+from dfdcal.cli.options import camera_options, make_camera, output_options
 
 
 def sim_options(f):
@@ -49,6 +49,7 @@ def simulate():
 
 
 @simulate.command("calibration")
+@output_options
 @click.argument("out_dir", type=click.Path(file_okay=False))
 @click.option("--chart", "chart_yaml", type=click.Path(exists=True, dir_okay=False), required=True,
               help="chart.yaml written by `dfdcal target`.")
@@ -72,6 +73,7 @@ def simulate_calibration_cmd(out_dir, chart_yaml, distances, near, far, frames, 
 
 
 @simulate.command("scene")
+@output_options
 @click.argument("out_dir", type=click.Path(file_okay=False))
 @click.option("--scene", type=click.Choice(["slanted", "step", "edges"]), default="slanted",
               show_default=True,

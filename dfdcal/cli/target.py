@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import click
 
-from dfdcal.cli.options import camera_options, make_camera
+from dfdcal.cli.options import camera_options, make_camera, output_options
 
 
 @click.command(short_help="Printable edge chart for a max blur: PDF, PNG, spec.")
+@output_options
 @click.argument("out_dir", type=click.Path(file_okay=False))
 @click.option("--width-mm", type=float, required=True, help="Chart width (printed size).")
 @click.option("--height-mm", type=float, required=True, help="Chart height (printed size).")

@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from dfdcal.errors import InputError
+from dfdcal.io.atomic import output_dir
 from dfdcal.io.chartspec import FORMAT, FORMAT_VERSION, write_spec
 from dfdcal.io.images import write_image
 from dfdcal.optics.plan import plan_range
@@ -273,8 +273,7 @@ def rasterize(spec, dpi=None) -> np.ndarray:
 def write_chart(out_dir, design: ChartDesign) -> dict:
     """chart.png and chart.yaml in ``out_dir``; returns the spec. The printable vector
     chart (``spec["pdf"]``) is drawn from the spec by :func:`dfdcal.plots.chart.write_chart_pdf`."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_dir(out_dir)
     spec = chart_spec(design)
     write_image(out_dir / spec["png"], rasterize(spec))
     write_spec(out_dir / "chart.yaml", spec)

@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dfdcal.fit.run import FitOutput
+from dfdcal.io.atomic import output_dir
 from dfdcal.optics.families import blur_radius_px
 
 #: Posterior draws behind the LSF bands (and twice as many behind the blur bands).
@@ -134,8 +135,7 @@ def plot_corner(out: FitOutput, path):
 
 def write_plots(out: FitOutput, directory) -> list[Path]:
     """All fit plots into ``directory``; returns the paths written."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+    directory = output_dir(directory)
     paths = [directory / "lsf_fits.png", directory / "blur_vs_distance.png"]
     plot_lsfs(out, paths[0])
     plot_blur(out, paths[1])

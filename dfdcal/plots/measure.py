@@ -3,11 +3,10 @@ ESF, LSF and MTF of every edge (rejected edges faint)."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from dfdcal.io.atomic import atomic_path
+from dfdcal.io.atomic import atomic_path, output_dir
 from dfdcal.measure.capture import MeasureResult
 
 
@@ -44,8 +43,7 @@ def plot_capture(plots_dir, name, img, cm) -> None:
     axes[2].set_xlim(0, 0.5)
     axes[2].legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    out = Path(plots_dir) / f"{name}.png"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = output_dir(plots_dir) / f"{name}.png"
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png", dpi=80)
 

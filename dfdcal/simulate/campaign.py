@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from dfdcal.io.atomic import output_dir
 from dfdcal.io.images import write_float_map, write_image
 from dfdcal.io.manifest import CaptureSpec, dump_manifest
 from dfdcal.optics.lens import Lens
@@ -68,8 +69,8 @@ def simulate_calibration(out_dir, chart_yaml, lens: Lens, distances_m, f_numbers
     Path
         The manifest.
     """
-    out_dir = Path(out_dir)
-    (out_dir / "cal").mkdir(parents=True, exist_ok=True)
+    out_dir = output_dir(out_dir)
+    (out_dir / "cal").mkdir(exist_ok=True)
     png, size, _ = read_chart_spec(chart_yaml)
     chart = load_chart(png)
     cam = lens.camera
@@ -113,8 +114,7 @@ def simulate_scene(out_dir, kind: str, lens: Lens, sensor: Sensor = Sensor(), n_
                    near_m: float = 0.80, far_m: float = 0.95) -> dict:
     """Write image1.png (f_1), image2.png (f_2), depth_true.tiff and scene.yaml of the scene
     ``kind`` (:data:`dfdcal.simulate.scenes.SCENES`); return their paths by key."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_dir(out_dir)
     radiance, depth, occ, truth = scene_truth(kind, image_shape, seed, near_m, far_m)
     i1, i2 = simulate_pair(radiance, depth, lens, sensor, np.random.default_rng(seed), n_frames,
                            occ, vignetting)
