@@ -17,19 +17,26 @@ CHANNELS = ("luma", "r", "g", "b")
 
 def read_frame(path, channel: str = "luma") -> np.ndarray:
     """One frame as float64 DN (no scaling), 2-D. Colour -> luma or one channel."""
+    return read_frame_dn(path, channel)[0]
+
+
+def read_frame_dn(path, channel: str = "luma") -> tuple[np.ndarray, float | None]:
+    """``read_frame`` and the file's full scale: the largest DN its integer type can hold
+    (255 for 8-bit, 65535 for 16-bit files), None for floating-point files."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: image file not found")
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     if img is None:
         raise InputError(f"{path}: not a readable image (PNG, TIFF or JPEG expected)")
+    full = float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else None
     img = img.astype(np.float64)
     if img.ndim == 3:
         if channel not in CHANNELS:
             raise InputError(f"{path}: channel {channel!r} is not one of {', '.join(CHANNELS)}")
         b, g, r = img[..., 0], img[..., 1], img[..., 2]  # OpenCV stores BGR(A)
         img = {"luma": LUMA[0] * r + LUMA[1] * g + LUMA[2] * b, "r": r, "g": g, "b": b}[channel]
-    return img
+    return img, full
 
 
 def write_image(path, img: np.ndarray) -> None:

@@ -5,7 +5,8 @@ Layout (format_version 1.0)::
     /                       attrs: format="dfdcal-measurements", format_version, dfdcal_version,
                                    chart_id, camera (JSON: focal_length_m, focus_distance_m,
                                    pixel_pitch_m, f_numbers, response, black_level, white_level)
-    /captures/<name>        attrs: distance_m, f_number, n_frames, images (JSON list)
+    /captures/<name>        attrs: distance_m, f_number, n_frames (averaged), images (JSON list),
+                                   notes (JSON list, optional: frames left out and why)
     /captures/<name>/edges/<k>
         datasets: x_px, lsf, lsf_sigma, esf, freq_cy_per_px, mtf
         attrs:    angle_deg, center_xy_px, orientation, used, reject_reason
@@ -62,6 +63,8 @@ class CaptureMeasurement:
     n_frames: int
     images: list[str]
     edges: list[EdgeMeasurement] = field(default_factory=list)
+    #: what was left out and why (frames over-exposed among good ones); attr "notes" (JSON)
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -90,6 +93,8 @@ def write_measurements(path, ms: MeasurementSet) -> None:
             g = caps.create_group(cap.name)
             g.attrs.update(distance_m=cap.distance_m, f_number=cap.f_number,
                            n_frames=cap.n_frames, images=json.dumps(list(cap.images)))
+            if cap.notes:
+                g.attrs["notes"] = json.dumps(list(cap.notes))
             edges = g.create_group("edges")
             for k, e in enumerate(cap.edges):
                 eg = edges.create_group(str(k))
@@ -127,7 +132,8 @@ def _read_capture(r: H5Reader, g) -> CaptureMeasurement:
     cap = CaptureMeasurement(g.name.rsplit("/", 1)[-1], float(r.value(a, "distance_m", g.name, "number")),
                              float(r.value(a, "f_number", g.name, "number")),
                              int(r.value(a, "n_frames", g.name, "number")),
-                             r.value(a, "images", g.name, "json"))
+                             r.value(a, "images", g.name, "json"),
+                             notes=r.value(a, "notes", g.name, "json", []))
     edges = r.get(g, "edges")
     names = r.names(edges)
     if not all(k.isdigit() for k in names):

@@ -11,7 +11,7 @@ import numpy as np
 
 from dfdcal.errors import InputError
 from dfdcal.io.chartspec import load_spec
-from dfdcal.io.images import read_frame
+from dfdcal.io.images import read_frame_dn
 from dfdcal.io.manifest import load_manifest
 from dfdcal.io.measurements import CaptureMeasurement, MeasurementSet
 from dfdcal.io.response import linearize
@@ -27,22 +27,53 @@ ROI_SMOOTH_SIGMA_PX = 1.0
 ROI_MARGIN_PX = 2.0
 
 
+#: A frame is dropped from a capture's average when it has more pixels at the white level
+#: (beyond those clipped in every frame) than this many times the median of the other
+#: frames, plus MIN_CLIPPED_PX: one over-exposed frame (a flash, flicker, a changed
+#: exposure) among good ones. Frames of a scene that is near saturation clip at random,
+#: similar counts each, and are all kept (their clipped pixels are then flagged).
+CLIPPED_OUTLIER_FACTOR = 4.0
+MIN_CLIPPED_PX = 10
+
+
 @dataclass
 class CaptureImage:
     """Averaged linear frames of one capture, with the per-pixel noise variance of the mean."""
 
     mean: np.ndarray
     var: np.ndarray | None      # None for a single frame (then estimated per edge)
-    clipped: np.ndarray          # any frame at or above the white level
-    n_frames: int
+    clipped: np.ndarray          # any averaged frame at or above the white level
+    n_frames: int                # frames averaged
+    notes: list[str] = field(default_factory=list)   # frames dropped, and why
+
+
+def _over_exposed(files, clipped: np.ndarray) -> list[int]:
+    """Indices of the frames to drop (``CLIPPED_OUTLIER_FACTOR``); none when that would
+    leave fewer than half of the frames (then the scene itself is saturated)."""
+    if len(files) < 2:
+        return []
+    extra = (clipped & ~clipped.all(axis=0)).reshape(len(files), -1).sum(axis=1)
+    drop = [i for i in range(len(files))
+            if extra[i] > CLIPPED_OUTLIER_FACTOR * np.median(np.delete(extra, i)) + MIN_CLIPPED_PX]
+    return drop if len(drop) <= len(files) // 2 else []
+
+
+def _check_full_scale(f, full: float | None, white_level: float) -> None:
+    if full is not None and white_level > full:
+        raise InputError(f"{f}: {int(full).bit_length()}-bit image (values up to {full:g}) but "
+                         f"camera.white_level is {white_level:g}: set white_level: {full:g} in the "
+                         "manifest (or the level the sensor clips at), or clipped pixels go "
+                         "undetected and the response is linearized wrongly")
 
 
 def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
                  channel="luma") -> CaptureImage:
-    """Read, check, linearize and average the frames of one capture."""
-    frames, clipped, shape = [], None, None
+    """Read, check, linearize and average the frames of one capture. An over-exposed frame
+    among good ones is left out of the average (``_over_exposed``), with a note."""
+    frames, clipped, shape = [], [], None
     for f in files:
-        raw = read_frame(f, channel)
+        raw, full = read_frame_dn(f, channel)
+        _check_full_scale(f, full, white_level)
         if shape is None:
             shape = raw.shape
         elif raw.shape != shape:
@@ -52,18 +83,22 @@ def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
         if raw.max() <= black_level:
             raise InputError(f"{f}: frame is all black (max {raw.max():g} DN <= black_level "
                              f"{black_level:g}); check the exposure or remove the file")
-        c = raw >= white_level
-        clipped = c if clipped is None else clipped | c
+        clipped.append(raw >= white_level)
         frames.append(linearize(raw, response, black_level, white_level))
-    stack = np.asarray(frames)
-    n = len(frames)
+    clipped = np.asarray(clipped)
+    drop = _over_exposed(files, clipped)
+    notes = [f"frame {files[i]} left out: {int(clipped[i].sum())} pixels at or above the white "
+             "level, where the other frames are not clipped" for i in drop]
+    keep = [i for i in range(len(files)) if i not in drop]
+    stack = np.asarray(frames)[keep]
+    n = len(keep)
     var = None
     if n > 1:
         # floor: quantization noise of one DN (1/12 DN^2), so that pixels that never change
         # (a dark level clipped at 0 DN) still carry an honest, non-zero uncertainty
         q2 = 1.0 / 12.0 / (white_level - black_level) ** 2
         var = np.maximum(stack.var(axis=0, ddof=1), q2) / n
-    return CaptureImage(stack.mean(axis=0), var, clipped, n)
+    return CaptureImage(stack.mean(axis=0), var, clipped[keep].any(axis=0), n, notes)
 
 
 def roi_edge_line(img, roi):
@@ -167,8 +202,11 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
         det, located = _locate_chart(cap, image, chart, camera)
         analyses = _chart_edges(image, chart, det)
     cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
-                            [str(p) for p in cap.images], [a.measurement for a in analyses])
-    return cm, _summary(cap, analyses, located), det
+                            [str(p) for p in cap.images], [a.measurement for a in analyses],
+                            list(image.notes))
+    summary = _summary(cap, analyses, located)
+    summary.notes[:0] = image.notes
+    return cm, summary, det
 
 
 @dataclass

@@ -14,7 +14,8 @@ from dfdcal.cli import main
 from dfdcal.io.chartspec import load_spec
 from dfdcal.io.manifest import CaptureSpec, dump_manifest
 from dfdcal.io.measurements import read_measurements
-from dfdcal.measure.capture import CaptureImage, measure_capture, measure_manifest
+from dfdcal.errors import InputError
+from dfdcal.measure.capture import CaptureImage, load_capture, measure_capture, measure_manifest
 from dfdcal.optics.camera import REFERENCE_CAMERA as CAM
 from dfdcal.optics.lens import GaussianLens, RimLens, ThinLens
 from dfdcal.optics.psf import pillbox_gauss
@@ -237,3 +238,58 @@ def test_manifest_reports_progress_per_capture_and_logs_notes_keeps_images_on_re
     assert any("26.6" in line for line in lines)
     kept = measure_manifest(tmp_path / "m.yaml", keep_images=True)
     assert set(kept.images) == {"a", "b"} and kept.images["a"].shape == SHAPE
+
+
+# --------------------------------------------------------------------------- frames (issue 13)
+
+
+def _chart_frames(sensor, seed, n, d=0.9, f=1.3):
+    irr, _ = render_chart(CHART.parent / "chart.png", (100.0, 75.0), ThinLens(CAM, sigma_px=0.5),
+                          d, f)
+    return np.array(expose(irr, f, sensor, np.random.default_rng(seed), n))
+
+
+def test_one_over_exposed_frame_is_left_out_not_the_whole_capture(tmp_path):
+    """Three good frames and one exposed 1.3 x (its white clips): the capture is measured
+    from the three good frames alone, exactly as if the fourth did not exist, and the
+    note (in the report and the file) names the frame and the reason."""
+    good = _chart_frames(SENSOR, 1, 3)
+    bad = _chart_frames(Sensor(white_fraction=1.3), 2, 1)
+    assert (bad >= SENSOR.white_level_dn).sum() > 1000      # the bad frame really clips
+    files = []
+    for i, fr in enumerate([*good, *bad]):
+        files.append(tmp_path / f"f{i}.png")
+        cv2.imwrite(str(files[-1]), fr.astype(np.uint16))
+    top = SENSOR.white_level_dn
+    four = load_capture(files, white_level=top)
+    three = load_capture(files[:3], white_level=top)
+    assert four.n_frames == 3 and np.array_equal(four.mean, three.mean)
+    assert np.array_equal(four.var, three.var) and not four.clipped.any()
+    assert len(four.notes) == 1 and "f3.png" in four.notes[0] and "white level" in four.notes[0]
+    cm, report, _ = measure_capture(CaptureSpec("c", tuple(files), 0.9, 1.3), four,
+                                    load_spec(CHART), CAM)
+    assert report.n_used == 8 and report.notes[0] == four.notes[0] and cm.notes == four.notes
+
+
+def test_noise_near_saturation_drops_no_frame(tmp_path):
+    """Frames of one exposure that clip at random (the scene itself is near the white level)
+    are all kept, their clipped pixels flagged: dropping is only for an outlier frame."""
+    frames = _chart_frames(Sensor(white_fraction=1.0), 3, 4)
+    top = SENSOR.white_level_dn
+    files = []
+    for i, fr in enumerate(frames):
+        files.append(tmp_path / f"f{i}.png")
+        cv2.imwrite(str(files[-1]), fr.astype(np.uint16))
+    image = load_capture(files, white_level=top)
+    assert image.n_frames == 4 and image.notes == []
+    assert image.clipped.sum() == (frames >= top).any(axis=0).sum() > 0
+
+
+def test_8_bit_frame_with_a_16_bit_white_level_is_refused(tmp_path):
+    """An 8-bit file can never reach white_level 65535: clipping would go undetected, so
+    the error names the file and the value to set."""
+    path = tmp_path / "frame.jpg"
+    cv2.imwrite(str(path), (np.arange(64 * 64).reshape(64, 64) % 200 + 20).astype(np.uint8))
+    with pytest.raises(InputError, match=r"frame.jpg: 8-bit image .* set white_level: 255"):
+        load_capture([path], white_level=65535.0)
+    assert load_capture([path], white_level=255.0).n_frames == 1
