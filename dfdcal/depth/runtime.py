@@ -235,7 +235,7 @@ def open_hdf5(path):
         return None, f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).splitlines()[0]})"
 
 
-_LINK_KINDS = {h5py.h5l.TYPE_SOFT: "soft", h5py.h5l.TYPE_EXTERNAL: "external"}
+_LINK_KINDS = {h5py.h5l.TYPE_SOFT: "a soft", h5py.h5l.TYPE_EXTERNAL: "an external"}
 
 
 def member(group, name: str):
@@ -247,7 +247,7 @@ def member(group, name: str):
     except (KeyError, RuntimeError, ValueError):
         return None, None
     if kind != h5py.h5l.TYPE_HARD:
-        return None, (f"is a {_LINK_KINDS.get(kind, 'user-defined')} link; links are refused "
+        return None, (f"is {_LINK_KINDS.get(kind, 'a user-defined')} link; links are refused "
                       "(write the object itself)")
     try:
         return group[name], None

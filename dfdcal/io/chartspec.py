@@ -15,6 +15,7 @@ from pathlib import Path
 import yaml
 
 from dfdcal.errors import InputError
+from dfdcal.io.inputs import read_text
 from dfdcal.io.atomic import atomic_path
 
 FORMAT = "dfdcal-chart"
@@ -32,7 +33,7 @@ def load_spec(path) -> dict:
     """
     path = Path(path)
     try:
-        spec = yaml.safe_load(path.read_text())
+        spec = yaml.safe_load(read_text(path, "chart.yaml written by `dfdcal target`"))
     except FileNotFoundError:
         raise InputError(f"{path}: chart spec not found") from None
     except yaml.YAMLError as e:

@@ -9,6 +9,7 @@ import numpy as np
 
 from dfdcal.io.atomic import atomic_path
 from dfdcal.errors import InputError
+from dfdcal.io.inputs import check_regular
 
 #: Rec. 709 luma weights, applied to linear-ish DN of colour frames.
 LUMA = (0.2126, 0.7152, 0.0722)
@@ -26,6 +27,7 @@ def read_frame_dn(path, channel: str = "luma") -> tuple[np.ndarray, float | None
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: image file not found")
+    check_regular(path, "PNG, TIFF or JPEG image")
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     if img is None:
         raise InputError(f"{path}: not a readable image (PNG, TIFF or JPEG expected)")

@@ -29,6 +29,7 @@ from pathlib import Path
 import yaml
 
 from dfdcal.errors import InputError
+from dfdcal.io.inputs import read_text
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.response import parse_response
 from dfdcal.optics.camera import Camera, OpticsError
@@ -144,7 +145,7 @@ def load_manifest(path) -> Manifest:
     path = Path(path)
     where = str(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.safe_load(read_text(path, "captures manifest (YAML)"))
     except FileNotFoundError:
         raise InputError(f"{where}: manifest not found") from None
     except yaml.YAMLError as e:
