@@ -283,7 +283,7 @@ def _classify_cli(path: str, argv: list[str]) -> tuple[str, str]:
     if "checks did not catch" in msg or "Traceback" in msg:
         return "uncaught", msg
     if code == 1 and argv[0] == "validate":
-        return "refused", out.getvalue().strip().splitlines()[-1]
+        return "refused", " | ".join(out.getvalue().strip().splitlines())
     if code == 2 and len(msg.splitlines()) == 1 and path in msg:
         return "refused", msg
     return "unnamed", f"exit {code}: {msg}"
@@ -328,7 +328,7 @@ def worker() -> None:
                 outcome, msg = "traceback", f"{e.__class__.__name__}: {e}"
             if "MemoryError" in msg:
                 outcome = "memory"
-            results.append({"command": label, "outcome": outcome, "message": msg[:300]})
+            results.append({"command": label, "outcome": outcome, "message": msg[:1000]})
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(json.dumps({"results": results, "max_rss_mb": rss}), flush=True)
 
