@@ -67,37 +67,41 @@ def remove_stale_temporaries(folder) -> list[Path]:
     return removed
 
 
-def _ensure_folder(folder: Path, what: str) -> None:
+def _ensure_folder(folder: Path, what: str, create: bool = True) -> None:
+    """InputError unless ``folder`` exists or may be made (``--mkdir``); made if ``create``."""
     if folder.is_dir():
         return
     if folder.exists():
         raise InputError(f"{what}: {folder} is not a folder")
     if not _POLICY["mkdir"]:
         raise InputError(f"{what}: folder {folder} does not exist; create it or pass --mkdir")
-    folder.mkdir(parents=True, exist_ok=True)
+    if create:
+        folder.mkdir(parents=True, exist_ok=True)
 
 
 def check_output_dir(path) -> None:
     """InputError unless ``output_dir(path)`` may create or use the folder ``path``."""
     path = Path(path)
     if not path.is_dir():
-        _ensure_folder(path.parent, str(path))
+        _ensure_folder(path.parent, str(path), create=False)
 
 
 def output_dir(path) -> Path:
     """An output folder the user named: created if only its last component is missing
     (that is the folder asked for), its parents only with ``--mkdir``."""
     path = Path(path)
-    check_output_dir(path)
-    path.mkdir(exist_ok=True)
+    if not path.is_dir():
+        _ensure_folder(path.parent, str(path))
+        path.mkdir(exist_ok=True)
     return path
 
 
-def check_output(path) -> Path:
+def check_output(path, create: bool = False) -> Path:
     """The file ``atomic_path(path)`` will replace, or the InputError it would raise (a
-    symbolic link, a folder, a missing folder): commands check their outputs before work."""
+    symbolic link, a folder, a missing folder): commands check their outputs before work.
+    ``create`` makes the missing folders ``--mkdir`` allows."""
     target = _target(Path(path))
-    _ensure_folder(target.parent, str(path))
+    _ensure_folder(target.parent, str(path), create)
     return target
 
 
@@ -119,7 +123,7 @@ def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it onto ``path`` only if the body
     succeeds, so an interrupted run never leaves a truncated artifact (module docstring:
     links, folders, stale temporaries)."""
-    path = check_output(path)
+    path = check_output(path, create=True)
     remove_stale_temporaries(path.parent)
     tmp = path.parent / f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}{TMP_SUFFIX}"
     # O_EXCL: never an existing file; mode 0666 & ~umask, what a plain open() would give
