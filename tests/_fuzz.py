@@ -278,6 +278,7 @@ def _classify_cli(path: str, argv: list[str]) -> tuple[str, str]:
         except SystemExit as e:
             code = e.code or 0
     msg = err.getvalue().strip()
+    msg = "\n".join(m for m in msg.splitlines() if not m.startswith(("warning:", "dfdcal: warning:")))
     if code == 0:
         return "accepted", ""
     if "checks did not catch" in msg or "Traceback" in msg:
@@ -299,18 +300,31 @@ def _classify_reader(path: str, read) -> tuple[str, str]:
     return "accepted", ""
 
 
-def _commands(kind: str, path: str) -> list:
-    """(label, callable) pairs run on one mutant."""
+def _commands(kind: str, path: str, deep: bool = False) -> list:
+    """(label, callable) pairs run on one mutant; ``deep`` adds the command that consumes
+    the file (fit for measurements, build-table for psf.h5, depth for a table), which
+    does real work on the mutants that are accepted."""
+    out = path + ".out"
     if kind == "table":
-        return [("validate", lambda: _classify_cli(path, ["validate", path])),
+        cmds = [("validate", lambda: _classify_cli(path, ["validate", path])),
                 ("inspect", lambda: _classify_cli(path, ["inspect", path]))]
-    if kind == "measurements":
+        img = str(Path(path).parent / "img.png")       # written by make_cases
+        deep_cmd = ("depth", ["depth", path, img, img, "-o", out + ".npy"])
+    elif kind == "measurements":
         from dfdcal.io.measurements import read_measurements
 
-        return [("read_measurements", lambda: _classify_reader(path, read_measurements))]
-    from dfdcal.io.psffile import read_psf_file
+        cmds = [("read_measurements", lambda: _classify_reader(path, read_measurements))]
+        deep_cmd = ("fit", ["fit", path, "-o", out, "--model", "gauss", "--steps", "0",
+                            "--global-opt", "none"])
+    else:
+        from dfdcal.io.psffile import read_psf_file
 
-    return [("read_psf_file", lambda: _classify_reader(path, read_psf_file))]
+        cmds = [("read_psf_file", lambda: _classify_reader(path, read_psf_file))]
+        deep_cmd = ("build-table", ["build-table", path, "-o", out, "--near", "0.9", "--far",
+                                    "0.95", "--entries", "4", "--kernel-size", "15"])
+    if deep:
+        cmds.append((deep_cmd[0], lambda: _classify_cli(path, ["-q", *deep_cmd[1]])))
+    return cmds
 
 
 def worker() -> None:
@@ -321,7 +335,7 @@ def worker() -> None:
     for line in sys.stdin:
         case = json.loads(line)
         results = []
-        for label, run in _commands(case["kind"], case["path"]):
+        for label, run in _commands(case["kind"], case["path"], case.get("deep", False)):
             try:
                 outcome, msg = run()
             except BaseException as e:  # noqa: BLE001 - the point: report anything
@@ -390,17 +404,23 @@ def run_cases(cases: list[dict], timeout: float = 20.0, startup: float = 60.0) -
     return out
 
 
-def make_cases(corpus: dict[str, Path], folder, counts: dict[str, int], seed: int) -> list[dict]:
-    """``counts[kind]`` mutants of each corpus file, written into ``folder``."""
+def make_cases(corpus: dict[str, Path], folder, counts: dict[str, int], seed: int,
+               prefix: str = "", deep: bool = False) -> list[dict]:
+    """``counts[kind]`` mutants of each corpus file, written into ``folder`` (names start
+    with ``prefix``); ``deep`` cases also run the consuming command (``_commands``)."""
     rng = np.random.default_rng(seed)
     folder = Path(folder)
     if not (folder / "fifo").exists():
         os.mkfifo(folder / "fifo")      # the target of the FIFO links of the mutants
+    import cv2                          # a textured 160 x 160 frame for `depth`
+
+    cv2.imwrite(str(folder / "img.png"), rng.integers(20, 235, (160, 160)).astype(np.uint8))
     cases = []
     for kind, n in counts.items():
         for i in range(n):
-            dst = folder / f"{kind}-{i:04d}.h5"
-            cases.append({"kind": kind, "path": str(dst), "mutation": mutate(corpus[kind], dst, rng)})
+            dst = folder / f"{prefix}{kind}-{i:04d}.h5"
+            cases.append({"kind": kind, "path": str(dst), "deep": deep,
+                          "mutation": mutate(corpus[kind], dst, rng)})
     return cases
 
 
