@@ -230,9 +230,55 @@ def open_hdf5(path):
     if not stat.S_ISREG(mode):
         return None, "is not a regular file (a folder, FIFO or device); pass an HDF5 file"
     try:
-        return h5py.File(path, "r"), None
+        f = h5py.File(path, "r")
+        problem = _global_heap_problem(path, f.id.get_create_plist().get_sizes()[1])
     except (OSError, ValueError, RuntimeError) as e:
         return None, f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).splitlines()[0]})"
+    if problem:
+        f.close()
+        return None, problem
+    return f, None
+
+
+#: Signature and version of an HDF5 global heap collection (HDF5 file format spec III.E), the
+#: storage of variable-length strings; its header is 8 bytes + the collection size.
+_GCOL = b"GCOL\x01\x00\x00\x00"
+_HEAP_OBJECT_HEADER = 16
+
+
+def _global_heap_problem(path, length_size: int) -> str | None:
+    """Why a global heap collection of the file is corrupt, or None. Walks every collection
+    as HDF5 does when it reads a variable-length string, refusing the object sizes on which
+    that walk would not advance (HDF5 then loops forever: a bit flip in a size field made
+    every attribute read of a table hang) or would leave the collection."""
+    import mmap
+
+    with open(path, "rb") as fh:
+        if os.fstat(fh.fileno()).st_size < len(_GCOL):
+            return None
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as m:
+            at = m.find(_GCOL)
+            while at >= 0:
+                size = int.from_bytes(m[at + 8:at + 8 + length_size], "little")
+                start, end = at + 8 + length_size, at + size
+                if size < start - at or end > len(m):
+                    return f"global heap at byte {at} declares {size} bytes, past the end of the file (corrupt strings)"
+                p = start
+                while p + _HEAP_OBJECT_HEADER <= end:
+                    index = int.from_bytes(m[p:p + 2], "little")
+                    n = int.from_bytes(m[p + 8:p + 8 + length_size], "little")
+                    need = n if index == 0 else _HEAP_OBJECT_HEADER + -(-n // 8) * 8
+                    if need <= 0 or p + need > end:
+                        return (f"global heap at byte {at}: object {index} declares {n} bytes, "
+                                "which its collection cannot hold (corrupt strings)")
+                    p += need
+                at = m.find(_GCOL, end)
+    return None
+
+
+def _encoded(name) -> bytes:
+    """An HDF5 name as bytes (h5py gives names that are not valid UTF-8 as bytes)."""
+    return name if isinstance(name, bytes) else name.encode()
 
 
 _LINK_KINDS = {h5py.h5l.TYPE_SOFT: "a soft", h5py.h5l.TYPE_EXTERNAL: "an external"}
@@ -243,7 +289,7 @@ def member(group, name: str):
     such link; (None, reason) for a soft, external or user-defined link, which is never
     followed (it could point to any file, or to a FIFO that blocks the reader)."""
     try:
-        kind = group.id.links.get_info(name.encode()).type
+        kind = group.id.links.get_info(_encoded(name)).type
     except (KeyError, RuntimeError, ValueError):
         return None, None
     if kind != h5py.h5l.TYPE_HARD:
@@ -317,7 +363,7 @@ def safe_attrs(obj) -> tuple[dict, str | None]:
     out = {}
     for name in obj.attrs.keys():
         try:
-            problem = _attr_problem(h5py.h5a.open(obj.id, name.encode()))
+            problem = _attr_problem(h5py.h5a.open(obj.id, _encoded(name)))
             out[name] = Unreadable(problem) if problem else _attr(obj.attrs[name])
         except (OSError, RuntimeError, ValueError, TypeError, KeyError) as e:
             out[name] = Unreadable(f"cannot be read ({e.__class__.__name__})")

@@ -33,6 +33,8 @@ from dfdcal.optics.camera import Camera
 FORMAT = "dfdcal-measurements"
 FORMAT_VERSION = "1.0"
 _ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
+#: Datasets sampled on one grid: x_px (LSF, ESF) and freq_cy_per_px (MTF).
+_SAME_LENGTH = (("x_px", "lsf", "lsf_sigma", "esf"), ("freq_cy_per_px", "mtf"))
 _EDGE_ATTRS = ("angle_deg", "center_xy_px", "orientation", "used", "reject_reason")
 
 
@@ -142,6 +144,9 @@ def _read_capture(r: H5Reader, g) -> CaptureMeasurement:
         eg = r.get(edges, k)
         ea = r.attrs(eg)
         arrays = {n: r.floats(eg, n, ndim=1) for n in _ARRAYS}
+        for group in _SAME_LENGTH:
+            if len({arrays[n].size for n in group}) > 1:
+                r.fail(eg.name, f"datasets {', '.join(group)} MUST have the same length")
         center = ea.get("center_xy_px")
         if not (isinstance(center, np.ndarray) and center.shape == (2,) and center.dtype.kind in "fiu"):
             r.fail(eg.name, "attribute center_xy_px MUST be two numbers")

@@ -186,6 +186,10 @@ class PSFFile:
         post = r.get(f, "posterior")
         self.samples = r.floats(post, "samples", ndim=2)
         self.sample_noise_scale = r.floats(post, "noise_scale", ndim=1)
+        d = len(self.param_names)
+        if self.map_theta.shape != (d,) or self.samples.shape[1] != d:
+            r.fail("/map", f"/map {self.map_theta.shape} and /posterior/samples "
+                   f"{self.samples.shape} MUST have one column per parameter ({d})")
         diag = r.get(f, "diagnostics")
         self.diagnostics = dict(r.attrs(diag))
         self.diagnostics.update({k: r.floats(diag, k) for k in r.names(diag)})

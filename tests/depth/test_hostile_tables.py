@@ -63,9 +63,26 @@ def test_links_and_external_storage_are_refused_never_followed(table):
         shutil.copy(table, path)
         _replace(path, name, **kw)
         cases.append({"kind": "table", "path": str(path), "expect": expect})
+    cases.append({"kind": "table", "path": str(_zero_free_space(table)),
+                  "expect": "object 0 declares 0 bytes, which its collection cannot hold"})
     for case in run_cases(cases, timeout=20.0):
         assert [r["outcome"] for r in case["results"]] == ["refused", "refused"], case
         assert case["expect"] in case["results"][0]["message"], case
+
+
+def _zero_free_space(table):
+    """A copy whose string heap's free-space object declares 0 bytes: reading any string
+    attribute then loops forever inside HDF5 (found by the fuzzer: three bit flips)."""
+    data = bytearray(table.read_bytes())
+    at = data.find(b"GCOL")
+    end, p = at + int.from_bytes(data[at + 8:at + 16], "little"), at + 16
+    while int.from_bytes(data[p:p + 2], "little") != 0:      # walk to the free space
+        p += 16 + -(-int.from_bytes(data[p + 8:p + 16], "little") // 8) * 8
+    assert p < end
+    data[p + 8:p + 16] = bytes(8)
+    path = table.parent / "heap.h5"
+    path.write_bytes(bytes(data))
+    return path
 
 
 def test_unknown_objects_are_ignored(table):
