@@ -33,6 +33,9 @@ from dfdcal.optics.camera import Camera
 FORMAT = "dfdcal-measurements"
 FORMAT_VERSION = "1.0"
 _ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
+#: |x_px| bound (px): edge strips are 2.25 R + 4 px wide (`dfdcal target`), and a blur radius R
+#: of 450 px is beyond any kernel a table may hold (dfdcal.depth.runtime.MAX_KERNEL).
+MAX_EDGE_HALF_WIDTH_PX = 1024.0
 #: Datasets sampled on one grid: x_px (LSF, ESF) and freq_cy_per_px (MTF).
 _SAME_LENGTH = (("x_px", "lsf", "lsf_sigma", "esf"), ("freq_cy_per_px", "mtf"))
 _EDGE_ATTRS = ("angle_deg", "center_xy_px", "orientation", "used", "reject_reason")
@@ -147,6 +150,11 @@ def _read_capture(r: H5Reader, g) -> CaptureMeasurement:
         for group in _SAME_LENGTH:
             if len({arrays[n].size for n in group}) > 1:
                 r.fail(eg.name, f"datasets {', '.join(group)} MUST have the same length")
+        x = arrays["x_px"]
+        if not (all(np.all(np.isfinite(v)) for v in arrays.values()) and np.all(np.diff(x) > 0)
+                and x.size and np.max(np.abs(x)) <= MAX_EDGE_HALF_WIDTH_PX):
+            r.fail(eg.name, "datasets MUST be finite, x_px strictly increasing within "
+                   f"+-{MAX_EDGE_HALF_WIDTH_PX:g} px")
         center = ea.get("center_xy_px")
         if not (isinstance(center, np.ndarray) and center.shape == (2,) and center.dtype.kind in "fiu"):
             r.fail(eg.name, "attribute center_xy_px MUST be two numbers")
