@@ -55,6 +55,8 @@ def command_line(ctx, params=None) -> str:
     return " ".join(shlex.quote(x) for x in parts)
 
 
+#: The flags of ``output_options``: how outputs are written, not what (no artifact records them).
+OUTPUT_FLAGS = ("--mkdir", "--follow-symlinks")
 #: Parameter names of the output files and folders of the commands (checked up front).
 OUTPUT_FILES = ("output", "confidence", "preview", "plot")
 OUTPUT_DIRS = ("out_dir", "plots_dir")
@@ -79,7 +81,7 @@ def output_options(f):
                     check_output_dir(kw[name])
             return f(*args, **kw)
 
-    run = click.option("--follow-symlinks", is_flag=True,
+    run = click.option(OUTPUT_FLAGS[1], is_flag=True,
                        help="Write to the file an output symlink points at (default: refuse).")(run)
-    return click.option("--mkdir", is_flag=True,
+    return click.option(OUTPUT_FLAGS[0], is_flag=True,
                         help="Create missing output folders (default: refuse).")(run)

@@ -7,6 +7,7 @@ import pytest
 
 import dfdcal.io.table as tableio
 from dfdcal.cli import build_table_cmd, main
+from dfdcal.cli.options import OUTPUT_FLAGS
 from dfdcal.errors import InputError
 from dfdcal.optics.camera import OpticsError
 from dfdcal.table.request import TableRequest, build_table_file
@@ -28,7 +29,8 @@ def test_the_recorded_command_spells_out_every_cli_option_and_rebuilds_the_table
     assert tableio.read_table(out).table_id == t.table_id
     args = shlex.split(line)
     given = [a for a in args if a.startswith("--")]
-    assert given == [o for o in _long_options(build_table_cmd) if o != "--auto-lambda"]
+    assert given == [o for o in _long_options(build_table_cmd)
+                     if o not in ("--auto-lambda", *OUTPUT_FLAGS)]
     args[args.index("--output") + 1] = str(tmp_path / "again.h5")
     main(args[1:])
     again = tableio.read_table(tmp_path / "again.h5")
