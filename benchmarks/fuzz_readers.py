@@ -79,7 +79,7 @@ def report(out: list[dict], seconds: float, args) -> list[str]:
         "(tests/_fuzz.py `WORKER_AS_BYTES`).",
         "",
         f"**{len(failures)} failures** (traceback, uncaught, unnamed, hang, crash, memory); "
-        f"peak worker RSS {rss:.0f} MiB (the worker's imports alone take ~250 MiB); slowest "
+        f"peak worker RSS {rss:.0f} MiB (the worker's imports alone take ~150 MiB; fit and build-table runs the rest); slowest "
         f"case {slowest['seconds']:.1f} s ({slowest['mutation'][:60]}).",
         "",
         *table({k: by_kind[k] for k in KINDS}, "file"), "",

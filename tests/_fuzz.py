@@ -34,8 +34,9 @@ HERE = Path(__file__).resolve().parent
 #: Address space of the worker (numpy, scipy, h5py, OpenCV and the dfdcal CLI loaded need
 #: ~1.5 GiB of it): an allocation the caps failed to stop fails instead of swapping.
 WORKER_AS_BYTES = 4 << 30
-#: Peak resident memory allowed for the worker (MiB): the imports take ~250 MiB, the
-#: largest legitimate read (the reference table, float64 copies included) < 100 MiB.
+#: Peak resident memory allowed for the worker (MiB): the imports take ~150 MiB, the
+#: largest legitimate read (the reference table, float64 copies included) < 100 MiB; a
+#: deep run of fit or build-table peaks at ~600 MiB (benchmarks/fuzz_readers.py).
 MAX_RSS_MB = 1024
 #: Outcomes that are failures.
 BAD = ("traceback", "uncaught", "unnamed", "hang", "crash", "memory")
