@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from dfdcal.cli.bars import progress_bar
+from dfdcal.cli.options import output_options
 from dfdcal.errors import InputError
 
 #: Extensions of the plot outputs (the maps': dfdcal.depth.batch.OUTPUT_KINDS).
@@ -74,6 +75,7 @@ def _pairs(images, pairs_file, pattern, partner, pattern2, video):
 
 @click.command(short_help="Depth maps from image pairs (small aperture, large aperture) and a table.",
                epilog=_EPILOG)
+@output_options
 @click.argument("table", type=click.Path(dir_okay=False))
 @click.argument("images", nargs=-1, type=click.Path(dir_okay=False))
 @click.option("--pairs", "pairs_file", type=click.Path(dir_okay=False), default=None,

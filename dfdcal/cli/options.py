@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import click
 
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE, Camera
@@ -53,3 +56,53 @@ def command_line(ctx, params=None) -> str:
         elif v is not None and v is not False:
             parts += [max(p.opts, key=len), str(v)]
     return " ".join(shlex.quote(x) for x in parts)
+
+
+#: The flags of ``output_options``: how outputs are written, not what (no artifact records them).
+OUTPUT_FLAGS = ("--mkdir", "--follow-symlinks")
+#: Parameter names of the output files and folders of the commands (checked up front).
+OUTPUT_FILES = ("output", "confidence", "preview", "plot", "sigma", "depth_mm", "colour")
+OUTPUT_DIRS = ("out_dir", "plots_dir")
+
+
+#: In a file output's name, the pair's name (dfdcal depth with many pairs): "out/{name}.tiff".
+NAME_FIELD = "{name}"
+
+
+def _check_output(value) -> None:
+    """A file output, or (dfdcal depth with many pairs) a folder or a {name} template: the
+    folder is checked as an output folder, created if only its last component is missing."""
+    from dfdcal.io.atomic import check_output, output_dir
+
+    text = str(value)
+    if NAME_FIELD in text:
+        output_dir(Path(text.replace(NAME_FIELD, "x")).parent)
+    elif text.endswith(("/", os.sep)) or Path(text).is_dir():
+        output_dir(text)
+    else:
+        check_output(text)
+
+
+def output_options(f):
+    """``--mkdir`` and ``--follow-symlinks`` for a command that writes files: without them
+    a missing output folder or a symbolic link at an output path is refused with one line
+    (dfdcal.io.atomic.output_policy)."""
+    import functools
+
+    @functools.wraps(f)
+    def run(*args, mkdir, follow_symlinks, **kw):
+        from dfdcal.io.atomic import check_output_dir, output_policy
+
+        with output_policy(mkdir=mkdir, follow_symlinks=follow_symlinks):
+            for name in OUTPUT_FILES:
+                if kw.get(name):
+                    _check_output(kw[name])     # refused before any work, not after it
+            for name in OUTPUT_DIRS:
+                if kw.get(name):
+                    check_output_dir(kw[name])
+            return f(*args, **kw)
+
+    run = click.option(OUTPUT_FLAGS[1], is_flag=True,
+                       help="Write to the file an output symlink points at (default: refuse).")(run)
+    return click.option(OUTPUT_FLAGS[0], is_flag=True,
+                        help="Create missing output folders (default: refuse).")(run)

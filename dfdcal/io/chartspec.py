@@ -32,7 +32,7 @@ def load_spec(path) -> dict:
     naming the file if it is missing, not YAML or not a chart spec.
     """
     path = Path(path)
-    spec = read_yaml(path, "chart spec")
+    spec = read_yaml(path, "chart spec", "chart.yaml written by `dfdcal target`")
     missing = [k for k in REQUIRED_KEYS if not isinstance(spec, dict) or k not in spec]
     if missing:
         raise InputError(f"{path}: not a dfdcal chart spec (missing {', '.join(missing)}); "

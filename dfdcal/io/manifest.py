@@ -144,7 +144,7 @@ def load_manifest(path) -> Manifest:
     """Parse and validate a captures manifest; raises InputError with a one-line reason."""
     path = Path(path)
     where = str(path)
-    doc = read_yaml(path, "manifest")
+    doc = read_yaml(path, "manifest", "captures manifest (YAML)")
     if not isinstance(doc, dict):
         raise InputError(f"{where}: expected a mapping with camera, target, captures")
     _unknown(doc, _TOP_KEYS, where)

@@ -8,7 +8,8 @@ Layout (format_version 1.1)::
                                    content_sha256 (1.1)
     /capture                (1.1) attrs: response, black_level, white_level, channel,
                                    image_width_px, image_height_px (dfdcal.io.settings)
-    /captures/<name>        attrs: distance_m, f_number, n_frames, images (JSON list)
+    /captures/<name>        attrs: distance_m, f_number, n_frames (averaged), images (JSON list),
+                                   notes (JSON list, optional: frames left out and why)
     /captures/<name>/edges/<k>
         datasets: x_px, lsf, lsf_sigma, esf, freq_cy_per_px, mtf
         attrs:    angle_deg, center_xy_px, orientation, used, reject_reason
@@ -29,16 +30,21 @@ import h5py
 import numpy as np
 
 from dfdcal import __version__
-from dfdcal.errors import InputError
 from dfdcal.io import camera as camera_codec
 from dfdcal.io.atomic import atomic_path
 from dfdcal.io.format import check_content, check_version, dataset, seal
+from dfdcal.io.h5read import H5Reader, Unreadable
 from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-measurements"
 FORMAT_VERSION = "1.1"
 _ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
+#: |x_px| bound (px): edge strips are 2.25 R + 4 px wide (`dfdcal target`), and a blur radius R
+#: of 450 px is beyond any kernel a table may hold (dfdcal.depth.runtime.MAX_KERNEL).
+MAX_EDGE_HALF_WIDTH_PX = 1024.0
+#: Datasets sampled on one grid: x_px (LSF, ESF) and freq_cy_per_px (MTF).
+_SAME_LENGTH = (("x_px", "lsf", "lsf_sigma", "esf"), ("freq_cy_per_px", "mtf"))
 _EDGE_ATTRS = ("angle_deg", "center_xy_px", "orientation", "used", "reject_reason")
 
 
@@ -69,6 +75,8 @@ class CaptureMeasurement:
     n_frames: int
     images: list[str]
     edges: list[EdgeMeasurement] = field(default_factory=list)
+    #: what was left out and why (frames over-exposed among good ones); attr "notes" (JSON)
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -108,6 +116,8 @@ def write_measurements(path, ms: MeasurementSet) -> str:
             g = caps.create_group(cap.name)
             g.attrs.update(distance_m=cap.distance_m, f_number=cap.f_number,
                            n_frames=cap.n_frames, images=json.dumps(list(cap.images)))
+            if cap.notes:
+                g.attrs["notes"] = json.dumps(list(cap.notes))
             edges = g.create_group("edges")
             for k, e in enumerate(cap.edges):
                 eg = edges.create_group(str(k))
@@ -124,51 +134,64 @@ def write_measurements(path, ms: MeasurementSet) -> str:
 def read_measurements(path) -> MeasurementSet:
     """Read a measurements file; InputError names the file and what is wrong (one line:
     unreadable, wrong format or version, content hash or Fletcher-32 checksum failing,
-    missing or malformed objects)."""
+    missing or malformed objects). Hostile files are refused from their metadata (links,
+    sizes, types: dfdcal.io.h5read)."""
     path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except (FileNotFoundError, OSError) as e:
-        raise InputError(f"{path}: cannot open as HDF5 ({e.__class__.__name__}); "
-                         "pass the file written by `dfdcal measure`") from None
-    with f:
-        try:
-            check_version(path, f.attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
-            digest = check_content(path, f, "dfdcal measure")
-            ms = _read(f)
-        except InputError:
-            raise
-        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as e:
-            raise InputError(f"{path}: not a valid measurements file ({e.__class__.__name__}: "
-                             f"{str(e).splitlines()[0] if str(e) else ''}); pass the file "
-                             "written by `dfdcal measure`") from None
+    with H5Reader(path, "pass the file written by `dfdcal measure`") as r:
+        f = r.file
+        attrs = r.attrs(f)
+        check_version(path, attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
+        digest = check_content(path, f, "dfdcal measure")
+        cam = r.value(attrs, "camera", "/", "json")
+        group = r.get(f, "capture", required=False)
+        cs = (CaptureSettings.from_attrs(r.attrs(group)) if group is not None else
+              CaptureSettings(cam.get("response", "linear"), cam.get("black_level", 0.0),
+                              cam.get("white_level", 65535.0)))
+        ms = MeasurementSet(
+            camera=camera_codec.from_dict(cam), response=cs.response,
+            black_level=cs.black_level, white_level=cs.white_level,
+            chart_id=r.value(attrs, "chart_id", "/", "text", ""), channel=cs.channel,
+            image_size_px=cs.image_size_px)
+        captures = r.get(f, "captures")
+        for name in r.names(captures):
+            ms.captures.append(_read_capture(r, r.get(captures, name)))
     ms.content_sha256 = digest
     return ms
-
-
-def _read(f) -> MeasurementSet:
-    """The MeasurementSet of an open file whose version and content hash were checked."""
-    cam = json.loads(f.attrs["camera"])
-    cs = (CaptureSettings.from_attrs(f["capture"].attrs) if "capture" in f else
-          CaptureSettings(cam.get("response", "linear"), cam.get("black_level", 0.0),
-                          cam.get("white_level", 65535.0)))
-    ms = MeasurementSet(
-        camera=camera_codec.from_dict(cam), response=cs.response,
-        black_level=cs.black_level, white_level=cs.white_level,
-        chart_id=str(f.attrs.get("chart_id", "")), channel=cs.channel,
-        image_size_px=cs.image_size_px)
-    for name, g in f["captures"].items():
-        cap = CaptureMeasurement(name, float(g.attrs["distance_m"]), float(g.attrs["f_number"]),
-                                 int(g.attrs["n_frames"]), json.loads(g.attrs["images"]))
-        for k in sorted(g["edges"], key=int):
-            eg = g["edges"][k]
-            arrays = {n: eg[n][()] for n in _ARRAYS}
-            extra = {a: (v.item() if hasattr(v, "item") else v)
-                     for a, v in eg.attrs.items() if a not in _EDGE_ATTRS}
-            cap.edges.append(EdgeMeasurement(
-                **arrays, angle_deg=float(eg.attrs["angle_deg"]),
-                center_xy_px=tuple(float(v) for v in eg.attrs["center_xy_px"]),
-                orientation=str(eg.attrs["orientation"]), used=bool(eg.attrs["used"]),
-                reject_reason=str(eg.attrs["reject_reason"]), extra=extra))
-        ms.captures.append(cap)
     return ms
+
+
+def _read_capture(r: H5Reader, g) -> CaptureMeasurement:
+    a = r.attrs(g)
+    cap = CaptureMeasurement(g.name.rsplit("/", 1)[-1], float(r.value(a, "distance_m", g.name, "number")),
+                             float(r.value(a, "f_number", g.name, "number")),
+                             int(r.value(a, "n_frames", g.name, "number")),
+                             r.value(a, "images", g.name, "json"),
+                             notes=r.value(a, "notes", g.name, "json", []))
+    edges = r.get(g, "edges")
+    names = r.names(edges)
+    if not all(k.isdigit() for k in names):
+        r.fail(edges.name, "edge groups MUST be named 0, 1, 2, ...")
+    for k in sorted(names, key=int):
+        eg = r.get(edges, k)
+        ea = r.attrs(eg)
+        arrays = {n: r.floats(eg, n, ndim=1) for n in _ARRAYS}
+        for group in _SAME_LENGTH:
+            if len({arrays[n].size for n in group}) > 1:
+                r.fail(eg.name, f"datasets {', '.join(group)} MUST have the same length")
+        x = arrays["x_px"]
+        if not (all(np.all(np.isfinite(v)) for v in arrays.values()) and np.all(np.diff(x) > 0)
+                and x.size and np.max(np.abs(x)) <= MAX_EDGE_HALF_WIDTH_PX):
+            r.fail(eg.name, "datasets MUST be finite, x_px strictly increasing within "
+                   f"+-{MAX_EDGE_HALF_WIDTH_PX:g} px")
+        center = ea.get("center_xy_px")
+        if not (isinstance(center, np.ndarray) and center.shape == (2,) and center.dtype.kind in "fiu"):
+            r.fail(eg.name, "attribute center_xy_px MUST be two numbers")
+        extra = {n: v for n, v in ea.items()
+                 if n not in _EDGE_ATTRS and not isinstance(v, Unreadable)}
+        cap.edges.append(EdgeMeasurement(
+            **arrays, angle_deg=float(r.value(ea, "angle_deg", eg.name, "number")),
+            center_xy_px=tuple(float(v) for v in center),
+            orientation=r.value(ea, "orientation", eg.name, "text"),
+            used=bool(r.value(ea, "used", eg.name, "number")),
+            reject_reason=r.value(ea, "reject_reason", eg.name, "text"), extra=extra))
+    return cap
