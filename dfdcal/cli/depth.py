@@ -166,6 +166,7 @@ def _stack(stacked: bool, output: str):
 
 def _write_plots(outcome, plots: dict, single: bool) -> None:
     from dfdcal.depth.batch import NAME
+    from dfdcal.io.atomic import output_dir
     from dfdcal.plots.depth import write_colour_png, write_preview
 
     r = outcome.result
@@ -174,6 +175,8 @@ def _write_plots(outcome, plots: dict, single: bool) -> None:
             continue
         path = value if single or NAME in value else str(Path(value) / f"{NAME}{_PLOT_SUFFIX[kind]}")
         path = path.replace(NAME, outcome.name)
+        if not single:
+            output_dir(Path(path).parent)    # the folder named by --colour/--preview
         if kind == "colour":
             write_colour_png(path, r.depth, outcome.table_range)
         else:

@@ -71,14 +71,15 @@ NAME_FIELD = "{name}"
 
 def _check_output(value) -> None:
     """A file output, or (dfdcal depth with many pairs) a folder or a {name} template: the
-    folder is checked as an output folder, created if only its last component is missing."""
-    from dfdcal.io.atomic import check_output, output_dir
+    folder is checked as an output folder (made at the first write, if only its last
+    component is missing)."""
+    from dfdcal.io.atomic import check_output, check_output_dir
 
     text = str(value)
     if NAME_FIELD in text:
-        output_dir(Path(text.replace(NAME_FIELD, "x")).parent)
+        check_output_dir(Path(text.replace(NAME_FIELD, "x")).parent)
     elif text.endswith(("/", os.sep)) or Path(text).is_dir():
-        output_dir(text)
+        check_output_dir(text)
     else:
         check_output(text)
 

@@ -21,6 +21,7 @@ import numpy as np
 from dfdcal.depth import runtime
 from dfdcal.depth.maps import RUNTIME_SIGMA_FIELDS, Summary, sigma_map, summarize
 from dfdcal.errors import InputError
+from dfdcal.io.atomic import output_dir
 
 #: The inverse-filtering baseline (eq. 41-62), estimated through the same seam.
 INVERSE_FILTER = "inverse-filter"
@@ -301,6 +302,9 @@ def process_pair(cache: EstimatorCache, reader, pair: Pair, index: int,
         msg = runtime.brightness_warning(cache.table, i1, i2)
         result = cache.estimate(i1, i2)
         paths = outputs.paths(pair) if outputs else {}
+        if outputs is not None and not outputs.single:
+            for path in paths.values():      # the folder named by -o etc., made at first use
+                output_dir(path.parent)
         write_maps(cache.table, result, paths)
     except (InputError, ValueError, OSError) as e:
         where = pair.image1 if isinstance(pair.image1, str) else pair.name

@@ -265,13 +265,20 @@ def _hash_object(h, obj, path: str, known: dict) -> None:
     """Object record, its attribute records, then its members (groups), sec. 5.1."""
     if isinstance(obj, h5py.Dataset):
         data = known[path] if path in known else _read(obj, path)
-        h.update(b"D" + _field(_utf8(path)) + _encode_value(data))
+        try:
+            h.update(b"D" + _field(_utf8(path)) + _encode_value(data))
+        except ContentError as e:
+            raise ContentError(f"{path}: {e}") from None
     else:
         h.update(b"G" + _field(_utf8(path)))
     for name in sorted(obj.attrs, key=_utf8):
         if path == "/" and name in CONTENT_EXCLUDED:
             continue
-        h.update(b"A" + _field(_utf8(path)) + _field(_utf8(name)) + _encode_value(obj.attrs[name]))
+        try:
+            value = _encode_value(obj.attrs[name])
+        except ContentError as e:
+            raise ContentError(f"{path} attribute {name}: {e}") from None
+        h.update(b"A" + _field(_utf8(path)) + _field(_utf8(name)) + value)
     if isinstance(obj, h5py.Group):
         for name in sorted(obj, key=_utf8):
             if not isinstance(obj.get(name, getlink=True), h5py.HardLink):
@@ -675,8 +682,8 @@ def _dataset_problems(d: dict, problems) -> int | None:
 
 
 def _group_problems(f, k, problems) -> dict:
-    """Checklist item 10: /camera, /regularization, /provenance; returns their attributes
-    (other groups are ignored, sec. 2)."""
+    """Checklist item 10: /camera, /regularization, /provenance and the optional /capture;
+    returns their attributes (other groups are ignored, sec. 2)."""
     groups = {}
     for g, names in _GROUPS.items():
         obj, problem = member(f, g)
@@ -708,7 +715,14 @@ def _group_problems(f, k, problems) -> dict:
                         f"kernel size {k}")
     problems += [f"/regularization: {n} MUST be >= 0" for n in ("lambda_smooth", "lambda_tail")
                  if _number(reg.get(n)) is not None and not _number(reg[n]) >= 0]
-    if "capture" in groups:
+    obj, problem = member(f, "capture")           # optional (format 1.1, sec. 7)
+    if problem is None and obj is not None and not isinstance(obj, h5py.Group):
+        problem = "MUST be a group"
+    if problem is None and obj is not None:
+        groups["capture"], problem = safe_attrs(obj)
+    if problem:
+        problems.append(f"/capture: {problem}")
+    elif "capture" in groups:
         problems += _capture_problems(groups["capture"])
     return groups
 

@@ -14,7 +14,7 @@ import json
 import h5py
 import numpy as np
 
-from dfdcal.depth.runtime import (MAX_READ_BYTES, Unreadable, dataset_problem, member,
+from dfdcal.depth.runtime import (MAX_READ_BYTES, Unreadable, chunk_problem, dataset_problem, member,
                                   member_names, open_hdf5, safe_attrs)
 from dfdcal.errors import InputError
 
@@ -91,10 +91,15 @@ class H5Reader:
         ds = self.get(group, name, h5py.Dataset, required)
         if ds is None:
             return None
-        problem = dataset_problem(ds, min(MAX_DATASET_BYTES, self.budget), kinds)
+        problem = dataset_problem(ds, min(MAX_DATASET_BYTES, self.budget), kinds) \
+            or chunk_problem(ds)
         if problem:
             self.fail(ds.name, problem)
-        value = ds[()]
+        try:
+            value = ds[()]
+        except OSError as e:
+            self.fail(ds.name, "cannot be read, its Fletcher-32 checksum or compressed data is "
+                      f"corrupted ({str(e).splitlines()[0]})")
         self.budget -= np.asarray(value).nbytes
         return value
 

@@ -141,7 +141,6 @@ def read_measurements(path) -> MeasurementSet:
         f = r.file
         attrs = r.attrs(f)
         check_version(path, attrs, FORMAT, FORMAT_VERSION, "dfdcal measure")
-        digest = check_content(path, f, "dfdcal measure")
         cam = r.value(attrs, "camera", "/", "json")
         group = r.get(f, "capture", required=False)
         cs = (CaptureSettings.from_attrs(r.attrs(group)) if group is not None else
@@ -155,7 +154,8 @@ def read_measurements(path) -> MeasurementSet:
         captures = r.get(f, "captures")
         for name in r.names(captures):
             ms.captures.append(_read_capture(r, r.get(captures, name)))
-    ms.content_sha256 = digest
+        # last: a malformed object is named by the checks above, a changed one by the hash
+        ms.content_sha256 = check_content(path, f, "dfdcal measure")
     return ms
     return ms
 

@@ -190,7 +190,6 @@ class PSFFile:
         f = r.file
         a = r.attrs(f)
         check_version(self.path, a, FORMAT, FORMAT_VERSION, "dfdcal fit")
-        self.content_sha256 = check_content(self.path, f, "dfdcal fit")
         self.family = r.value(a, "family", "/", "text")
         self.chosen_by = r.value(a, "chosen_by", "/", "text", "")
         self.param_names = tuple(str(n) for n in r.value(a, "param_names", "/", "json"))
@@ -232,6 +231,8 @@ class PSFFile:
         g = r.get(f, "measured", required=False)
         self.measured = (None if g is None else
                          MeasuredTable(**{k: np.asarray(r.data(g, k)) for k in MEASURED_FIELDS}))
+        # last: a malformed object is named by the checks above, a changed one by the hash
+        self.content_sha256 = check_content(self.path, f, "dfdcal fit")
 
     @property
     def camera(self) -> Camera:

@@ -5,6 +5,7 @@ FIFO would block), attribute types checked, unknown objects ignored as the spec 
 import os
 import shutil
 import tracemalloc
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -85,17 +86,42 @@ def _zero_free_space(table):
     return path
 
 
-def test_unknown_objects_are_ignored(table):
-    """Sec. 2: unknown datasets, groups, links and attributes MUST be ignored, whatever
-    their storage, size, type or target (none is read)."""
+def _hostile_unknowns(f):
+    f.create_dataset("extra_huge", shape=(1 << 28,), dtype="f8")   # 2 GiB, unfiltered
+    f["extra_soft"] = h5py.SoftLink("/nowhere")
+    f["camera"].attrs["extra_compound"] = np.array((1, 2.0), dtype=[("a", "i4"), ("b", "f8")])
+
+
+def test_unknown_objects_of_a_1_0_table_are_ignored(tmp_path):
+    """Sec. 2: in a 1.0 table (no content hash) unknown datasets, groups, links and
+    attributes MUST be ignored, whatever their storage, size, type or target (none is read)."""
+    table = shutil.copy(Path(__file__).parents[1] / "io" / "data" / "table-1.0.h5",
+                        tmp_path / "t.h5")
     with h5py.File(table, "r+") as f:
-        f.create_dataset("extra_huge", shape=(1 << 28,), dtype="f8")   # 2 GiB, unfiltered
+        _hostile_unknowns(f)
         f.create_group("extra_group").attrs["x"] = np.ones((2, 2))
-        f["extra_soft"] = h5py.SoftLink("/nowhere")
-        f["camera"].attrs["extra_compound"] = np.array((1, 2.0), dtype=[("a", "i4"), ("b", "f8")])
         f.attrs["extra_reference"] = f.ref
     assert runtime.check_table(table) == []
-    assert runtime.load_table(table).entries == 64
+    assert runtime.load_table(table).entries > 0
+
+
+def test_unknown_objects_of_a_1_1_table_are_hashed_not_trusted(table):
+    """From 1.1 the content hash covers every object (sec. 5.1): benign unknown objects
+    that a newer writer sealed are accepted; unhashable or oversized ones are refused
+    from their metadata, without being read."""
+    with h5py.File(table, "r+") as f:
+        f.create_dataset("extra_small", data=np.arange(3.0))
+        f.create_group("extra_group").attrs["x"] = np.ones((2, 2))
+        f.attrs[runtime.CONTENT_ATTR] = runtime.content_sha256(f)   # as that writer seals
+    assert runtime.check_table(table) == []
+    tracemalloc.start()
+    with h5py.File(table, "r+") as f:
+        _hostile_unknowns(f)
+    problems = runtime.check_table(table)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert len(problems) == 1 and "extra" in problems[0], problems
+    assert peak < 256 << 20          # the 2 GiB dataset was never read
 
 
 @pytest.mark.parametrize("where, attr, value, expect", [

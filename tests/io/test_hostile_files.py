@@ -11,6 +11,7 @@ from _fuzz import make_corpus, run_cases
 
 from dfdcal.depth.runtime import MAX_MEMBERS
 from dfdcal.errors import InputError
+from dfdcal.io.format import seal
 from dfdcal.io.measurements import read_measurements
 from dfdcal.io.psffile import read_psf_file
 
@@ -100,13 +101,25 @@ def test_attribute_and_object_types_give_one_line(corpus, tmp_path, kind, edit, 
     assert str(e.value).startswith(str(path)) and expect in str(e.value) and "\n" not in str(e.value)
 
 
-def test_unknown_objects_are_ignored(corpus, tmp_path):
-    def extra(f):
+def test_unknown_objects_are_hashed_not_trusted(corpus, tmp_path):
+    """1.1 files: the content hash covers every object, so unknown objects a newer writer
+    sealed are read past (ignored), and unhashable or huge ones are refused in one line,
+    from their metadata."""
+    def benign(f):
+        f.create_dataset("unknown_small", data=np.arange(3.0))
+        f.create_group("unknown_group").attrs["note"] = "from a newer writer"
+        seal(f)
+
+    def hostile(f):
         f.create_dataset("unknown_huge", shape=(1 << 28,), dtype="f8")
         f[EDGE if EDGE in f else "map"].attrs["unknown_compound"] = np.array(
             (1, 2.0), dtype=[("a", "i4"), ("b", "f8")])
-        f.create_group("unknown_group")
 
-    ms = read_measurements(_copy(corpus, "measurements", tmp_path, extra))
-    assert len(ms.captures) == 6 and "unknown_compound" not in ms.captures[0].edges[0].extra
-    assert read_psf_file(_copy(corpus, "psf", tmp_path, extra)).family == "pillbox-gauss"
+    ms = read_measurements(_copy(corpus, "measurements", tmp_path, benign))
+    assert len(ms.captures) == 6
+    assert read_psf_file(_copy(corpus, "psf", tmp_path, benign)).family == "pillbox-gauss"
+    for kind, read in (("measurements", read_measurements), ("psf", read_psf_file)):
+        with pytest.raises(InputError) as e:
+            read(_copy(corpus, kind, tmp_path, hostile))
+        assert "\n" not in str(e.value) and "unknown_" in str(e.value)
+
