@@ -41,7 +41,8 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
                            lambda_smooth, lambda_tail, tail_power, method, auto_lambda,
                            posterior_samples, seed)
     with progress_bar("h3 entries", "entry") as (progress, _):
-        table = build_table_file(request, progress=progress)
+        table = build_table_file(request, progress=progress,
+                                 warn=lambda line: click.echo(f"dfdcal: {line}", err=True))
     if auto_lambda:
         click.echo(table.regularization["auto"])
     click.echo(f"wrote {output}: {len(table.depth_m)} entries, k = {table.kernel_size}, "

@@ -49,12 +49,24 @@ def default_kernel_size(lens, near_m: float, far_m: float) -> int:
     """Default k = 2 ceil(2.2 s3) + 1, s3 = sqrt(var2 - var1) the rms width of the true
     ratio at the end of the range farthest from focus (37 for the reference camera).
     Chosen by depth error with a 65-px window (docs/h3-regularization.md): larger kernels
-    fit h2 better but leave fewer valid pixels in the window."""
+    fit h2 better but leave fewer valid pixels in the window. ``table_sizes`` caps it at the
+    PSF size m: h3 is no wider than h2 = h1 (x) h3 (supports add under convolution)."""
     f1, f2 = lens.camera.f_numbers
     s3 = max(np.sqrt(max(lens.psf(d, f2).variance_px2() - lens.psf(d, f1).variance_px2(),
                          MIN_RATIO_VARIANCE_PX2))
              for d in (near_m, far_m))
     return 2 * int(np.ceil(DEFAULT_HALF_WIDTH_S3 * s3)) + 1
+
+
+def table_sizes(lens, near_m: float, far_m: float, entries: int, spacing: str,
+                kernel_size: int | None = None):
+    """(depths, k, m) of a table: the depth grid, the h3 size k (None ->
+    ``default_kernel_size``, at most m) and the h1/h2 size m (``psf_size``). Cheap: no PSF
+    is sampled, so a request can be checked before any work."""
+    depths = depth_grid(near_m, far_m, entries, spacing)
+    m = psf_size(lens, depths)
+    k = kernel_size if kernel_size is not None else min(default_kernel_size(lens, near_m, far_m), m)
+    return depths, k, m
 
 
 def ratio_entry(lens, depth_m: float, k: int, reg: Regularization, m: int) -> Entry:
@@ -80,7 +92,7 @@ def build_table(lens, near_m: float, far_m: float, entries: int = DEFAULT_ENTRIE
     entries, spacing : int, "inverse" | "linear"
         Number of depths and their spacing (uniform in 1/D by default).
     kernel_size : odd int or None
-        k; None -> ``default_kernel_size``.
+        k; None -> ``default_kernel_size`` capped at the PSF size (``table_sizes``).
     reg : Regularization
         The explicit trade-offs of eq. (81) (defaults: docs/h3-regularization.md).
     auto_lambda : bool
@@ -96,13 +108,11 @@ def build_table(lens, near_m: float, far_m: float, entries: int = DEFAULT_ENTRIE
         Called after each entry (dfdcal.progress).
     """
     lens.camera.range_side(near_m, far_m)   # OpticsError when the range straddles focus
-    depths = depth_grid(near_m, far_m, entries, spacing)
-    k = kernel_size if kernel_size is not None else default_kernel_size(lens, near_m, far_m)
+    depths, k, m = table_sizes(lens, near_m, far_m, entries, spacing, kernel_size)
     check_kernel_size(k)
     auto = choose_lambda_lcurve(lens, depths, k, reg.lambda_tail, reg.tail_power) if auto_lambda else None
     if auto:
         reg = dataclasses.replace(reg, lambda_smooth=auto.lambda_smooth)
-    m = psf_size(lens, depths)
     ents = []
     for d in depths:
         ents.append(ratio_entry(lens, d, k, reg, m))

@@ -15,7 +15,8 @@ from dfdcal.errors import InputError
 from dfdcal.io.table import TableData, write_table
 from dfdcal.optics.camera import OpticsError
 from dfdcal.progress import Progress
-from dfdcal.table.build import DEFAULT_ENTRIES, DEFAULT_SPACING, build_table
+from dfdcal.table.budget import shortfall
+from dfdcal.table.build import DEFAULT_ENTRIES, DEFAULT_SPACING, build_table, table_sizes
 from dfdcal.table.regularization import Regularization
 from dfdcal.table.solvers import MIN_KERNEL_SIZE
 from dfdcal.table.source import open_source
@@ -81,16 +82,70 @@ class TableRequest:
         return " ".join(shlex.quote(p) for p in parts)
 
 
-def build_table_file(request: TableRequest, progress: Progress | None = None) -> TableData:
+def check_request(request: TableRequest, src, reg: Regularization) -> None:
+    """Refuse, before any work, a request that cannot be built: a kernel wider than the
+    PSFs it relates (h3 is no wider than h2 = h1 (x) h3, supports add under convolution,
+    so its pixels beyond m could only be zero) or one that does not fit in memory
+    (dfdcal.table.budget). InputError names the option and what to do."""
+    src.lens.camera.range_side(request.near_m, request.far_m)  # OpticsError across focus
+    try:
+        # m over the two ends only is a lower bound of m (it never exceeds the maximum over
+        # all depths), so a request refused with it is refused before sampling all depths
+        _, k, m = table_sizes(src.lens, request.near_m, request.far_m, 2, "linear",
+                              request.kernel_size)
+        _check_memory(request, k, m, reg)
+        _, k, m = table_sizes(src.lens, request.near_m, request.far_m, request.entries,
+                              request.spacing, request.kernel_size)
+    except ValueError as e:
+        if isinstance(e, (InputError, OpticsError)):
+            raise
+        raise InputError(f"build-table: {e}") from None
+    if k > m:
+        raise InputError(f"--kernel-size {k}: wider than the PSFs h1, h2 it relates ({m} px "
+                         f"over {request.near_m:g}-{request.far_m:g} m); h3 (h2 = h1 (x) h3) "
+                         f"is no wider than h2: use --kernel-size {m} or less")
+    _check_memory(request, k, m, reg)
+
+
+def _check_memory(request: TableRequest, k: int, m: int, reg: Regularization) -> None:
+    problem = shortfall(request.entries, k, m, reg.method)
+    if problem:
+        raise InputError(f"build-table: {problem}")
+
+
+def extrapolation_warning(request: TableRequest, src) -> str | None:
+    """One line when [near, far] reaches past the distances the source was calibrated at
+    (``Source.calibrated_m``; the built-in reference lens has none), else None."""
+    if src.calibrated_m is None:
+        return None
+    lo, hi = src.calibrated_m
+    if lo <= min(request.near_m, request.far_m) and max(request.near_m, request.far_m) <= hi:
+        return None
+    return (f"warning: --near {request.near_m:g} --far {request.far_m:g} m extrapolates past "
+            f"the calibrated distances {lo:.3f}-{hi:.3f} m of {request.source}: the PSF model "
+            f"is not checked against measurements there")
+
+
+def build_table_file(request: TableRequest, progress: Progress | None = None,
+                     warn=None) -> TableData:
     """Build the table ``request`` asks for (eq. 81 per entry, dfdcal.table.build), record
     its provenance and write it to ``request.output`` (dfdcal.io.table); returns the table.
 
     The /provenance ``command_line`` is ``request.command_line``; ``family`` and
     ``source_sha256`` come from the source. ``progress(done, total, what)`` is called per
-    entry. Invalid options and a source without posterior samples raise InputError; a range
-    across the focus distance raises OpticsError; nothing is written then."""
+    entry, ``warn(line)`` with the extrapolation warning (``extrapolation_warning``).
+    Invalid options, a request that cannot fit in memory (``check_request``) and a source
+    without posterior samples raise InputError; a range across the focus distance raises
+    OpticsError; nothing is written then."""
     src = open_source(request.source)
-    reg = request.regularization()
+    try:
+        reg = request.regularization()
+    except ValueError as e:
+        raise InputError(f"build-table: {e}") from None
+    check_request(request, src, reg)
+    note = extrapolation_warning(request, src)
+    if note and warn:
+        warn(note)
     n_post = request.posterior_samples
     try:
         post = src.posterior(n_post, request.seed) if n_post > 0 and src.posterior else None

@@ -42,12 +42,14 @@ leaves residuals of 10-30 %.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg, signal, sparse
+from scipy.sparse.linalg import LinearOperator, cg
+
+from dfdcal.table.operators import NormalOperator, annulus_basis, tail_weight
 
 if TYPE_CHECKING:  # annotations only: regularization.py imports this module
     from dfdcal.table.regularization import Regularization
@@ -60,13 +62,15 @@ DEFAULT_SOLVER = "radial"
 #: Smallest kernel size: an odd k has a centre pixel, and the second difference of eq. (80)
 #: needs three taps.
 MIN_KERNEL_SIZE = 3
-#: Sub-samples per pixel side when the 1-px annuli are integrated over the pixels: 8 x 8
-#: resolves the annulus boundaries well enough that the lift reproduces the profile to
-#: rounding. Every table depends on it: changing it changes every table_id.
-ANNULUS_SUPERSAMPLE = 8
-#: Kernel sizes whose annulus basis and 2-D penalties are cached (a table uses one k; the
-#: benchmarks compare a few).
-_CACHED_SIZES = 8
+#: Relative residual ||P (b - M h)|| / ||P (b - M h0)|| at which the conjugate gradients of
+#: the "2d" solver stop: the kernel then matches the direct (Cholesky) solution to ~1e-7
+#: of its peak, below the float32 rounding (6e-8 relative) of the stored table only after
+#: the symmetrization; tests/table/test_solvers.py checks 1e-5 at small k.
+CG_RTOL = 1e-10
+#: Iteration cap of the conjugate gradients, in units of the number of unknowns' square
+#: root k: CG on an SPD system converges in at most k^2 steps in exact arithmetic; the
+#: regularized systems of eq. (81) take a few k (docs/build-table-scaling.md).
+CG_MAXITER_PER_K = 50
 
 
 @dataclass(frozen=True)
@@ -116,19 +120,6 @@ def smoothness_operator(k: int) -> np.ndarray:
     return linalg.circulant(np.r_[-2.0, 1.0, np.zeros(k - 3), 1.0]) if k >= 3 else np.zeros((k, k))
 
 
-def laplacian_2d(k: int) -> np.ndarray:
-    """The 2-D analogue of [C_C]: the circulant 5-point Laplacian on a k x k grid."""
-    D, I = smoothness_operator(k), np.eye(k)
-    return np.kron(I, D) + np.kron(D, I)
-
-
-def tail_weight(r: np.ndarray, k: int, power: float) -> np.ndarray:
-    """Diagonal of [T_D] in eq. (80): w(r) = (r / c)^p with c = k // 2, so the penalty is 0
-    at the centre, 1 at the kernel border, and grows with the distance from the centre."""
-    c = max(k // 2, 1)
-    return (np.abs(r) / c) ** power
-
-
 def _penalized(AtA, penalties) -> np.ndarray:
     """A'A + sum l B'B of eq. (81), each lambda scaled relative to the data term (module docs)."""
     scale = np.trace(AtA)
@@ -165,18 +156,6 @@ def solve_profile(h1y: np.ndarray, h2y: np.ndarray, k: int, reg: Regularization)
     return 0.5 * (p + p[::-1])  # exact mirror symmetry (the problem is symmetric)
 
 
-@functools.lru_cache(maxsize=_CACHED_SIZES)
-def _annulus_basis(k: int, supersample: int = ANNULUS_SUPERSAMPLE) -> np.ndarray:
-    """Pixel-integrated unit-density annuli [c+1, k, k]: annulus i covers i-1/2 <= r < i+1/2."""
-    c = k // 2
-    s = (np.arange(supersample) + 0.5) / supersample - 0.5
-    fine = (np.arange(k)[:, None] - c + s[None, :]).ravel()
-    r = np.hypot(fine[:, None], fine[None, :])
-    ring = np.floor(r + 0.5).astype(int)
-    B = np.stack([(ring == i) for i in range(c + 1)]).astype(float)
-    return B.reshape(c + 1, k, supersample, k, supersample).sum(axis=(2, 4)) / supersample**2
-
-
 def lift_profile(profile: np.ndarray) -> np.ndarray:
     """Circularly symmetric k x k kernel whose projection (eq. 77) is ``profile``.
 
@@ -184,10 +163,11 @@ def lift_profile(profile: np.ndarray) -> np.ndarray:
     annulus i reaches columns |x| <= i, so the projections form a triangular system that is
     solved exactly. The result stays inside the disc r <= c + 1/2 (no cropping)."""
     k = len(profile)
-    B = _annulus_basis(k)
-    P = B.sum(axis=1)                      # projections, [c+1, k]
+    B = annulus_basis(k)
+    columns = sparse.kron(np.ones((k, 1)), sparse.eye(k), format="csr")   # sum over y
+    P = (B @ columns).toarray()                               # projections, [c+1, k]
     g = linalg.lstsq(P.T, profile)[0]
-    return np.tensordot(g, B, axes=1)
+    return (B.T @ g).reshape(k, k)
 
 
 # --- "radial" and "2d": the 2-D problem ----------------------------------------------------
@@ -200,45 +180,43 @@ def _symmetrize(h: np.ndarray) -> np.ndarray:
     return sum(hs) / len(hs)
 
 
-def _normal_2d(h1, h2, k: int, reg: Regularization):
-    """Penalized normal matrix and right-hand side of eq. (81) in 2-D, over k^2 pixels.
-
-    (A'A)[j, j'] = R[j - j'] with R the autocorrelation of h1, and (A'b)[j] the correlation
-    of h2 with h1, so the (m+k-1)^2 x k^2 matrix A is never formed."""
-    m = h1.shape[0]
-    R = signal.correlate(h1, h1, mode="full")          # index d + (m - 1)
-    R = np.pad(R, max(0, k - m))
-    off = R.shape[0] // 2
-    yy, xx = np.divmod(np.arange(k * k), k)
-    AtA = R[off + yy[:, None] - yy[None, :], off + xx[:, None] - xx[None, :]]
-    Atb = signal.correlate(np.pad(h2, k // 2), h1, mode="valid").ravel()
-    LtL, TtT = _penalties_2d(k, reg.tail_power)
-    return _penalized(AtA, [(reg.lambda_smooth, LtL), (reg.lambda_tail, TtT)]), Atb
-
-
-@functools.lru_cache(maxsize=_CACHED_SIZES)
-def _penalties_2d(k: int, tail_power: float):
-    """(L'L, T'T) on the k x k grid: the same for every entry of a table, so computed once."""
-    yy, xx = np.divmod(np.arange(k * k), k)
-    L = laplacian_2d(k)
-    T = tail_weight(np.hypot(yy - k // 2, xx - k // 2), k, tail_power)
-    return L.T @ L, np.diag(T**2)
-
-
-def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
-    """eq. (81) in 2-D: the k x k kernel h3 with h1 (x) h3 ~ h2 (eq. 73), k^2 unknowns."""
-    M, Atb = _normal_2d(h1, h2, k, reg)
-    return _symmetrize(_solve_unit_sum(M, Atb).reshape(k, k))
+def _radial(op: NormalOperator, k: int) -> np.ndarray:
+    """The circularly symmetric minimizer h3 = sum g_i B_i of eq. (81), B the annuli."""
+    B = annulus_basis(k)
+    G = op.gram(B)
+    g = _solve_unit_sum(0.5 * (G + G.T), B @ op.rhs.ravel(), np.asarray(B.sum(axis=1)).ravel())
+    return (B.T @ g).reshape(k, k)
 
 
 def solve_kernel_radial(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
     """eq. (81) in 2-D restricted to circularly symmetric kernels h3 = sum_i g_i B_i, B_i the
     pixel-integrated 1-px annuli of ``lift_profile``: the 2-D data term and operators of
-    ``solve_kernel_2d``, but only k // 2 + 1 unknowns (exact circular symmetry)."""
-    M, Atb = _normal_2d(h1, h2, k, reg)
-    B = _annulus_basis(k).reshape(k // 2 + 1, k * k).T      # [k^2, c+1]
-    g = _solve_unit_sum(B.T @ M @ B, B.T @ Atb, B.sum(axis=0))
-    return (B @ g).reshape(k, k)
+    ``solve_kernel_2d``, but only k // 2 + 1 unknowns (exact circular symmetry). The small
+    (c+1) x (c+1) system B M B' is built one annulus at a time (``NormalOperator.gram``)."""
+    op = NormalOperator(h1, h2, k, reg.lambda_smooth, reg.lambda_tail, reg.tail_power)
+    return _radial(op, k)
+
+
+def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization) -> np.ndarray:
+    """eq. (81) in 2-D: the k x k kernel h3 with h1 (x) h3 ~ h2 (eq. 73), k^2 unknowns.
+
+    Matrix-free: conjugate gradients on the normal equations M h = A'b restricted to the
+    affine set sum(h) = 1 (h = h0 + z, z projected onto sum(z) = 0 at every product, so the
+    constraint holds exactly), warm-started from the radial solution h0, which already has
+    unit sum. M is applied by ``NormalOperator`` (FFT, stencil, diagonal)."""
+    op = NormalOperator(h1, h2, k, reg.lambda_smooth, reg.lambda_tail, reg.tail_power)
+    h0 = _radial(op, k)
+
+    def projected(v):
+        z = v.reshape(k, k) - v.mean()
+        y = op(z).ravel()
+        return y - y.mean()
+
+    r0 = (op.rhs - op(h0)).ravel()
+    r0 -= r0.mean()
+    M = LinearOperator((k * k, k * k), matvec=projected, dtype=float)
+    z, _ = cg(M, r0, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER_PER_K * k)
+    return _symmetrize(h0 + (z - z.mean()).reshape(k, k))
 
 
 # --- eq. (82) and one entry -------------------------------------------------------------

@@ -3,7 +3,8 @@
 The SOURCE argument of `dfdcal build-table` is either a psf.h5 (dfdcal.io.psffile: the
 MAP lens, the file's sha256 and its posterior samples) or ``"reference"``, the built-in
 reference camera with a thin-lens pillbox PSF (no file behind it; its identity is the
-sha256 of the lens description).
+sha256 of the lens description). A psf.h5 also gives the range of distances its fit was
+measured at (the /residuals ``distance_m`` of its edges); the reference lens has none.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
+
+import numpy as np
 
 #: SOURCE value of `dfdcal build-table` for the built-in reference camera (no psf.h5).
 REFERENCE_SOURCE = "reference"
@@ -27,6 +30,7 @@ class Source:
     family: str
     source_sha256: str
     posterior: object = None      # callable (m, seed) -> list of lenses, or None
+    calibrated_m: tuple[float, float] | None = None   # measured distances' range; None: none
 
 
 def describe_sha256(lens) -> str:
@@ -46,4 +50,7 @@ def open_source(source: str) -> Source:
         return Source(lens, lens.family, describe_sha256(lens))
     from dfdcal.io.psffile import read_psf_file
     p = read_psf_file(source)
-    return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses)
+    distances = p.residuals.get("distance_m")
+    calibrated = ((float(np.min(distances)), float(np.max(distances)))
+                  if distances is not None and len(distances) else None)
+    return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses, calibrated)
