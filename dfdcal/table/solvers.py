@@ -27,9 +27,14 @@ Three ways to the 2-D kernel the runtime needs (``Regularization.method``, one o
               radial-OTF lift, which is band-limited and must be cropped).  Fastest, and the
               paper's own 1-D formulation; it controls only the axis-aligned frequencies.
 ``"radial"``  solve the 2-D eq. (81) over circularly symmetric kernels h3 = sum g_i B_i
-              (the same annuli): 2-D data term and operators, k // 2 + 1 unknowns.
-``"2d"``      solve the 2-D eq. (81) for all k^2 pixels (normal matrix from the
-              autocorrelation of h1); slow, and it overfits the pixel grid.
+              (the same annuli): 2-D data term and operators, k // 2 + 1 unknowns, a
+              small dense system built one annulus at a time.
+``"2d"``      solve the 2-D eq. (81) for all k^2 pixels by conjugate gradients, warm-
+              started from the radial kernel; slower, and it overfits the pixel grid.
+
+The 2-D operators are applied, never stored (dfdcal.table.operators: FFT, stencil,
+diagonal): memory O((m + k)^2) per entry, not the O(k^4) of a dense normal matrix
+(docs/build-table-scaling.md).
 
 The default (``DEFAULT_SOLVER`` = "radial") and the lambdas were chosen by the runtime's
 depth error on simulated slanted scenes, with hold-out validation
@@ -63,13 +68,14 @@ DEFAULT_SOLVER = "radial"
 #: needs three taps.
 MIN_KERNEL_SIZE = 3
 #: Relative residual ||P (b - M h)|| / ||P (b - M h0)|| at which the conjugate gradients of
-#: the "2d" solver stop: the kernel then matches the direct (Cholesky) solution to ~1e-7
-#: of its peak, below the float32 rounding (6e-8 relative) of the stored table only after
-#: the symmetrization; tests/table/test_solvers.py checks 1e-5 at small k.
+#: the "2d" solver stop: with the default lambdas the kernel then matches the direct
+#: (Cholesky) solution to 1e-9 of its peak at k = 21-37, below the float32 rounding
+#: (6e-8) of the stored table; tests/table/test_scaling.py checks 1e-5.
 CG_RTOL = 1e-10
-#: Iteration cap of the conjugate gradients, in units of the number of unknowns' square
-#: root k: CG on an SPD system converges in at most k^2 steps in exact arithmetic; the
-#: regularized systems of eq. (81) take a few k (docs/build-table-scaling.md).
+#: Iteration cap of the conjugate gradients, in units of k (the square root of the number
+#: of unknowns): CG converges in at most k^2 steps in exact arithmetic; the regularized
+#: systems of eq. (81) need far fewer. At the cap the iterate is kept: it has unit sum and
+#: its eq. (82) residual is stored like any other.
 CG_MAXITER_PER_K = 50
 
 
