@@ -5,9 +5,10 @@ k = 37, 71, 141, 201, against the dense k^2 x k^2 normal equations where they fi
 Lens: the shipped fit tables/reference-psf.h5 (pillbox-gauss), at the depth range whose
 PSFs are wide enough for each k (k <= m, dfdcal.table.request). Each measurement runs in a
 fresh interpreter that loads h1, h2 (sampled once here), records its peak RSS
-(ru_maxrss), solves ``REPEATS`` entries and reports the time per entry, the peak of the
-arrays allocated meanwhile (tracemalloc: numpy reports its data buffers) and the growth of
-the peak RSS (0 when the solve stays below the peak the imports reached). The dense reference (tests/_dense_h3.py: the
+(ru_maxrss), solves one entry traced (tracemalloc: numpy reports its data buffers; the
+peak of the arrays allocated, caches included) and ``REPEATS`` more timed, and reports the
+time per entry and the growth of the peak RSS (0 when the solves stay below the peak the
+imports reached). The dense reference (tests/_dense_h3.py: the
 implementation before the matrix-free operators) is run where its 8 k^4 bytes are
 < ``DENSE_LIMIT_BYTES``.
 
@@ -42,8 +43,9 @@ PSF = ROOT / "tables" / "reference-psf.h5"
 #: (k, near, far): the range nearest focus whose PSFs (m) are at least k wide.
 CASES = [(37, 0.80, 0.95), (71, 0.65, 0.75), (141, 0.50, 0.60), (201, 0.40, 0.50)]
 SOLVERS = ("lift", "radial", "2d")
-#: Entries solved per measurement (the first one includes caches: the annulus basis).
-REPEATS = 2
+#: Timed entries per measurement, after a first, traced one (that one builds the caches:
+#: the annulus basis).
+REPEATS = 1
 #: The dense reference runs only where its normal matrix (8 k^4 bytes) stays below this.
 DENSE_LIMIT_BYTES = 1 << 30
 DOC = ROOT / "docs" / "build-table-scaling.md"
@@ -64,16 +66,18 @@ def solve():
     else:
         ratio_from_psfs(h1, h2, k, Regularization(method=solver))
 rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-t = []
+tracemalloc.start()      # a first solve, traced (tracemalloc would slow the timed ones)
+t0 = time.perf_counter()
+solve()
+t = [time.perf_counter() - t0]
+traced = tracemalloc.get_traced_memory()[1]
+tracemalloc.stop()
 for _ in range({repeats}):
     t0 = time.perf_counter()
     solve()
     t.append(time.perf_counter() - t0)
 rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-tracemalloc.start()      # one more solve, traced (tracemalloc slows the timed ones)
-solve()
-traced = tracemalloc.get_traced_memory()[1]
-print(json.dumps({{"seconds": min(t), "first_seconds": t[0], "traced_mib": traced / 2**20,
+print(json.dumps({{"seconds": min(t[1:]), "first_seconds": t[0], "traced_mib": traced / 2**20,
                   "mib": (rss1 - rss0) / 1024}}))
 """
 
@@ -141,15 +145,18 @@ def write(rows, e2e):
     lines = [
         "# build-table scaling", "",
         "Written by `python benchmarks/build_table_scaling.py` (lens: `tables/reference-psf.h5`; "
-        "each row in a fresh interpreter; time = the faster of 2 entries; memory = the peak of "
-        "the arrays allocated during the solve (tracemalloc) and the growth of the process's "
+        "each row in a fresh interpreter; time = a second entry (the first builds the caches); "
+        "memory = the peak of the arrays allocated during the first solve (tracemalloc) and the growth of the process's "
         "peak RSS, 0 where the solve stays below the peak the imports reached). `dense_*` is the previous implementation (dense k^2 x k^2 "
         "normal matrix, Cholesky; `tests/_dense_h3.py`), run where its 8 k^4 bytes stay below "
         f"{DENSE_LIMIT_BYTES / 2**30:g} GiB: at k = 141 it needs 3.2 GB, at k = 201 13 GB.", "",
         "The solvers (dfdcal/table/operators.py): A'A by an FFT product on an N x N grid "
         "(N >= m + k - 1), the Laplacian of eq. (80) by its stencil, the tail weight diagonal; "
         "`radial` builds its (k/2+1)^2 system one annulus at a time, `2d` runs conjugate "
-        "gradients on the unit-sum subspace, warm-started from the radial kernel. Memory per "
+        "gradients on the unit-sum subspace, warm-started from the radial kernel and "
+        "preconditioned by the circulant approximation of M on the k-periodic grid (4-6x "
+        "fewer iterations: 168 instead of 754 at k = 37, 231 instead of 1293 at k = 71). "
+        "Memory per "
         "entry is O(N^2), never O(k^4).", "",
         "| k | m | solver | s / entry | first entry, s | peak traced, MiB | peak RSS growth, MiB |",
         "|---|---|---|---|---|---|---|"]

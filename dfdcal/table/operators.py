@@ -34,6 +34,9 @@ ANNULUS_SUPERSAMPLE = 8
 #: Supersampled points integrated at once when the annulus basis is built: bounds that
 #: step's memory (~10 arrays of this many int64) to ~100 MB at any k.
 BASIS_BLOCK_SAMPLES = 1 << 20
+#: Floor of the preconditioner's symbol relative to its maximum: keeps it invertible where
+#: the unregularized symbol of h1 vanishes (a pillbox OTF has zeros).
+_PRECONDITIONER_FLOOR = 1e-12
 #: Kernel sizes whose annulus basis is cached (a table uses one k; the benchmarks a few).
 _CACHED_SIZES = 8
 
@@ -110,6 +113,7 @@ class NormalOperator:
         tr_tail = float(self._t2.sum())
         self.l1 = lambda_smooth * tr_data / tr_smooth if lambda_smooth > 0 else 0.0
         self.l2 = lambda_tail * tr_data / tr_tail if lambda_tail > 0 and tr_tail > 0 else 0.0
+        self._h1 = h1
         self.rhs = signal.correlate(np.pad(np.asarray(h2, float), k // 2), h1, mode="valid")
 
     def data(self, x: np.ndarray) -> np.ndarray:
@@ -125,6 +129,22 @@ class NormalOperator:
         if self.l2:
             y += self.l2 * self._t2 * x
         return y
+
+    def preconditioner(self):
+        """v -> C^-1 v for the circulant approximation C of M on the k-periodic grid (T. Chan's
+        preconditioner for Toeplitz systems): A'A by the k-periodic autocorrelation of h1
+        (symbol |DFT_k(h1 folded mod k)|^2), L'L exactly (L is circulant on k x k), T'T by
+        its mean. C is circulant, so it maps sum-zero kernels to sum-zero kernels."""
+        k, h1 = self.k, self._h1
+        folded = np.zeros((k, k))
+        idx = np.arange(h1.shape[0]) % k
+        np.add.at(folded, (idx[:, None], idx[None, :]), h1)
+        w = np.abs(fft.rfft2(folded)) ** 2
+        cu = 2.0 * np.cos(2.0 * np.pi * np.arange(k) / k)
+        lam = (cu[:, None] + cu[None, : k // 2 + 1]) - 4.0
+        symbol = w + self.l1 * lam**2 + self.l2 * float(self._t2.mean())
+        symbol = np.maximum(symbol, symbol.max() * _PRECONDITIONER_FLOOR)
+        return lambda v: fft.irfft2(fft.rfft2(v) / symbol, (k, k))
 
     def gram(self, B: sparse.csr_matrix) -> np.ndarray:
         """B M B' for a sparse basis B [n_basis, k^2] (rows are kernels), one basis kernel

@@ -218,10 +218,17 @@ def solve_kernel_2d(h1: np.ndarray, h2: np.ndarray, k: int, reg: Regularization)
         y = op(z).ravel()
         return y - y.mean()
 
+    inverse = op.preconditioner()
+
+    def preconditioned(v):
+        y = inverse(v.reshape(k, k)).ravel()
+        return y - y.mean()
+
     r0 = (op.rhs - op(h0)).ravel()
     r0 -= r0.mean()
     M = LinearOperator((k * k, k * k), matvec=projected, dtype=float)
-    z, _ = cg(M, r0, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER_PER_K * k)
+    C = LinearOperator((k * k, k * k), matvec=preconditioned, dtype=float)
+    z, _ = cg(M, r0, rtol=CG_RTOL, atol=0.0, maxiter=CG_MAXITER_PER_K * k, M=C)
     return _symmetrize(h0 + (z - z.mean()).reshape(k, k))
 
 

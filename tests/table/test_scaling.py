@@ -81,10 +81,11 @@ def test_a_141_px_request_builds_in_bounded_memory_and_warns_of_extrapolation(tm
     assert stderr.count("\n") == 0 and "extrapolates past the calibrated distances" in stderr
     _, _, _, base = _run_measured("--version")          # the interpreter alone
     # the bound: the interpreter with the build's modules (~100 MB, the sampling and solver
-    # modules pull in scipy.sparse, h5py) + the arrays the estimate counts; the dense
-    # normal matrix alone would take 8 k^4 = 3.2 GB
-    bound = base + 100 * 2**20 + estimate_bytes(2, 141, 181, "radial")
-    assert rss < bound < 8 * 141**4 / 4
+    # modules pull in scipy.sparse, h5py) + the arrays the estimate counts, times the safety
+    # factor the up-front check allows for temporaries; the dense normal matrix alone would
+    # take 8 k^4 = 3.2 GB
+    bound = base + 100 * 2**20 + MEMORY_SAFETY_FACTOR * estimate_bytes(2, 141, 181, "radial")
+    assert rss < bound < 8 * 141**4 / 4, (rss, base, bound)
     table = json.loads(__import__("h5py").File(out, "r")["provenance"].attrs["parameters"])
     assert table["psf_size"] == 181
 
