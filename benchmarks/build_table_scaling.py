@@ -158,7 +158,7 @@ def write(rows, e2e):
         "fewer iterations: 168 instead of 754 at k = 37, 231 instead of 1293 at k = 71). "
         "Memory per "
         "entry is O(N^2), never O(k^4).", "",
-        "| k | m | solver | s / entry | first entry, s | peak traced, MiB | peak RSS growth, MiB |",
+        "| k | m | solver | s / entry | first entry (traced), s | peak traced, MiB | peak RSS growth, MiB |",
         "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['k']} | {r['m']} | {r['solver']} | {r['seconds']:.3f} | {r['first_seconds']:.3f} "
               f"| {r['traced_mib']:.1f} | {r['mib']:.0f} |" for r in rows]

@@ -17,7 +17,7 @@ from dfdcal.cli.bars import progress_bar
 @click.option("--spacing", type=click.Choice(["inverse", "linear"]), default="inverse",
               show_default=True, help="Depth grid: uniform in 1/D (blur is affine in 1/D) or in D.")
 @click.option("--kernel-size", type=int, default=None,
-              help="Odd h3 size k [default: 2 ceil(2.5 s3) + 1, s3 the rms width of the ratio].")
+              help="Odd h3 size k, at most the PSF size [default: 2 ceil(2.2 s3) + 1, s3 the rms width of the ratio].")
 @click.option("--lambda-smooth", type=float, default=None,
               help="Smoothness weight lambda_1 of eq. (81), relative [default: see docs/h3-regularization.md].")
 @click.option("--lambda-tail", type=float, default=None, help="Tail weight lambda_2 of eq. (81), relative.")
