@@ -2,6 +2,7 @@
 builds in bounded memory, requests that cannot be built are refused up front in one line."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -61,17 +62,21 @@ def test_matrix_free_solvers_match_the_dense_normal_equations(lens, depth, m, k)
 
 def _run_measured(*args):
     """Run `dfdcal ARGS` in a fresh interpreter; (returncode, stdout, stderr, peak RSS bytes)."""
-    code = ("import resource, runpy, sys\n"
+    # VmHWM, not ru_maxrss: Linux carries ru_maxrss over fork + exec, so a child of a large
+    # pytest process would report the parent's peak
+    code = ("import runpy, sys\n"
             f"sys.argv = ['dfdcal', *{list(args)!r}]\n"
             "try:\n    runpy.run_module('dfdcal', run_name='__main__')\n"
             "except SystemExit as e:\n    rc = e.code or 0\nelse:\n    rc = 0\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, rc, file=sys.stderr)\n")
+            "hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+            "print(hwm, rc, file=sys.stderr)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     *lines, last = r.stderr.strip().splitlines()
     rss_kb, rc = last.split()
     return int(rc), r.stdout, "\n".join(lines), int(rss_kb) * 1024
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="VmHWM is Linux's")
 def test_a_141_px_request_builds_in_bounded_memory_and_warns_of_extrapolation(tmp_path):
     out = tmp_path / "t.h5"
     rc, stdout, stderr, rss = _run_measured("-q", "build-table", str(REFERENCE_PSF), "-o", str(out),
