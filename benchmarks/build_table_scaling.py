@@ -4,11 +4,11 @@ k = 37, 71, 141, 201, against the dense k^2 x k^2 normal equations where they fi
 
 Lens: the shipped fit tables/reference-psf.h5 (pillbox-gauss), at the depth range whose
 PSFs are wide enough for each k (k <= m, dfdcal.table.request). Each measurement runs in a
-fresh interpreter that loads h1, h2 (sampled once here), records its peak RSS
-(ru_maxrss), solves one entry traced (tracemalloc: numpy reports its data buffers; the
-peak of the arrays allocated, caches included) and ``REPEATS`` more timed, and reports the
-time per entry and the growth of the peak RSS (0 when the solves stay below the peak the
-imports reached). The dense reference (tests/_dense_h3.py: the
+fresh interpreter that loads h1, h2 (sampled once here), solves one entry traced
+(tracemalloc: numpy reports its data buffers; the peak of the arrays allocated, caches
+included) and ``REPEATS`` more timed, and reports the time per entry. The end-to-end runs report the process's peak RSS (VmHWM of
+/proc/self/status, not ru_maxrss: Linux carries ru_maxrss over fork + exec, so a child
+would report its parent's peak). The dense reference (tests/_dense_h3.py: the
 implementation before the matrix-free operators) is run where its 8 k^4 bytes are
 < ``DENSE_LIMIT_BYTES``.
 
@@ -52,7 +52,7 @@ DOC = ROOT / "docs" / "build-table-scaling.md"
 FIG = ROOT / "docs" / "img" / "build_table_scaling.png"
 
 CHILD = """
-import json, resource, sys, time, tracemalloc
+import json, sys, time, tracemalloc
 import numpy as np
 sys.path[:0] = [{root!r}, {tests!r}]
 from dfdcal.table.regularization import Regularization
@@ -65,7 +65,6 @@ def solve():
         getattr(_dense_h3, solver)(h1, h2, k, Regularization())
     else:
         ratio_from_psfs(h1, h2, k, Regularization(method=solver))
-rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 tracemalloc.start()      # a first solve, traced (tracemalloc would slow the timed ones)
 t0 = time.perf_counter()
 solve()
@@ -76,9 +75,7 @@ for _ in range({repeats}):
     t0 = time.perf_counter()
     solve()
     t.append(time.perf_counter() - t0)
-rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({{"seconds": min(t[1:]), "first_seconds": t[0], "traced_mib": traced / 2**20,
-                  "mib": (rss1 - rss0) / 1024}}))
+print(json.dumps({{"seconds": min(t[1:]), "first_seconds": t[0], "traced_mib": traced / 2**20}}))
 """
 
 
@@ -91,12 +88,13 @@ def measure(npz: Path, solver: str) -> dict:
 
 def end_to_end(args: list[str], out: Path) -> dict:
     """Wall time, peak RSS and exit code of `dfdcal build-table` in a fresh interpreter."""
-    code = ("import resource, runpy, sys\n"
+    code = ("import runpy, sys\n"
             f"sys.path.insert(0, {str(ROOT)!r})\n"
             f"sys.argv = ['dfdcal', '-q', 'build-table', {str(PSF)!r}, '-o', {str(out)!r}, *{args!r}]\n"
             "try:\n    runpy.run_module('dfdcal', run_name='__main__')\n"
             "except SystemExit as e:\n    rc = e.code or 0\nelse:\n    rc = 0\n"
-            "print('RSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, rc, file=sys.stderr)\n")
+            "hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+            "print('RSS', hwm, rc, file=sys.stderr)\n")
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     seconds = time.perf_counter() - t0
@@ -146,8 +144,8 @@ def write(rows, e2e):
         "# build-table scaling", "",
         "Written by `python benchmarks/build_table_scaling.py` (lens: `tables/reference-psf.h5`; "
         "each row in a fresh interpreter; time = a second entry (the first builds the caches); "
-        "memory = the peak of the arrays allocated during the first solve (tracemalloc) and the growth of the process's "
-        "peak RSS, 0 where the solve stays below the peak the imports reached). `dense_*` is the previous implementation (dense k^2 x k^2 "
+        "memory = the peak of the arrays allocated during the first solve (tracemalloc; numpy "
+        "reports its buffers to it). `dense_*` is the previous implementation (dense k^2 x k^2 "
         "normal matrix, Cholesky; `tests/_dense_h3.py`), run where its 8 k^4 bytes stay below "
         f"{DENSE_LIMIT_BYTES / 2**30:g} GiB: at k = 141 it needs 3.2 GB, at k = 201 13 GB.", "",
         "The solvers (dfdcal/table/operators.py): A'A by an FFT product on an N x N grid "
@@ -158,10 +156,10 @@ def write(rows, e2e):
         "fewer iterations: 168 instead of 754 at k = 37, 231 instead of 1293 at k = 71). "
         "Memory per "
         "entry is O(N^2), never O(k^4).", "",
-        "| k | m | solver | s / entry | first entry (traced), s | peak traced, MiB | peak RSS growth, MiB |",
-        "|---|---|---|---|---|---|---|"]
+        "| k | m | solver | s / entry | first entry (traced), s | peak traced, MiB |",
+        "|---|---|---|---|---|---|"]
     lines += [f"| {r['k']} | {r['m']} | {r['solver']} | {r['seconds']:.3f} | {r['first_seconds']:.3f} "
-              f"| {r['traced_mib']:.1f} | {r['mib']:.0f} |" for r in rows]
+              f"| {r['traced_mib']:.1f} |" for r in rows]
     lines += ["", "![time and memory per entry](img/build_table_scaling.png)", "",
               "## End to end: `dfdcal build-table tables/reference-psf.h5 -o t.h5 --near 0.5 --far 0.6`",
               "", "Before the matrix-free operators this request died with SIGSEGV at ~13 GB "
