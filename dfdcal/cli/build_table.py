@@ -20,7 +20,7 @@ from dfdcal.table.regularization import SOLVERS
 @click.option("--spacing", type=click.Choice(["inverse", "linear"]), default="inverse",
               show_default=True, help="Depth grid: uniform in 1/D (blur is affine in 1/D) or in D.")
 @click.option("--kernel-size", type=int, default=None,
-              help="Odd h3 size k [default: 2 ceil(2.5 s3) + 1, s3 the rms width of the ratio].")
+              help="Odd h3 size k, at most the PSF size [default: 2 ceil(2.2 s3) + 1, s3 the rms width of the ratio].")
 @click.option("--lambda-smooth", type=float, default=None,
               help="Smoothness weight lambda_1 of eq. (81), relative [default: see docs/h3-regularization.md].")
 @click.option("--lambda-tail", type=float, default=None, help="Tail weight lambda_2 of eq. (81), relative.")
@@ -44,7 +44,8 @@ def build_table_cmd(source, output, near, far, entries, spacing, kernel_size, la
                            lambda_smooth, lambda_tail, tail_power, method, auto_lambda,
                            posterior_samples, seed)
     with progress_bar("h3 entries", "entry") as (progress, _):
-        table = build_table_file(request, progress=progress)
+        table = build_table_file(request, progress=progress,
+                                 warn=lambda line: click.echo(f"dfdcal: {line}", err=True))
     if auto_lambda:
         click.echo(table.regularization["auto"])
     click.echo(f"wrote {output}: {len(table.depth_m)} entries, k = {table.kernel_size}, "

@@ -3,7 +3,8 @@
 The SOURCE argument of `dfdcal build-table` is either a psf.h5 (dfdcal.io.psffile: the
 MAP lens, the file's sha256 and its posterior samples) or ``"reference"``, the built-in
 reference camera with a thin-lens pillbox PSF (no file behind it; its identity is the
-sha256 of the lens description).
+sha256 of the lens description). A psf.h5 also gives the range of distances its fit was
+measured at (the /residuals ``distance_m`` of its edges); the reference lens has none.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
+
+import numpy as np
 
 #: SOURCE value of `dfdcal build-table` for the built-in reference camera (no psf.h5).
 REFERENCE_SOURCE = "reference"
@@ -29,6 +32,7 @@ class Source:
     posterior: object = None      # callable (m, seed) -> list of lenses, or None
     content_sha256: str = ""      # the psf.h5's content hash ("" for a built-in lens)
     capture: object = None        # its capture settings (dfdcal.io.settings), or None
+    calibrated_m: tuple[float, float] | None = None   # measured distances' range; None: none
 
 
 def describe_sha256(lens) -> str:
@@ -48,5 +52,8 @@ def open_source(source: str) -> Source:
         return Source(lens, lens.family, describe_sha256(lens))
     from dfdcal.io.psffile import read_psf_file
     p = read_psf_file(source)
+    distances = p.residuals.get("distance_m")
+    calibrated = ((float(np.min(distances)), float(np.max(distances)))
+                  if distances is not None and len(distances) else None)
     return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses, p.content_sha256,
-                  p.capture)
+                  p.capture, calibrated)
