@@ -1,16 +1,20 @@
 /*
- * h3table_check: load a dfdcal h3 table (docs/table-format.md, format 1.x) with libhdf5
- * alone, check the spec's MUSTs, and print the kernel sums.
+ * h3table_check: load a dfdcal h3 table (docs/table-format.md, format 1.x, up to 1.1) with
+ * libhdf5 alone, check the spec's MUSTs (the content hash of section 5.1 included), and
+ * print the kernel sums.
  *
  *   h3table_check TABLE.h5     exit 0: valid; exit 1: refused (violations listed, one line
  *                              each, "VIOLATION: ..."); exit 2: usage
+ *   h3table_check --sha256 F   the SHA-256 of the bytes of F (like sha256sum; for the
+ *                              source_sha256 of a psf.h5, and to test the SHA-256 below)
  *
  * It is deliberately independent of dfdcal: everything it knows comes from the spec. It is
  * written to be safe on any input file (README.md, "Limits and safety"): every HDF5 call is
  * checked, every attribute's class and shape is checked before it is read, every dataset's
  * type, shape, layout and filters are checked from its metadata and the resource limits
  * below are applied before anything is allocated, soft and external links at the names the
- * spec defines are refused (never followed), and unknown objects are never opened.
+ * spec defines are refused (never followed). Unknown objects are opened only to put them
+ * into the content hash of a file that carries one (section 5.1 covers every object).
  * Build: `make` (uses h5cc) or `cc h3table_check.c -lhdf5 -lm`.
  */
 #define _POSIX_C_SOURCE 200809L   /* strdup, stat */
@@ -36,10 +40,14 @@
 #define MAX_CHUNK_BYTES (64ull << 20)      /* one chunk (HDF5 allocates it whole): 64 MiB */
 #define MAX_STRING 65536                   /* a fixed-length string attribute, bytes */
 #define MAX_SECONDS 300                    /* the whole check (1 GiB reads in ~10 s) */
+#define MAX_OBJECTS 65536                  /* objects visited by the content hash (each path) */
+#define MAX_ATTRS 4096                     /* attributes of one object, links of one group */
+#define MAX_DEPTH 64                       /* group nesting (hard links may form cycles) */
+#define MAX_ATTR_BYTES (16ull << 20)       /* one attribute's value, hashed */
 #define MAX_ADDRESS_SPACE (2048ull << 20)  /* the check process: the datasets + 1 GiB */
 #define SUM_TOLERANCE 1e-4                 /* spec section 4: |sum - 1| <= 1e-4 in float64 */
 #define FORMAT_MAJOR 1
-#define FORMAT_VERSION "1.0"
+#define FORMAT_VERSION "1.1"
 
 #if defined(__GNUC__)
 #define PRINTF_LIKE __attribute__((format(printf, 1, 2)))
@@ -126,8 +134,18 @@ static void sha256_update(sha256_ctx *c, const void *data, size_t len)
 {
     const unsigned char *p = data;
     c->len += len;
-    while (len--) {
-        c->buf[c->n++] = *p++;
+    while (len) {
+        size_t take = 64 - c->n < len ? 64 - c->n : len;
+        if (c->n == 0 && len >= 64) {            /* whole blocks straight from the input */
+            sha256_block(c, p);
+            p += 64;
+            len -= 64;
+            continue;
+        }
+        memcpy(c->buf + c->n, p, take);
+        c->n += take;
+        p += take;
+        len -= take;
         if (c->n == 64) { sha256_block(c, c->buf); c->n = 0; }
     }
 }
@@ -270,15 +288,17 @@ static char *get_str(hid_t obj, const char *where, const char *name, int require
     return out;
 }
 
-/* A scalar integer or float attribute converted to float64; 1 if read. */
-static int get_num(hid_t obj, const char *where, const char *name, double *v)
+/* A scalar integer or float attribute (an integer if `integer`) converted to float64; 1 if read. */
+static int get_number(hid_t obj, const char *where, const char *name, double *v, int integer)
 {
     hid_t a = open_attr(obj, where, name, 1);
     if (a <= 0) return 0;
     hid_t ft = H5Aget_type(a);
     H5T_class_t cl = ft < 0 ? H5T_NO_CLASS : H5Tget_class(ft);
     int ok = 0;
-    if (cl != H5T_FLOAT && cl != H5T_INTEGER)
+    if (integer && cl != H5T_INTEGER)
+        violation("%s attribute %s MUST be an HDF5 integer", where, name);
+    else if (cl != H5T_FLOAT && cl != H5T_INTEGER)
         violation("%s attribute %s MUST be a number (an HDF5 integer or float)", where, name);
     else if (H5Aread(a, H5T_NATIVE_DOUBLE, v) < 0)
         violation("%s attribute %s cannot be read as a number", where, name);
@@ -287,6 +307,11 @@ static int get_num(hid_t obj, const char *where, const char *name, double *v)
     if (ft >= 0) H5Tclose(ft);
     H5Aclose(a);
     return ok;
+}
+
+static int get_num(hid_t obj, const char *where, const char *name, double *v)
+{
+    return get_number(obj, where, name, v, 0);
 }
 
 /* Presence and type (string) of an attribute whose value is not interpreted. */
@@ -339,15 +364,19 @@ static int is_hex64(const char *s)
     return s[64] == 0;
 }
 
-/* Major version of "MAJOR.MINOR" (ASCII decimal digits), capped at 1e9; -1 if malformed. */
-static long version_major(const char *s)
+/* Minor version of the file (section 3.1: from 1 on, the content hash is required). */
+static long minor_version = 0;
+
+/* Major version of "MAJOR.MINOR" (ASCII decimal digits), both capped at 1e9 (the minor
+ * stored in *minor); -1 if malformed. */
+static long version_major(const char *s, long *minor)
 {
     long major = 0;
     const char *p = s;
     if (!(*p >= '0' && *p <= '9')) return -1;
     for (; *p >= '0' && *p <= '9'; p++) major = major < 1000000000L ? 10 * major + (*p - '0') : major;
     if (*p++ != '.' || !(*p >= '0' && *p <= '9')) return -1;
-    for (; *p >= '0' && *p <= '9'; p++) {}
+    for (*minor = 0; *p >= '0' && *p <= '9'; p++) *minor = *minor < 1000000000L ? 10 * *minor + (*p - '0') : *minor;
     return *p ? -1 : major;
 }
 
@@ -359,7 +388,7 @@ static int check_format(hid_t f)
     if (fmt && strcmp(fmt, "dfdcal-h3-table") != 0)
         violation("root attribute format is \"%s\", MUST be \"dfdcal-h3-table\" (not an h3 table)", shown(fmt));
     else if (fmt && (ver = get_str(f, "root", "format_version", 1)) != NULL) {
-        long major = version_major(ver);
+        long major = version_major(ver, &minor_version);
         if (major < 0)
             violation("root attribute format_version \"%s\" is not MAJOR.MINOR (like %s)", shown(ver), FORMAT_VERSION);
         else if (major > FORMAT_MAJOR)
@@ -378,10 +407,12 @@ static int check_format(hid_t f)
     return ok;
 }
 
-static void check_root_attrs(hid_t f, char table_id[65])
+/* Section 3; table_id and content_sha256 copied out when well-formed ("" if not). */
+static void check_root_attrs(hid_t f, char table_id[65], char content[65])
 {
     char *s;
-    table_id[0] = 0;
+    int v1_1 = minor_version >= 1;   /* 1.1: the two content hashes are required */
+    table_id[0] = content[0] = 0;
     need_str(f, "root", "dfdcal_version");
     if ((s = get_str(f, "root", "created_utc", 1)) && !is_utc(s))
         violation("root attribute created_utc \"%s\" is not ISO 8601 UTC (YYYY-MM-DDTHH:MM:SS[.f]Z)", shown(s));
@@ -393,6 +424,15 @@ static void check_root_attrs(hid_t f, char table_id[65])
     free(s);
     if ((s = get_str(f, "root", "source_sha256", 1)) && !is_hex64(s))
         violation("root attribute source_sha256 is not 64 lowercase hex digits");
+    free(s);
+    if ((s = get_str(f, "root", "source_content_sha256", v1_1)) && !is_hex64(s))
+        violation("root attribute source_content_sha256 is not 64 lowercase hex digits");
+    free(s);
+    /* a 1.0 file may carry one: it is then verified too (section 3.1) */
+    if ((s = get_str(f, "root", "content_sha256", v1_1)) && !is_hex64(s))
+        violation("root attribute content_sha256 is not 64 lowercase hex digits");
+    else if (s)
+        memcpy(content, s, 65);
     free(s);
 }
 
@@ -432,21 +472,52 @@ static int within_limits(dset *d)
     return 1;
 }
 
+/* The storage of any dataset before it is read (section 2.2): no external raw data or
+ * virtual layout (they read other files), chunks within the limit, and every chunk written:
+ * H5Dget_num_chunks equals the product of ceil(dim / chunk dim), so that a corrupted shape
+ * is refused from the metadata. 1 if it can be read. */
+static int check_layout(hid_t id, hid_t dcpl, const char *name, int rank, const hsize_t *dims, size_t elem)
+{
+    hsize_t cd[H5S_MAX_RANK], stored = 0;
+    unsigned long long chunk = elem, want = 1;
+    H5D_layout_t layout = H5Pget_layout(dcpl);
+    hid_t sp;
+    int i, ok;
+    if (H5Pget_external_count(dcpl) != 0) { violation("%s has external storage: refused", name); return 0; }
+    if (layout == H5D_CONTIGUOUS || layout == H5D_COMPACT) return 1;
+    if (layout != H5D_CHUNKED) { violation("%s has a virtual or unknown layout: refused", name); return 0; }
+    if (H5Pget_chunk(dcpl, H5S_MAX_RANK, cd) != rank) { violation("%s: its chunk shape cannot be read", name); return 0; }
+    for (i = 0; i < rank && chunk <= MAX_CHUNK_BYTES; i++)   /* each step < 2^53: no overflow */
+        chunk *= cd[i] <= MAX_CHUNK_BYTES ? cd[i] : MAX_CHUNK_BYTES + 1;
+    if (chunk > MAX_CHUNK_BYTES) {
+        violation("%s declares chunks of %llu bytes, more than this reader's limit %llu", name,
+                  chunk, MAX_CHUNK_BYTES);
+        return 0;
+    }
+    for (i = 0; i < rank; i++) {             /* saturating: a hostile shape cannot overflow */
+        unsigned long long c = cd[i] ? dims[i] / cd[i] + (dims[i] % cd[i] != 0) : 0;
+        want = c && want > ~0ull / c ? ~0ull : want * c;
+    }
+    sp = H5Dget_space(id);
+    ok = sp >= 0 && H5Dget_num_chunks(id, sp, &stored) >= 0;
+    if (sp >= 0) H5Sclose(sp);
+    if (!ok) { violation("%s: its chunk index cannot be read (corrupted file)", name); return 0; }
+    if (stored != want) {
+        violation("%s declares %llu chunks but stores %llu: every chunk MUST be written (corrupted metadata)",
+                  name, want, (unsigned long long)stored);
+        return 0;
+    }
+    return 1;
+}
+
 static void check_storage(dset *d, hid_t dcpl)
 {
     int i, nf, shuffle = 0, deflate = 0, fletcher = 0;
-    hsize_t cd[3];
-    unsigned long long chunk = d->f64 ? 8 : 4;
-    if (H5Pget_layout(dcpl) != H5D_CHUNKED || H5Pget_chunk(dcpl, 3, cd) != d->rank) {
+    if (H5Pget_layout(dcpl) != H5D_CHUNKED) {
         violation("%s MUST be stored chunked", d->name);
         return;
     }
-    for (i = 0; i < d->rank && chunk <= MAX_CHUNK_BYTES; i++)   /* each step < 2^53: no overflow */
-        chunk *= cd[i] <= MAX_CHUNK_BYTES ? cd[i] : MAX_CHUNK_BYTES + 1;
-    if (chunk > MAX_CHUNK_BYTES)
-        violation("%s declares chunks of %llu bytes, more than this reader's limit %llu", d->name,
-                  chunk, MAX_CHUNK_BYTES);
-    if (H5Pget_external_count(dcpl) != 0) violation("%s has external storage: refused", d->name);
+    if (!check_layout(d->id, dcpl, d->name, d->rank, d->dims, d->f64 ? 8 : 4)) return;
     nf = H5Pget_nfilters(dcpl);
     for (i = 0; i < nf; i++) {
         unsigned flags, cdv[8];
@@ -643,6 +714,344 @@ static void check_provenance(hid_t f)
     H5Gclose(g);
 }
 
+
+static int is_digit(char c) { return c >= '0' && c <= '9'; }
+
+/* linear, srgb or gamma:<g>, g = digits[.[digits]][(e|E)[+-]digits] (section 7). */
+static int is_response(const char *s)
+{
+    if (strcmp(s, "linear") == 0 || strcmp(s, "srgb") == 0) return 1;
+    if (strncmp(s, "gamma:", 6) != 0 || !is_digit(s[6])) return 0;
+    for (s += 6; is_digit(*s); s++) {}
+    if (*s == '.') for (s++; is_digit(*s); s++) {}
+    if (*s == 'e' || *s == 'E') {
+        s += s[1] == '+' || s[1] == '-' ? 2 : 1;
+        if (!is_digit(*s)) return 0;
+        for (; is_digit(*s); s++) {}
+    }
+    return *s == 0;
+}
+
+/* The optional /capture group (format 1.1, section 7). */
+static void check_capture(hid_t f)
+{
+    double black, white, w, h;
+    char *s;
+    htri_t has_w, has_h;
+    hid_t g = open_known(f, "/capture", H5I_GROUP);
+    if (g <= 0) return;
+    if ((s = get_str(g, "/capture", "response", 1)) && !is_response(s))
+        violation("/capture attribute response \"%s\" MUST be linear, srgb or gamma:<g>", shown(s));
+    free(s);
+    if (get_num(g, "/capture", "black_level", &black) + get_num(g, "/capture", "white_level", &white) == 2 &&
+        !(isfinite(black) && isfinite(white) && black < white))
+        violation("/capture black_level and white_level MUST be finite with black_level < white_level");
+    free(get_str(g, "/capture", "channel", 0));
+    has_w = H5Aexists(g, "image_width_px");
+    has_h = H5Aexists(g, "image_height_px");
+    if ((has_w > 0) != (has_h > 0))
+        violation("/capture attributes image_width_px and image_height_px MUST be present together");
+    else if (has_w != 0 &&
+             get_number(g, "/capture", "image_width_px", &w, 1) + get_number(g, "/capture", "image_height_px", &h, 1) == 2 &&
+             !(w > 0 && h > 0))
+        violation("/capture image_width_px and image_height_px MUST be positive integers");
+    H5Gclose(g);
+}
+
+/* ---- content hash (section 5.1) ------------------------------------------------------ */
+
+static void sha256_u64(sha256_ctx *c, uint64_t v)
+{
+    unsigned char b[8];
+    int i;
+    for (i = 0; i < 8; i++) b[i] = (unsigned char)(v >> (8 * i));
+    sha256_update(c, b, 8);
+}
+
+/* str(b) = u64(len) || b */
+static void sha256_str(sha256_ctx *c, const char *s, size_t n)
+{
+    sha256_u64(c, n);
+    sha256_update(c, s, n);
+}
+
+typedef struct {
+    sha256_ctx sha;
+    long objects;                   /* visited so far (each path once) */
+    unsigned long long bytes;       /* of the datasets hashed so far */
+    int failed;                     /* a violation was reported: stop */
+} walk_t;
+
+/* A growing list of names (attributes of an object, links of a group). */
+typedef struct { char **v; size_t n, cap; const char *refused; int full; } names_t;
+
+static int names_add(names_t *l, const char *name)
+{
+    if (l->n >= MAX_ATTRS) { l->full = 1; return -1; }
+    if (l->n == l->cap) {
+        size_t cap = l->cap ? 2 * l->cap : 16;
+        char **v = realloc(l->v, cap * sizeof *v);
+        if (!v) { l->full = 1; return -1; }
+        l->v = v;
+        l->cap = cap;
+    }
+    if (!(l->v[l->n] = strdup(name))) { l->full = 1; return -1; }
+    l->n++;
+    return 0;
+}
+
+static void names_free(names_t *l)
+{
+    size_t i;
+    for (i = 0; i < l->n; i++) free(l->v[i]);
+    free(l->v);
+}
+
+/* strcmp compares as unsigned char: the UTF-8 byte order section 5.1 sorts by. */
+static int by_bytes(const void *a, const void *b)
+{
+    return strcmp(*(char *const *)a, *(char *const *)b);
+}
+
+static herr_t attr_name(hid_t loc, const char *name, const H5A_info_t *info, void *data)
+{
+    (void)loc;
+    (void)info;
+    return names_add(data, name) < 0 ? 1 : 0;
+}
+
+static herr_t link_name(hid_t loc, const char *name, const H5L_info_t *info, void *data)
+{
+    names_t *l = data;
+    (void)loc;
+    if (info->type != H5L_TYPE_HARD) {
+        l->refused = info->type == H5L_TYPE_SOFT ? "soft" : info->type == H5L_TYPE_EXTERNAL ? "external" : "user-defined";
+        names_add(l, name);      /* the last name is the refused link's */
+        return 1;
+    }
+    return names_add(l, name) < 0 ? 1 : 0;
+}
+
+static void swap_bytes(unsigned char *p, size_t n, size_t size)
+{
+    size_t i, j;
+    for (i = 0; i < n; i++, p += size)
+        for (j = 0; j < size / 2; j++) {
+            unsigned char t = p[j];
+            p[j] = p[size - 1 - j];
+            p[size - 1 - j] = t;
+        }
+}
+
+static herr_t read_value(hid_t obj, int dataset, hid_t mem, void *buf)
+{
+    return dataset ? H5Dread(obj, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, buf) : H5Aread(obj, mem, buf);
+}
+
+/* The elements of a string value: str(utf8) each, fixed-length trailing NULs removed. */
+static int hash_strings(walk_t *w, hid_t obj, int dataset, hid_t ft, size_t n, const char *what)
+{
+    htri_t vl = H5Tis_variable_str(ft);
+    size_t i, size = H5Tget_size(ft);
+    int ok = 0;
+    if (vl > 0) {
+        char **v = calloc(n ? n : 1, sizeof *v);
+        hid_t mt = H5Tcopy(H5T_C_S1);
+        if (v && mt >= 0 && H5Tset_size(mt, H5T_VARIABLE) >= 0 && H5Tset_cset(mt, H5Tget_cset(ft)) >= 0 &&
+            read_value(obj, dataset, mt, v) >= 0) {
+            for (i = 0; i < n; i++) sha256_str(&w->sha, v[i] ? v[i] : "", v[i] ? strlen(v[i]) : 0);
+            ok = 1;
+        }
+        if (v) for (i = 0; i < n; i++) if (v[i]) H5free_memory(v[i]);
+        free(v);
+        if (mt >= 0) H5Tclose(mt);
+    } else if (vl == 0 && size > 0) {
+        char *b = malloc(n * size > 0 ? n * size : 1);
+        if (b && read_value(obj, dataset, ft, b) >= 0) {
+            for (i = 0; i < n; i++) {
+                size_t len = size;
+                while (len > 0 && b[i * size + len - 1] == 0) len--;
+                sha256_str(&w->sha, b + i * size, len);
+            }
+            ok = 1;
+        }
+        free(b);
+    }
+    if (!ok) violation("%s cannot be read (corrupted file or out of memory)", what);
+    return ok;
+}
+
+/* value(...) of section 5.1 into the hash: tag, size, u64 rank, u64 dims, elements. The
+ * shape, type and (for a dataset) storage are checked before anything is read. */
+static int hash_value(walk_t *w, hid_t obj, int dataset, const char *what)
+{
+    hid_t ft = dataset ? H5Dget_type(obj) : H5Aget_type(obj);
+    hid_t sp = dataset ? H5Dget_space(obj) : H5Aget_space(obj), base = -1, dcpl = -1;
+    hsize_t dims[H5S_MAX_RANK];
+    unsigned long long n = 1, limit = dataset ? MAX_TOTAL_BYTES - w->bytes : MAX_ATTR_BYTES;
+    H5S_class_t sc = sp < 0 ? H5S_NO_CLASS : H5Sget_simple_extent_type(sp);
+    H5T_class_t cl = ft < 0 ? H5T_NO_CLASS : H5Tget_class(ft);
+    size_t size = 0, elem;
+    unsigned char tag = 0, *buf = NULL;
+    int rank = sc == H5S_SCALAR ? 0 : sc == H5S_SIMPLE ? H5Sget_simple_extent_dims(sp, dims, NULL) : -1, i, ok = 0;
+    H5T_order_t order = H5T_ORDER_ERROR;
+
+    if (ft < 0 || sp < 0 || rank < 0) {
+        violation("%s has an empty or unreadable shape or type: it cannot be hashed", what);
+        goto done;
+    }
+    for (i = 0; i < rank; i++) n = dims[i] && n > ~0ull / dims[i] ? ~0ull : n * dims[i];
+    if (cl == H5T_FLOAT || cl == H5T_INTEGER || cl == H5T_ENUM) {
+        base = cl == H5T_ENUM ? H5Tget_super(ft) : H5Tcopy(ft);
+        size = base < 0 ? 0 : H5Tget_size(base);
+        order = base < 0 ? H5T_ORDER_ERROR : H5Tget_order(base);
+        tag = cl == H5T_FLOAT ? 'f' : base >= 0 && H5Tget_sign(base) == H5T_SGN_NONE ? 'u' : 'i';
+        if ((base >= 0 && H5Tget_class(base) != (cl == H5T_FLOAT ? H5T_FLOAT : H5T_INTEGER)) ||
+            !(size == 1 || size == 2 || size == 4 || size == 8) || (cl == H5T_FLOAT && size == 1) ||
+            !(order == H5T_ORDER_LE || order == H5T_ORDER_BE || (order == H5T_ORDER_NONE && size == 1))) {
+            violation("%s is a number of %zu bytes the content hash does not define: refused", what, size);
+            goto done;
+        }
+    } else if (cl == H5T_STRING) {
+        tag = 's';
+    } else {
+        violation("%s has an HDF5 type (class %d) that is not a float, integer, enum or string: "
+                  "it cannot be hashed, refused", what, (int)cl);
+        goto done;
+    }
+    elem = tag == 's' ? (H5Tis_variable_str(ft) > 0 ? sizeof(char *) : H5Tget_size(ft)) : size;
+    if (!elem || n > limit / elem) {
+        violation("%s declares %llu elements of %zu bytes, beyond this reader's limits", what, n, elem);
+        goto done;
+    }
+    if (dataset) {
+        if ((dcpl = H5Dget_create_plist(obj)) < 0) { violation("%s: its storage cannot be read", what); goto done; }
+        if (!check_layout(obj, dcpl, what, rank, dims, elem)) goto done;
+        w->bytes += n * elem;
+    }
+    sha256_update(&w->sha, &tag, 1);
+    {
+        unsigned char sz = (unsigned char)size;
+        sha256_update(&w->sha, &sz, 1);
+    }
+    sha256_u64(&w->sha, (uint64_t)rank);
+    for (i = 0; i < rank; i++) sha256_u64(&w->sha, dims[i]);
+    if (tag == 's') {
+        ok = hash_strings(w, obj, dataset, ft, (size_t)n, what);
+        goto done;
+    }
+    /* read in the stored type itself (no conversion: the stored bits), then made LE */
+    if (!(buf = malloc(n * size > 0 ? n * size : 1)) || read_value(obj, dataset, ft, buf) < 0) {
+        violation("%s cannot be read: Fletcher-32 checksum or filter failure (corrupted file)", what);
+        goto done;
+    }
+    if (order == H5T_ORDER_BE) swap_bytes(buf, (size_t)n, size);
+    sha256_update(&w->sha, buf, (size_t)(n * size));
+    ok = 1;
+done:
+    free(buf);
+    if (dcpl >= 0) H5Pclose(dcpl);
+    if (base >= 0) H5Tclose(base);
+    if (ft >= 0) H5Tclose(ft);
+    if (sp >= 0) H5Sclose(sp);
+    if (!ok) w->failed = 1;
+    return ok;
+}
+
+/* Records of one object (section 5.1): G or D, its attributes by name, then its members. */
+static void hash_object(walk_t *w, hid_t obj, const char *path, int depth)
+{
+    names_t attrs = {NULL, 0, 0, NULL, 0}, links = {NULL, 0, 0, NULL, 0};
+    H5I_type_t type = H5Iget_type(obj);
+    hsize_t idx = 0;
+    size_t i, plen = strlen(path);
+    int root = strcmp(path, "/") == 0;
+    if (++w->objects > MAX_OBJECTS || depth > MAX_DEPTH) {
+        violation("%s: more than %d objects or %d nested groups (hard-link cycle?): refused",
+                  shown(path), MAX_OBJECTS, MAX_DEPTH);
+        w->failed = 1;
+        return;
+    }
+    if (type != H5I_GROUP && type != H5I_DATASET) {
+        violation("%s is neither a group nor a dataset (a named datatype?): it cannot be hashed", shown(path));
+        w->failed = 1;
+        return;
+    }
+    sha256_update(&w->sha, type == H5I_GROUP ? "G" : "D", 1);
+    sha256_str(&w->sha, path, plen);
+    if (type == H5I_DATASET && !hash_value(w, obj, 1, shown(path))) return;
+    if (H5Aiterate2(obj, H5_INDEX_NAME, H5_ITER_INC, &idx, attr_name, &attrs) != 0 || attrs.full) {
+        violation("%s: its attributes cannot be listed (corrupted, or more than %d)", shown(path), MAX_ATTRS);
+        w->failed = 1;
+    }
+    qsort(attrs.v, attrs.n, sizeof *attrs.v, by_bytes);
+    for (i = 0; i < attrs.n && !w->failed; i++) {
+        hid_t a;
+        if (root && (strcmp(attrs.v[i], "content_sha256") == 0 || strcmp(attrs.v[i], "created_utc") == 0)) continue;
+        if ((a = H5Aopen(obj, attrs.v[i], H5P_DEFAULT)) < 0) {
+            violation("%s attribute %s cannot be opened (corrupted file)", shown(path), shown(attrs.v[i]));
+            w->failed = 1;
+            break;
+        }
+        sha256_update(&w->sha, "A", 1);
+        sha256_str(&w->sha, path, plen);
+        sha256_str(&w->sha, attrs.v[i], strlen(attrs.v[i]));
+        {
+            char what[300];
+            snprintf(what, sizeof what, "%s attribute %s", shown(path), shown(attrs.v[i]));
+            hash_value(w, a, 0, what);
+        }
+        H5Aclose(a);
+    }
+    names_free(&attrs);
+    if (type != H5I_GROUP || w->failed) return;
+    idx = 0;
+    if (H5Literate(obj, H5_INDEX_NAME, H5_ITER_INC, &idx, link_name, &links) < 0 || links.full) {
+        violation("%s: its members cannot be listed (corrupted, or more than %d)", shown(path), MAX_ATTRS);
+        w->failed = 1;
+    } else if (links.refused) {
+        violation("%s%s%s is a %s link: the format has only hard links (section 5.1), refused", root ? "" : shown(path),
+                  "/", shown(links.v[links.n - 1]), links.refused);
+        w->failed = 1;
+    }
+    qsort(links.v, links.n, sizeof *links.v, by_bytes);
+    for (i = 0; i < links.n && !w->failed; i++) {
+        size_t clen = plen + strlen(links.v[i]) + 2;
+        char *child = malloc(clen);
+        hid_t o;
+        if (!child) { violation("out of memory"); w->failed = 1; break; }
+        snprintf(child, clen, "%s/%s", root ? "" : path, links.v[i]);
+        if ((o = H5Oopen(obj, links.v[i], H5P_DEFAULT)) < 0) {
+            violation("%s cannot be opened (corrupted file)", shown(child));
+            w->failed = 1;
+        } else {
+            hash_object(w, o, child, depth + 1);
+            H5Oclose(o);
+        }
+        free(child);
+    }
+    names_free(&links);
+}
+
+/* content_sha256 equals the digest of section 5.1 over the whole file. */
+static void verify_content(hid_t f, const char *stored)
+{
+    walk_t w;
+    char digest[65];
+    hid_t root = H5Oopen(f, "/", H5P_DEFAULT);
+    memset(&w, 0, sizeof w);
+    sha256_init(&w.sha);
+    if (root < 0) { violation("the root group cannot be opened (corrupted file)"); return; }
+    hash_object(&w, root, "/", 0);
+    H5Oclose(root);
+    if (w.failed) return;
+    sha256_hex(&w.sha, digest);
+    if (strcmp(stored, digest) != 0)
+        violation("content_sha256 does not match the content hash of section 5.1 (%s): changed or corrupted after writing", digest);
+    else
+        printf("content_sha256 %s (verified)\n", digest);
+}
+
 /* ---- main -------------------------------------------------------------------------- */
 
 static void verify_table_id(dset *ds, const char *stored)
@@ -674,7 +1083,7 @@ static int check_file(const char *path)
         {"/h3_profile", 0, 2, 1, 1, 0, {0}, 0, NULL}, {"/h1", 0, 3, 1, 1, 0, {0}, 0, NULL},
         {"/h2", 0, 3, 1, 1, 0, {0}, 0, NULL}, {"/residual", 0, 1, 1, 0, 0, {0}, 0, NULL},
         {"/residual_profile", 0, 1, 1, 0, 0, {0}, 0, NULL}, {"/depth_sigma_m", 1, 1, 0, 0, 0, {0}, 0, NULL}};
-    char table_id[65];
+    char table_id[65], content[65];
     struct stat st;
     unsigned long long total = 0;
     int i, ok[NDSET];
@@ -691,7 +1100,7 @@ static int check_file(const char *path)
     hid_t f = H5Fopen(path, H5F_ACC_RDONLY, H5P_DEFAULT);
     if (f < 0) { violation("%s cannot be opened as HDF5", shown(path)); return finish(); }
     if (!check_format(f)) { H5Fclose(f); return finish(); }
-    check_root_attrs(f, table_id);
+    check_root_attrs(f, table_id, content);
 
     for (i = 0; i < NDSET; i++) {
         ok[i] = inspect(f, &ds[i]);
@@ -706,6 +1115,7 @@ static int check_file(const char *path)
     check_camera(f);
     check_regularization(f, k);
     check_provenance(f);
+    check_capture(f);
     if (violations == 0) {
         verify_table_id(ds, table_id);
         printf("depth %.4f .. %.4f m\n", ((double *)ds[DEPTH].data)[0], ((double *)ds[DEPTH].data)[ds[DEPTH].n - 1]);
@@ -714,6 +1124,8 @@ static int check_file(const char *path)
         free(ds[i].data);
         if (ds[i].id > 0) H5Dclose(ds[i].id);
     }
+    /* last, with the datasets above freed: it reads every dataset once more, one at a time */
+    if (violations == 0 && content[0]) verify_content(f, content);
     H5Fclose(f);
     return finish();
 }
@@ -768,8 +1180,27 @@ static int isolated(const char *path)
     return finish();
 }
 
+/* `--sha256 FILE`: the SHA-256 of a file's bytes, as sha256sum prints it. */
+static int file_sha256(const char *path)
+{
+    static unsigned char buf[1 << 16];
+    char hex[65];
+    size_t n;
+    sha256_ctx c;
+    FILE *fp = fopen(path, "rb");
+    if (!fp) { fprintf(stderr, "%s: cannot be opened: %s\n", shown(path), strerror(errno)); return 2; }
+    sha256_init(&c);
+    while ((n = fread(buf, 1, sizeof buf, fp)) > 0) sha256_update(&c, buf, n);
+    if (ferror(fp)) { fprintf(stderr, "%s: cannot be read\n", shown(path)); fclose(fp); return 2; }
+    fclose(fp);
+    sha256_hex(&c, hex);
+    printf("%s  %s\n", hex, path);
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
-    if (argc != 2) { fprintf(stderr, "usage: %s TABLE.h5\n", argv[0]); return 2; }
+    if (argc == 3 && strcmp(argv[1], "--sha256") == 0) return file_sha256(argv[2]);
+    if (argc != 2) { fprintf(stderr, "usage: %s TABLE.h5 | --sha256 FILE\n", argv[0]); return 2; }
     return isolated(argv[1]);
 }
