@@ -2,9 +2,13 @@
 
 ``write_corpus(folder)`` writes the shipped reference table and mutants of it, each an
 ``Entry`` labelled good (a conforming reader MUST accept it) or bad (it MUST refuse it),
-with the spec rule the mutant tests. Mutants change one thing; where that thing is data
-covered by the table_id, the id is recomputed so that the mutant tests its own rule and not
-the id check. The corpus is written with h5py and numpy only, independently of dfdcal.
+with the spec rule the mutant tests. The reference table is format 1.1; a few entries start
+from a 1.0 table (tests/io/data/table-1.0.h5). Mutants change one thing; where that thing is
+data covered by the table_id, the id is recomputed, and after every edit the content hash
+(section 5.1) is re-sealed, so that the mutant tests its own rule and not the id or hash
+check (entries with ``seal=False`` test the hash itself). The corpus is written with h5py
+and numpy; the re-seal uses dfdcal's content hash, which the C reader, computing its own,
+then cross-checks on every entry.
 """
 
 from __future__ import annotations
@@ -18,7 +22,12 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from _paths import REFERENCE_TABLE
+from _paths import REFERENCE_TABLE, ROOT
+
+from dfdcal.depth.runtime import ContentError, content_sha256
+
+#: A table of format 1.0 (no content hash, no /capture), written by the 1.0 writer.
+TABLE_1_0 = ROOT / "tests" / "io" / "data" / "table-1.0.h5"
 
 #: The spec's storage (section 2.2): chunked by entry, shuffle + gzip + Fletcher-32.
 SPEC_STORAGE = {"compression": "gzip", "compression_opts": 6, "shuffle": True, "fletcher32": True}
@@ -34,6 +43,8 @@ class Entry:
     rule: str
     edit: Callable[[h5py.File, Path], None] | None = None
     raw: Callable[[Path], None] | None = None
+    source: Path = REFERENCE_TABLE
+    seal: bool = True
 
 
 # --- helpers ---------------------------------------------------------------------------------
@@ -56,6 +67,17 @@ def reid(f):
     for n in ("h3", "h1", "h2"):
         h.update(np.ascontiguousarray(f[n][()], "<f4").tobytes())
     f.attrs["table_id"] = h.hexdigest()
+
+
+def seal(f):
+    """Recompute content_sha256 (section 5.1) of a file that has one, after an edit. A file
+    the edit made unhashable (a link, an unsupported type, an unwritten chunk) keeps the
+    old value: being unhashable is then the rule it tests."""
+    if "content_sha256" in f.attrs:
+        try:
+            f.attrs["content_sha256"] = content_sha256(f)
+        except ContentError:
+            pass
 
 
 def _data(f, name, change, dtype=None):
@@ -248,6 +270,68 @@ def _h1_rank4(f, _):
     reid(f)
 
 
+def _every_type(f, _):
+    """Unknown objects of every type class the content hash encodes (section 5.1): the
+    C reader's hash of them must equal dfdcal's (which sealed the file)."""
+    g = f.create_group("future/\u00e9t\u00e9")
+    g.attrs["flag"] = True                                        # enum (bool): i, 1 byte
+    g.attrs.create("big", np.array([1, -2], ">i4"))               # big-endian int32
+    g.attrs.create("u16", np.array([[1, 2], [3, 65535]], ">u2"))  # unsigned, rank 2
+    g.attrs.create("half", np.float16(1.5))                       # float of 2 bytes
+    g.attrs.create("names", np.array(["a", "\u00e9", ""], dtype=h5py.string_dtype()))
+    g.attrs.create("fixed", np.bytes_(b"ab"), dtype=h5py.string_dtype("ascii", 8))
+    g.attrs.create("level", 2, dtype=h5py.enum_dtype({"lo": 0, "hi": 2}, basetype="u1"))
+    f["future"].attrs["B"] = "sorted before a"
+    f["future"].attrs["a"] = np.float32(-0.0)
+    f.create_dataset("future/be", data=np.array([[1.5, np.nan], [-2.0, 3.0]], ">f8"),
+                     chunks=(1, 2), **SPEC_STORAGE)
+    f.create_dataset("future/scalar", data=np.int64(-7))
+    f.create_dataset("future/text", data=np.array(["x", "yz"], dtype=h5py.string_dtype()))
+    f.create_group("future/B")
+
+
+def _capture(**attrs):
+    def edit(f, _):
+        for n, v in attrs.items():
+            if v is None:
+                del f["capture"].attrs[n]
+            else:
+                f["capture"].attrs[n] = v
+    return edit
+
+
+def _chunk_unwritten(f, _):
+    """/residual with its last chunk never written (a value of 0 there would pass 8.9)."""
+    a = f["residual"][()]
+    del f["residual"]
+    ds = f.create_dataset("residual", shape=a.shape, dtype=a.dtype, chunks=(1,), **SPEC_STORAGE)
+    ds[:-1] = a[:-1]
+
+
+def _add_content(value):
+    def edit(f, _):
+        f.attrs["content_sha256"] = value
+    return edit
+
+
+def _compound_attribute(f, _):
+    f["provenance"].attrs.create("extra", np.zeros(2, [("a", "<i4"), ("b", "<f8")]))
+
+
+def _reference_attribute(f, _):
+    f["provenance"].attrs["points_at"] = f["h3"].ref
+
+
+def _hard_link_cycle(f, _):
+    f["camera/loop"] = f["camera"]
+
+
+def _edited_unsealed(f, _):
+    """The issue's bit flip of /camera focus_distance_m (1.0001 -> 1.0626 m): a valid value,
+    every rule but the content hash satisfied."""
+    f["camera"].attrs["focus_distance_m"] = 1.0626
+
+
 # --- raw files -------------------------------------------------------------------------------
 
 def _text(path):
@@ -279,6 +363,10 @@ def _flipped_chunk(path):
 G, B = True, False
 ENTRIES = [
     Entry("reference", G, "the shipped table", edit=lambda f, _: None),
+    Entry("table_1_0", G, "3.1: a 1.1 reader reads a 1.0 file, without a content hash",
+          lambda f, _: None, source=TABLE_1_0),
+    Entry("table_1_0_with_content_sha256", G, "3.1: a 1.0 file carrying a content hash (verified)",
+          _add_content("0" * 64), source=TABLE_1_0),
     Entry("minor_version_1_7", G, "3.1: every minor version of major 1 is accepted",
           _set("/", format_version="1.7")),
     Entry("leading_zero_version", G, "3: MAJOR.MINOR are decimal integers",
@@ -293,13 +381,72 @@ ENTRIES = [
     Entry("float_kernel_size", G, "2.1: numbers may be floats", _set("regularization", kernel_size=37.0)),
     Entry("no_depth_sigma", G, "4: /depth_sigma_m is optional", _del("depth_sigma_m")),
     Entry("unknown_objects", G, "2: unknown attributes, datasets and groups MUST be ignored", _extra),
+    Entry("unknown_objects_every_type", G, "5.1: every type class the content hash encodes",
+          _every_type),
     Entry("unknown_unfiltered_dataset", G, "2: unknown datasets MUST be ignored (their storage too)",
           _extra_unfiltered),
-    Entry("unknown_huge_dataset", G, "2: unknown datasets MUST be ignored (this one declares 4 GiB)",
-          _declared("blob", (1 << 30,), chunks=(1 << 18,))),
-    Entry("unknown_links", G, "2: unknown objects are ignored, so their links are never followed",
-          _unknown_links),
+    Entry("unknown_huge_dataset_1_0", G, "2: a 1.0 reader ignores unknown datasets (this one "
+          "declares 4 GiB, none written)", _declared("blob", (1 << 30,), chunks=(1 << 18,)),
+          source=TABLE_1_0),
+    Entry("unknown_links_1_0", G, "2: in a 1.0 file unknown objects are ignored, their links "
+          "never followed", _unknown_links, source=TABLE_1_0),
+    Entry("capture_missing", G, "7: /capture is optional", _del("capture")),
+    Entry("capture_gamma", G, "7: response gamma:<g>", _capture(response="gamma:2.2")),
+    Entry("capture_gamma_exponent", G, "7: response gamma:<g>, g a decimal number",
+          _capture(response="gamma:22e-1")),
+    Entry("capture_no_size_no_channel", G, "7: channel and the image size are optional",
+          _capture(image_width_px=None, image_height_px=None, channel=None)),
+    Entry("capture_integer_levels", G, "2.1/7: levels are numbers, integers too",
+          _capture(black_level=np.int32(64), white_level=np.uint16(4095))),
 
+    Entry("content_hash_mismatch", B, "8.12: an attribute edited without re-sealing",
+          _edited_unsealed, seal=False),
+    Entry("content_hash_mismatch_data", B, "8.12: data edited (table_id recomputed), not re-sealed",
+          _scaled("residual", 3, 1.5), seal=False),
+    Entry("content_hash_mismatch_1_0", B, "3.1: a 1.0 file's content_sha256 is verified too",
+          _add_content("0" * 64), source=TABLE_1_0, seal=False),
+    Entry("content_sha256_missing", B, "8.3: content_sha256 required from 1.1",
+          _del_attr("/", "content_sha256")),
+    Entry("source_content_sha256_missing", B, "8.3: source_content_sha256 required from 1.1",
+          _del_attr("/", "source_content_sha256")),
+    Entry("content_sha256_uppercase", B, "8.3/8.12: 64 lowercase hex digits",
+          lambda f, _: f.attrs.update(content_sha256=f.attrs["content_sha256"].upper()), seal=False),
+    Entry("content_sha256_short", B, "8.3/8.12: 64 lowercase hex digits",
+          _set("/", content_sha256="abc"), seal=False),
+    Entry("source_content_sha256_bad_hex", B, "8.3: 64 lowercase hex digits",
+          _set("/", source_content_sha256="g" * 64)),
+    Entry("unknown_huge_dataset", B, "2.2/8.4: every chunk written, an unknown dataset's too "
+          "(hashed, sec. 5.1; this one declares 4 GiB, none written)",
+          _declared("blob", (1 << 30,), chunks=(1 << 18,))),
+    Entry("unknown_links", B, "5.1/8.12: a soft or external link anywhere is refused", _unknown_links),
+    Entry("unknown_compound_attribute", B, "5.1/8.12: a compound type cannot be hashed",
+          _compound_attribute),
+    Entry("unknown_reference_attribute", B, "5.1/8.12: an object reference cannot be hashed",
+          _reference_attribute),
+    Entry("hard_link_cycle", B, "5.1/8.12: a group hard-linked into itself cannot be hashed",
+          _hard_link_cycle),
+    Entry("residual_chunk_unwritten", B, "2.2/8.4: every chunk MUST be written", _chunk_unwritten),
+    Entry("capture_response_unknown", B, "8.10: response linear, srgb or gamma:<g>",
+          _capture(response="log")),
+    Entry("capture_response_gamma_empty", B, "8.10: gamma:<g> with a number",
+          _capture(response="gamma:")),
+    Entry("capture_response_missing", B, "8.10: required /capture attribute",
+          _capture(response=None)),
+    Entry("capture_response_number", B, "8.10: response is a string", _capture(response=2.2)),
+    Entry("capture_black_equals_white", B, "8.10: black_level < white_level",
+          _capture(black_level=100.0, white_level=100.0)),
+    Entry("capture_white_nan", B, "8.10: levels finite", _capture(white_level=np.nan)),
+    Entry("capture_black_inf", B, "8.10: levels finite", _capture(black_level=-np.inf)),
+    Entry("capture_black_string", B, "8.10: levels are numbers", _capture(black_level="0")),
+    Entry("capture_white_missing", B, "8.10: required /capture attribute",
+          _capture(white_level=None)),
+    Entry("capture_width_only", B, "8.10: image_width_px and image_height_px together",
+          _capture(image_height_px=None)),
+    Entry("capture_height_zero", B, "8.10: image size positive", _capture(image_height_px=0)),
+    Entry("capture_width_negative", B, "8.10: image size positive", _capture(image_width_px=-640)),
+    Entry("capture_width_float", B, "8.10: image size integers", _capture(image_width_px=640.0)),
+    Entry("capture_channel_number", B, "7: channel is a string", _capture(channel=3)),
+    Entry("capture_is_a_dataset", B, "7: /capture is a group", _dataset_named("capture")),
     Entry("not_hdf5", B, "8.1: not an HDF5 file", raw=_text),
     Entry("empty_file", B, "8.1: not an HDF5 file", raw=_empty),
     Entry("truncated", B, "8.1/8.5: truncated file", raw=_truncated),
@@ -425,8 +572,10 @@ def write_corpus(folder) -> dict[str, tuple[Path, Entry]]:
         if e.raw is not None:
             e.raw(path)
         else:
-            shutil.copy(REFERENCE_TABLE, path)
+            shutil.copy(e.source, path)
             with h5py.File(path, "r+") as f:
                 e.edit(f, folder)
+                if e.seal:
+                    seal(f)
         out[e.name] = (path, e)
     return out

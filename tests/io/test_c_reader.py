@@ -11,7 +11,9 @@ reader that allocates what a hostile file declares fails here instead of swappin
 
 from __future__ import annotations
 
+import hashlib
 import os
+import random
 import shutil
 import signal
 import subprocess
@@ -43,30 +45,21 @@ FUZZ_CASES = 240
 PY_DISAGREES = {
     "unknown_unfiltered_dataset": "dfdcal validate checks the filters of every dataset and rejects "
                                   "an unknown one, which the spec says MUST be ignored",
-    "unknown_huge_dataset": "dfdcal validate reads every dataset: an unknown one declaring 4 GiB "
-                            "exhausts memory (traceback) instead of being ignored",
+    "unknown_huge_dataset_1_0": "dfdcal validate applies the 1.1 all-chunks-written rule to an "
+                                "unknown dataset of a 1.0 file, which a 1.0 reader MUST ignore",
+    "unknown_reference_attribute": "dfdcal's content hash encodes an object-reference attribute as "
+                                   "its repr string instead of refusing the type (sec. 5.1)",
     "version_is_a_number": "dfdcal validate accepts a float format_version (str(1.0) == '1.0'); "
                            "the spec requires a string",
     "version_non_ascii_digits": "dfdcal validate's \\d and int() accept non-ASCII decimal digits",
     "created_utc_month_13": "dfdcal validate checks the created_utc syntax only, not the date",
     "created_utc_newline": "dfdcal validate's regex '$' accepts a newline after the Z",
-    "zero_entries": "dfdcal validate tracebacks (reshape of an empty array) on zero entries",
     "focus_inf": "dfdcal validate accepts infinite camera values (checks > 0 only)",
-    "focal_length_array": "dfdcal validate tracebacks on an array number attribute",
-    "focal_length_one_element_array": "dfdcal validate tracebacks on an array number attribute",
-    "focal_length_empty": "dfdcal validate tracebacks on an empty (null dataspace) attribute",
-    "focal_length_string": "dfdcal validate accepts a number attribute stored as a string",
     "smooth_operator_number": "dfdcal validate checks that string attributes exist, not their type",
     "kernel_size_fraction": "dfdcal validate compares int(kernel_size): 37.5 passes as 37",
     "lambda_inf": "dfdcal validate accepts infinite lambdas (checks >= 0 only)",
-    "h1_soft_link": "dfdcal validate follows a soft link at /h1",
-    "h1_external_link": "dfdcal validate follows an external link at /h1 (to any file)",
     "h1_external_link_to_fifo": "dfdcal validate follows an external link at /h1 to a FIFO and "
                                 "hangs",
-    "h1_huge_declared": "dfdcal validate allocates the declared 64 x 4001 x 4001 /h1 before "
-                        "failing (no limit checked from the metadata)",
-    "depth_m_huge_declared": "dfdcal validate allocates the declared 4 GiB /depth_m before "
-                             "failing (no limit checked from the metadata)",
 }
 
 
@@ -98,6 +91,31 @@ def plain_reader(tmp_path_factory):
 
 def test_the_c_reader_compiles_warning_free(plain_reader):
     assert plain_reader.exists()
+
+
+#: FIPS 180-4 / NIST CSRC example digests (independent of any implementation here).
+SHA256_VECTORS = {
+    b"": "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855",
+    b"abc": "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad",
+    b"abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq":
+        "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1",
+}
+
+
+def test_the_c_sha256_gives_the_standard_digests(plain_reader, tmp_path):
+    """The reader's own SHA-256 (`--sha256 FILE`) on the standard vectors, and on lengths
+    around the 55/56/64-byte padding boundaries and the 64 KiB read size against hashlib."""
+    rng = random.Random(7)
+    cases = dict(SHA256_VECTORS)
+    for n in (55, 56, 63, 64, 65, 119, 120, 128, 1000, 65536, 65537 + 64):
+        data = rng.randbytes(n)
+        cases[data] = hashlib.sha256(data).hexdigest()
+    for i, (data, digest) in enumerate(cases.items()):
+        path = tmp_path / f"{i}.bin"
+        path.write_bytes(data)
+        r = subprocess.run([str(plain_reader), "--sha256", str(path)], capture_output=True,
+                           text=True, check=False)
+        assert r.returncode == 0 and r.stdout.split()[0] == digest, (len(data), r.stdout)
 
 
 #: Runs `python -m dfdcal ARGS...` once per file, each in its own forked process (so a crash,

@@ -984,7 +984,7 @@ static void hash_object(walk_t *w, hid_t obj, const char *path, int depth)
         violation("%s: its attributes cannot be listed (corrupted, or more than %d)", shown(path), MAX_ATTRS);
         w->failed = 1;
     }
-    qsort(attrs.v, attrs.n, sizeof *attrs.v, by_bytes);
+    if (attrs.n) qsort(attrs.v, attrs.n, sizeof *attrs.v, by_bytes);
     for (i = 0; i < attrs.n && !w->failed; i++) {
         hid_t a;
         if (root && (strcmp(attrs.v[i], "content_sha256") == 0 || strcmp(attrs.v[i], "created_utc") == 0)) continue;
@@ -1014,7 +1014,7 @@ static void hash_object(walk_t *w, hid_t obj, const char *path, int depth)
                   "/", shown(links.v[links.n - 1]), links.refused);
         w->failed = 1;
     }
-    qsort(links.v, links.n, sizeof *links.v, by_bytes);
+    if (links.n) qsort(links.v, links.n, sizeof *links.v, by_bytes);
     for (i = 0; i < links.n && !w->failed; i++) {
         size_t clen = plen + strlen(links.v[i]) + 2;
         char *child = malloc(clen);
