@@ -423,6 +423,8 @@ ENTRIES = [
           _compound_attribute),
     Entry("unknown_reference_attribute", B, "5.1/8.12: an object reference cannot be hashed",
           _reference_attribute),
+    Entry("unknown_named_datatype", B, "5.1/8.12: only groups, datasets and attributes are hashed",
+          lambda f, _: f.update(future_type=np.dtype("<f4"))),
     Entry("hard_link_cycle", B, "5.1/8.12: a group hard-linked into itself cannot be hashed",
           _hard_link_cycle),
     Entry("residual_chunk_unwritten", B, "2.2/8.4: every chunk MUST be written", _chunk_unwritten),

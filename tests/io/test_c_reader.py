@@ -49,6 +49,8 @@ PY_DISAGREES = {
                                 "unknown dataset of a 1.0 file, which a 1.0 reader MUST ignore",
     "unknown_reference_attribute": "dfdcal's content hash encodes an object-reference attribute as "
                                    "its repr string instead of refusing the type (sec. 5.1)",
+    "unknown_named_datatype": "dfdcal's content hash records a named datatype as a group (G) "
+                              "instead of refusing the object (sec. 5.1)",
     "version_is_a_number": "dfdcal validate accepts a float format_version (str(1.0) == '1.0'); "
                            "the spec requires a string",
     "version_non_ascii_digits": "dfdcal validate's \\d and int() accept non-ASCII decimal digits",
