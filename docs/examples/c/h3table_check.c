@@ -824,8 +824,10 @@ static herr_t link_name(hid_t loc, const char *name, const H5L_info_t *info, voi
 {
     names_t *l = data;
     (void)loc;
-    if (info->type != H5L_TYPE_HARD) {
-        l->refused = info->type == H5L_TYPE_SOFT ? "soft" : info->type == H5L_TYPE_EXTERNAL ? "external" : "user-defined";
+    /* a name with '/' (only corrupted metadata has one) would be opened as a path */
+    if (info->type != H5L_TYPE_HARD || strchr(name, '/') || strcmp(name, ".") == 0) {
+        l->refused = info->type == H5L_TYPE_SOFT ? "soft" : info->type == H5L_TYPE_EXTERNAL ? "external"
+                     : info->type == H5L_TYPE_HARD ? "malformed" : "user-defined";
         names_add(l, name);      /* the last name is the refused link's */
         return 1;
     }
