@@ -78,7 +78,7 @@ def test_runtime_is_a_stand_alone_leaf():
     # scipy.fft is used when present, numpy.fft otherwise (tests/depth/test_runtime.py runs it
     # without scipy)
     assert external <= {"numpy", "h5py", "scipy", "hashlib", "re", "json", "math", "os", "stat",
-                        "dataclasses", "concurrent", "__future__", "typing", "functools"}, external
+                        "struct", "dataclasses", "concurrent", "__future__", "typing", "functools"}, external
 
 
 def test_modules_are_short():
