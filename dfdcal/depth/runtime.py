@@ -663,7 +663,7 @@ def default_window(table: Table, method: str = "ratio") -> int:
     return 2 * table.kernels(method)[0].shape[-1] + 1
 
 
-def _check_images(table: Table, image1, image2, window: int, method: str):
+def _check_images(image1, image2):
     i1 = np.asarray(image1, dtype=np.float64)
     i2 = np.asarray(image2, dtype=np.float64)
     if i1.ndim != 2 or i2.ndim != 2:
@@ -673,14 +673,16 @@ def _check_images(table: Table, image1, image2, window: int, method: str):
                          f"{i2.shape[1]}x{i2.shape[0]} pixels; both must have the same size")
     if not (np.all(np.isfinite(i1)) and np.all(np.isfinite(i2))):
         raise ValueError("images contain non-finite values")
-    k = table.kernels(method)[0].shape[-1]
+    return i1, i2
+
+
+def _check_window(k: int, window, shape, method: str):
     if not int(window) == window or window <= k:
         raise ValueError(f"window {window} must be an integer larger than the table's "
                          f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
                          f"the default is {2 * k + 1}")
-    if window > min(i1.shape):
-        raise ValueError(f"window {window} is larger than the images ({i1.shape[1]}x{i1.shape[0]})")
-    return i1, i2
+    if window > min(shape):
+        raise ValueError(f"window {window} is larger than the images ({shape[1]}x{shape[0]})")
 
 
 def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> str | None:
@@ -700,12 +702,147 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
     return None
 
 
+#: Fast mode (``DepthEstimator(mode="fast")``, dfdcal/depth/fast.py): windows every
+#: region / FAST_REGION_PER_STRIDE pixels (at least 1), interpolated; basis kernels to a
+#: weighted relative error FAST_BASIS_TOL. Measured (docs/runtime-speed.md): with a 57-px
+#: region, stride 3 keeps the exact entry at 99.0-99.4 % of the pixels, stride 4 at
+#: 98.0-98.9 %; the basis error is then a minor part of the difference.
+FAST_REGION_PER_STRIDE = 19
+FAST_BASIS_TOL = 3e-4
+MODES = ("exact", "fast")
+
+
+def _fast_module():
+    """dfdcal/depth/fast.py, or fast.py beside a vendored copy of this file."""
+    try:
+        from dfdcal.depth import fast
+    except ImportError:  # pragma: no cover - vendored: fast.py copied next to runtime.py
+        import fast
+    return fast
+
+
+class DepthEstimator:
+    """Depth maps of image pairs of one size from one table, with everything that does
+    not depend on the images computed once (kernel spectra at the FFT size, tiles, bases).
+
+    ``mode="exact"`` computes the cost of eq. (72) at every pixel (module docstring; what
+    ``estimate_depth`` returns). ``mode="fast"`` (dfdcal/depth/fast.py) approximates it
+    with a low-rank kernel basis and windows every ``stride`` pixels, interpolated: the
+    same entry at >= 99 % of the confident pixels (tests/depth/test_fast.py), ~10x faster
+    (docs/runtime-speed.md). Parameters are those of ``estimate_depth``, plus
+
+    shape : (H, W)
+        The image size every pair must have.
+    mode : "fast" | "exact"
+    stride, basis_tol : fast mode only; default (N - k + 1) // FAST_REGION_PER_STRIDE
+        (at least 1) and FAST_BASIS_TOL.
+    """
+
+    def __init__(self, table: Table, shape, method: str | None = None, window: int | None = None,
+                 mode: str = "fast", *, threshold: float = DEFAULT_THRESHOLD,
+                 contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
+                 tile: int | None = None, threads: int | None = None,
+                 rank_tol: float | None = None, stride: int | None = None,
+                 basis_tol: float | None = None):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        self.table, self.mode = table, mode
+        self.method = method or DEFAULT_COST_METHOD
+        kern1, kern2 = table.kernels(self.method)
+        self.window = n = int(window if window is not None else default_window(table, self.method))
+        self.shape = H, W = tuple(int(v) for v in shape)
+        _check_window(kern1.shape[-1], n, self.shape, self.method)
+        self.threshold, self.contrast, self.sharpness = float(threshold), contrast, sharpness
+        if mode == "fast":
+            self._fast = _fast_module().FastCost(
+                kern1, kern2, table.h1, None if kern2 is None else table.h2, self.shape, n,
+                stride or max(1, (n - kern1.shape[-1] + 1) // FAST_REGION_PER_STRIDE), FAST_BASIS_TOL if basis_tol is None else basis_tol,
+                lambda x, s: _fft.rfft2(x, s, axes=(-2, -1), **_FFT_KW),
+                lambda x, s: _fft.irfft2(x, s, axes=(-2, -1), **_FFT_KW), _fast_len)
+            return
+        ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
+        tile = int(tile or max(128, 2 * n))
+        # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
+        self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in (ny, nx))
+        self._tiles = [(y, x) for y in range(0, ny, sy) for x in range(0, nx, sx)]
+        self._threads = max(1, min(threads or os.cpu_count() or 1, len(self._tiles)))
+        block = (min(sy + n - 1, H), min(sx + n - 1, W))
+        fft_workers = -1 if self._threads == 1 else 1
+        self._conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
+        self._conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
+
+    def estimate(self, image1, image2, progress=None) -> DepthResult:
+        """The DepthResult of one pair (``estimate_depth``); progress(done, total, "tiles")
+        after each tile (exact mode)."""
+        i1, i2 = _check_images(image1, image2)
+        if i1.shape != self.shape:
+            raise ValueError(f"images are {i1.shape[1]}x{i1.shape[0]} pixels but this "
+                             f"estimator was made for {self.shape[1]}x{self.shape[0]}")
+        out = {name: np.full(self.shape, np.nan) for name in ("cost", "index", "gain",
+                                                              "confidence")}
+        if self.mode == "fast":
+            at_end, entry = self._estimate_fast(i1, i2, out)
+        else:
+            at_end, entry = self._estimate_exact(i1, i2, out, progress)
+        conf = np.nan_to_num(out["confidence"], nan=0.0)
+        K = self.table.entries
+        depth = np.full(self.shape, np.nan)
+        ok = np.isfinite(out["index"]) & (conf >= self.threshold)
+        # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
+        depth[ok] = 1.0 / np.interp(out["index"][ok], np.arange(K), 1.0 / self.table.depth_m)
+        return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"],
+                           entry=entry, gain=out["gain"], at_end=at_end, method=self.method,
+                           window=self.window, threshold=self.threshold)
+
+    def _estimate_exact(self, i1, i2, out, progress):
+        n, K = self.window, self.table.entries
+        h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
+        (H, W), (sy, sx) = self.shape, self._step
+        ny, nx = H - n + 1, W - n + 1
+        at_end = np.zeros((H, W), bool)
+        entry = np.full((H, W), -1, np.intp)
+
+        def run(tile_origin):
+            y, x = tile_origin
+            ty, tx = min(sy, ny - y), min(sx, nx - x)
+            sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
+            m = _minimum(*_cost_block(i1[sl], i2[sl], self._conv1, self._conv2, n))
+            dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
+            out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
+            out["confidence"][dst] = _confidence(m, _texture(i2[sl], n, self._conv1.k), K,
+                                                 self.contrast, self.sharpness)
+            at_end[dst], entry[dst] = m.at_end, m.entry
+
+        # Tiles are independent and numpy/FFT release the GIL: threads use both cores.
+        with ThreadPoolExecutor(self._threads) as pool:
+            for t, _ in enumerate(pool.map(run, self._tiles)):
+                if progress is not None:
+                    progress(t + 1, len(self._tiles), "tiles")
+        return at_end, entry
+
+    def _estimate_fast(self, i1, i2, out):
+        f, K, h0 = self._fast, self.table.entries, self.window // 2
+        m = _minimum(*f.cost(i1, i2))
+        conf = _confidence(m, f.contrast2(i2), K, self.contrast, self.sharpness)
+        dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
+        up = lambda g: _fast_module().upsample(g, f.s, f.nout)  # noqa: E731
+        out["index"][dst] = np.clip(up(m.index), 0.0, K - 1.0)
+        out["cost"][dst], out["gain"][dst] = up(m.cost), up(m.gain)
+        out["confidence"][dst] = np.clip(up(conf), 0.0, 1.0)
+        entry = np.full(self.shape, -1, np.intp)
+        entry[dst] = np.rint(out["index"][dst]).astype(np.intp)
+        return (entry == 0) | (entry == K - 1), entry
+
+
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
                    method: str = DEFAULT_COST_METHOD, *, threshold: float = DEFAULT_THRESHOLD,
                    contrast: float = DEFAULT_CONTRAST, sharpness: float = DEFAULT_SHARPNESS,
                    tile: int | None = None, threads: int | None = None,
-                   rank_tol: float | None = None, progress=None) -> DepthResult:
+                   rank_tol: float | None = None, progress=None,
+                   mode: str = "exact") -> DepthResult:
     """Depth from two linear images by searching the table for the minimum of eq. (72).
+
+    One pair: ``DepthEstimator(table, image1.shape, method, window, mode, ...).estimate``.
 
     Parameters
     ----------
@@ -735,54 +872,16 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     progress : callable(done, total, what), optional
         Called after each tile with the tiles done, their number and "tiles" (the
         convention of dfdcal.progress).
+    mode : "exact" | "fast"
+        "exact" (default here) is eq. (72) at every pixel; "fast" see ``DepthEstimator``.
     """
-    kern1, kern2 = table.kernels(method)
-    n = int(window if window is not None else default_window(table, method))
-    i1, i2 = _check_images(table, image1, image2, n, method)
-    H, W = i1.shape
-    K = table.entries
-    h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
-    ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
-    tile = int(tile or max(128, 2 * n))
-    # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
-    sy, sx = (-(-v // -(-v // tile)) for v in (ny, nx))
-    tiles = [(y, x) for y in range(0, ny, sy) for x in range(0, nx, sx)]
-    threads = max(1, min(threads or os.cpu_count() or 1, len(tiles)))
-    block = (min(sy + n - 1, H), min(sx + n - 1, W))
-    fft_workers = -1 if threads == 1 else 1
-    conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
-    conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
-
-    out = {name: np.full((H, W), np.nan) for name in ("cost", "index", "gain", "confidence")}
-    at_end = np.zeros((H, W), bool)
-    entry = np.full((H, W), -1, np.intp)
-
-    def run(tile_origin):
-        y, x = tile_origin
-        ty, tx = min(sy, ny - y), min(sx, nx - x)
-        sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
-        m = _minimum(*_cost_block(i1[sl], i2[sl], conv1, conv2, n))
-        dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
-        out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
-        out["confidence"][dst] = _confidence(m, _texture(i2[sl], n, conv1.k), K, contrast,
-                                         sharpness)
-        at_end[dst], entry[dst] = m.at_end, m.entry
-
-    # Tiles are independent and numpy/FFT release the GIL: threads use both cores.
-    with ThreadPoolExecutor(threads) as pool:
-        for t, _ in enumerate(pool.map(run, tiles)):
-            if progress is not None:
-                progress(t + 1, len(tiles), "tiles")
-
-    conf = np.nan_to_num(out["confidence"], nan=0.0)
-    inv = 1.0 / table.depth_m
-    depth = np.full((H, W), np.nan)
-    ok = np.isfinite(out["index"]) & (conf >= threshold)
-    # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
-    depth[ok] = 1.0 / np.interp(out["index"][ok], np.arange(K), inv)
-    return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"], entry=entry,
-                       gain=out["gain"], at_end=at_end, method=method, window=n,
-                       threshold=float(threshold))
+    shape = np.shape(image1)
+    if len(shape) != 2 or np.shape(image2) != shape:
+        _check_images(image1, image2)
+    est = DepthEstimator(table, shape, method, window, mode, threshold=threshold,
+                         contrast=contrast, sharpness=sharpness, tile=tile, threads=threads,
+                         rank_tol=rank_tol)
+    return est.estimate(image1, image2, progress)
 
 
 def reference_cost(table: Table, image1, image2, window: int, pixels, method: str = "ratio"):
@@ -796,7 +895,8 @@ def reference_cost(table: Table, image1, image2, window: int, pixels, method: st
     """
     kern1, kern2 = table.kernels(method)
     n = int(window)
-    i1, i2 = _check_images(table, image1, image2, n, method)
+    i1, i2 = _check_images(image1, image2)
+    _check_window(kern1.shape[-1], n, i1.shape, method)
     h0 = n // 2
 
     def valid_conv(w, h):          # convolution, not correlation: flip the kernel

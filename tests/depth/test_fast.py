@@ -1,0 +1,123 @@
+"""The fast mode of the depth runtime (dfdcal/depth/fast.py, DepthEstimator(mode="fast"))
+against the exact mode, on scenes simulated through a lens (dfdcal.simulate)."""
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dfdcal.depth.fast as fast
+import dfdcal.depth.runtime as runtime
+import dfdcal.simulate as simulate
+from dfdcal.optics.camera import REFERENCE_CAMERA
+from dfdcal.optics.lens import ThinLens
+
+import _tables as T
+from _paths import REFERENCE_TABLE
+
+#: Issue 12: the fast mode keeps the exact mode's entry at >= 99 % of the pixels with a
+#: depth, and its depth within 0.05 % rms of the distance (a fifth of the 0.27 % spacing of
+#: the reference table's entries, so the sub-entry parabola must agree too).
+SAME_ENTRY = 0.99
+DEPTH_RMS = 5e-4
+
+
+def _pair(kind, shape, seed, lens):
+    radiance, depth, occluders, truth = simulate.scene_truth(kind, shape, seed=seed)
+    i1, i2 = simulate.simulate_pair(radiance, depth, lens, simulate.Sensor(),
+                                    np.random.default_rng(seed), n_frames=4,
+                                    occluders=occluders, vignetting=0.1)
+    return i1, i2
+
+
+def _compare(table, i1, i2, method=None, window=None, exclude=None):
+    exact = runtime.estimate_depth(table, i1, i2, window=window,
+                                   method=method or runtime.DEFAULT_COST_METHOD)
+    est = runtime.DepthEstimator(table, i1.shape, method, window)
+    fastr = est.estimate(i1, i2)
+    ok = np.isfinite(exact.depth)
+    if exclude is not None:
+        ok &= ~exclude
+    assert ok.mean() > 0.3, "the scene must give depth somewhere for the test to mean anything"
+    same = np.mean(fastr.entry[ok] == exact.entry[ok])
+    both = ok & np.isfinite(fastr.depth)
+    rel = (fastr.depth[both] - exact.depth[both]) / exact.depth[both]
+    return same, float(np.sqrt(np.mean(rel**2))), both.sum() / ok.sum(), exact, fastr
+
+
+@pytest.fixture(scope="module")
+def reference_table():
+    return runtime.load_table(REFERENCE_TABLE)
+
+
+@pytest.mark.parametrize("kind,seed", [("slanted", 3), ("step", 4)])
+def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed):
+    """64 entries, blur equalization, the default window, a scene through the lens the
+    reference table describes (not the one the fast mode's defaults were chosen on: other
+    seeds, and the step scene's occlusion edge)."""
+    shape = (300, 420)
+    i1, i2 = _pair(kind, shape, seed, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    # The step's edge band: pixels whose compared region (N - k + 1 = 57 px) holds both
+    # planes, where the cost mixes two depths and no entry is right (the step is at W / 2).
+    band = None
+    if kind == "step":
+        half = (runtime.default_window(reference_table, "equalize") - reference_table.h2.shape[-1]
+                + 1) // 2
+        band = np.broadcast_to(np.abs(np.arange(shape[1]) - shape[1] // 2) <= half, shape)
+    same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, exclude=band)
+    assert same >= SAME_ENTRY, same
+    assert rms <= DEPTH_RMS, rms
+    assert kept >= 0.98, kept                   # the confidence keeps the same pixels
+    assert np.array_equal(np.isnan(fastr.index), np.isnan(exact.index))  # same valid region
+
+
+def test_fast_matches_exact_for_ratio_on_another_table():
+    """A 16-entry table with 10-19 px kernels, eq. (72) itself ("ratio"), window 41:
+    another kernel size and a region (41 - k + 1) that is not a multiple of the stride."""
+    table = _small_table()
+    i1, i2, _ = T.slanted_pair(shape=(120, 240), seed=5)
+    same, rms, kept, _, _ = _compare(table, i1, i2, method="ratio", window=T.WINDOW)
+    assert same >= SAME_ENTRY, same
+    assert rms <= DEPTH_RMS, rms
+
+
+def _small_table():
+    with tempfile.TemporaryDirectory() as d:
+        return runtime.load_table(T.write(Path(d) / "table.h5"))
+
+
+def test_estimator_is_reusable_and_checks_the_image_size(reference_table):
+    i1, i2 = _pair("slanted", (140, 160), 1, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    est = runtime.DepthEstimator(reference_table, i1.shape, window=121)
+    a, b = est.estimate(i1, i2), est.estimate(i1, i2)
+    assert np.array_equal(a.entry, b.entry) and np.array_equal(a.depth, b.depth, equal_nan=True)
+    with pytest.raises(ValueError, match="made for 160x140"):
+        est.estimate(i1[:, :-1], i2[:, :-1])
+    with pytest.raises(ValueError, match="mode"):
+        runtime.DepthEstimator(reference_table, i1.shape, mode="quick")
+
+
+def test_keys_upsampling_reproduces_quadratics():
+    """Keys' cubic convolution (a = -0.5) is exact for polynomials up to degree 2 away
+    from the ends, and interpolates the nodes."""
+    s, ny, nx = 4, 9, 7
+    y, x = np.arange(ny * s)[:, None] / 7.0, np.arange(nx * s)[None, :] / 5.0
+    f = 1.0 + 0.3 * y - 0.2 * x + 0.05 * y**2 + 0.02 * x * y - 0.07 * x**2
+    up = fast.upsample(f[::s, ::s], s, f.shape)
+    assert np.allclose(up[::s, ::s], f[::s, ::s])
+    assert np.allclose(up[s:-2 * s, s:-2 * s], f[s:-2 * s, s:-2 * s], atol=1e-12)
+
+
+def test_weighted_basis_reaches_its_tolerance(reference_table):
+    """A smaller tolerance gives a larger basis and kernels rebuilt closer to the table's
+    (in the plain Frobenius norm, which the weighting does not optimize)."""
+    h = reference_table.h2
+    ranks, errs = [], []
+    for tol in (1e-2, 1e-3):
+        coef, basis = fast.weighted_basis(h, reference_table.h1, tol, np.fft.rfft2)
+        ranks.append(len(basis))
+        err = np.linalg.norm(coef @ basis.reshape(len(basis), -1) - h.reshape(len(h), -1))
+        errs.append(err / np.linalg.norm(h))
+    assert ranks[0] < ranks[1] < h.shape[0]
+    assert errs[1] < errs[0] < 0.5
