@@ -1,53 +1,49 @@
-"""Speed of the depth runtime against a literal implementation of eq. (72).
+"""Speed of the depth runtime: fast mode, exact mode, a plain FFT implementation, literal eq. (72).
 
-A 640 x 480 simulated pair (the paper's slanted alphabet sheet, reference camera, sensor
-noise) and a 64-entry table of the reference camera over 0.80-0.95 m. The literal
-implementation (``runtime.reference_cost``: per window, per entry, direct valid
-convolution) runs on a crop; the fast runtime on the whole frame. Reports identical argmin,
-speed ratio per pixel, megapixel-entries per second, peak memory, and the scaling with
-tile size, threads and image size. Writes docs/runtime-speed.md.
+One run, one table, the same images: an 800 x 600 simulated pair (the paper's slanted
+alphabet sheet through the reference camera's lens, sensor noise, vignetting) and the 64-entry
+reference table, blur equalization (the default) with the default window. Measured:
 
-    python benchmarks/runtime_speed.py [--table tables/reference.h5] [--crop 6]
+- ``DepthEstimator(mode="fast")`` and ``mode="exact"`` (precomputed once, ``.estimate`` timed);
+- the plain implementation a careful user would write (``plain_depth``: one rfft2 per image,
+  one irfft2 per entry and image, ``scipy.ndimage.uniform_filter`` box sums, argmin);
+- the literal per-window eq. (72) (``runtime.reference_cost``) on a few pixels;
+
+median wall time of repeats, the CPU time of the same calls, the load average (the machine is
+shared), maps/s, ms per Mpx per entry against image size and entries, peak traced memory, and
+the agreement of fast with exact. Writes docs/runtime-speed.md.
+
+    python benchmarks/runtime_speed.py [--repeat 5] [--out docs/runtime-speed.md]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
-import resource
 import sys
 import time
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from scipy import fft as sfft
+from scipy import ndimage
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import dfdcal.table.build as h3  # noqa: E402
 import dfdcal.depth.runtime as runtime  # noqa: E402
 import dfdcal.simulate as simulate  # noqa: E402
-import dfdcal.io.table as tableio  # noqa: E402
+from dfdcal.optics.camera import REFERENCE_CAMERA  # noqa: E402
 from dfdcal.optics.lens import ThinLens  # noqa: E402
-from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
 
 LENS = ThinLens(REFERENCE_CAMERA, sigma_px=0.5)
-#: Where the table comes from when tables/reference.h5 is absent.
-TABLE_ORIGIN = ("tables/reference.h5 if present, else h3.build_table(ThinLens(REFERENCE_CAMERA, "
-                "sigma_px=0.5), 0.80, 0.95, entries=64) with the default regularization")
+SHAPE = (600, 800)
 
 
-def reference_table(path: Path | None, entries: int = 64) -> runtime.Table:
-    if path is None or not path.exists():
-        path = Path("/tmp") / f"dfdcal-bench-reference-{entries}.h5"
-        if not path.exists():
-            tableio.write_table(path, h3.build_table(LENS, *REFERENCE_RANGE, entries=entries))
-    return runtime.load_table(path)
-
-
-def scene(shape=(480, 640), seed=0):
+def scene(shape=SHAPE, seed=0):
     depth = simulate.slanted_plane_depth(shape, 0.95, 0.80)
     tex = simulate.text_texture(shape, seed=seed)
     i1, i2 = simulate.simulate_pair(tex, depth, LENS, simulate.Sensor(),
@@ -55,188 +51,244 @@ def scene(shape=(480, 640), seed=0):
     return i1, i2, depth
 
 
-def timed(fn, repeat=3):
-    """(best wall time, first-call wall time, result, CPU time of the best call). On a
-    machine shared with other jobs the wall time is inflated; CPU time / cores is what an
-    idle machine with that many cores would take at perfect parallel efficiency."""
-    times, cpus, out = [], [], None
+def plain_depth(table, i1, i2, window):
+    """The 20-line blur-equalization search: integer argmin of 1 - S_ab^2 / (S_aa S_bb)."""
+    H, W = i1.shape
+    m = table.h1.shape[-1]
+    M = window - m + 1                                   # compared region
+    shape = (sfft.next_fast_len(H, True), sfft.next_fast_len(W, True))
+    f1, f2 = sfft.rfft2(i1, shape, workers=-1), sfft.rfft2(i2, shape, workers=-1)
+    k1 = sfft.rfft2(table.h1, shape, workers=-1)         # kernel spectra: once per table
+    k2 = sfft.rfft2(table.h2, shape, workers=-1)
+    ny, nx = H - window + 1, W - window + 1
+    sel = np.s_[M // 2:M // 2 + ny, M // 2:M // 2 + nx]
+    best, arg = np.full((ny, nx), np.inf), np.zeros((ny, nx), int)
+    for e in range(table.entries):
+        a = sfft.irfft2(f1 * k2[e], shape, workers=-1)[m - 1:H, m - 1:W]
+        b = sfft.irfft2(f2 * k1[e], shape, workers=-1)[m - 1:H, m - 1:W]
+        box = lambda x: ndimage.uniform_filter(x, M, mode="constant")[sel]  # noqa: E731
+        cost = 1 - box(a * b) ** 2 / (box(a * a) * box(b * b))
+        better = cost < best
+        best[better], arg[better] = cost[better], e
+    return arg
+
+
+def timed(fn, repeat):
+    """(median wall time, median CPU time, last result)."""
+    walls, cpus = [], []
     for _ in range(repeat):
         t, c = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t)
+        walls.append(time.perf_counter() - t)
         cpus.append(time.process_time() - c)
-    best = int(np.argmin(times))
-    return times[best], times[0], out, cpus[best]
+    return float(np.median(walls)), float(np.median(cpus)), out
 
 
 def peak_memory(fn):
     """Peak traced allocation (numpy arrays included) during fn, bytes."""
     tracemalloc.start()
-    tracemalloc.reset_peak()
     fn()
-    _, peak = tracemalloc.get_traced_memory()
+    peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     return peak
+
+
+def sub_table(table, step):
+    """Every step-th entry of a table (fewer entries, same camera and kernels)."""
+    sl = np.s_[::step]
+    return dataclasses.replace(table, depth_m=table.depth_m[sl], h3=table.h3[sl],
+                               h1=table.h1[sl], h2=table.h2[sl], residual=table.residual[sl])
+
+
+def agreement(fast, exact, truth):
+    ok = np.isfinite(exact.depth)
+    both = ok & np.isfinite(fast.depth)
+    rel = (fast.depth[both] - exact.depth[both]) / exact.depth[both]
+    err = lambda r: float(np.sqrt(np.nanmean(((r.depth - truth) / truth) ** 2)))  # noqa: E731
+    return dict(same=float(np.mean(fast.entry[ok] == exact.entry[ok])),
+                rms=float(np.sqrt(np.mean(rel**2))), kept_fast=float(np.isfinite(fast.depth).mean()),
+                kept_exact=float(ok.mean()), truth_fast=err(fast), truth_exact=err(exact))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", type=Path, default=ROOT / "tables" / "reference.h5")
-    ap.add_argument("--crop", type=int, default=6, help="literal crop side in output pixels")
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "runtime-speed.md")
     args = ap.parse_args(argv)
-
-    table = reference_table(args.table)
-    K, k = table.entries, table.h3.shape[-1]
-    m = table.h1.shape[-1]
+    table = runtime.load_table(args.table)
+    n = runtime.default_window(table, runtime.DEFAULT_COST_METHOD)
     i1, i2, truth = scene()
-    H, W = i1.shape
-    rows = []
-    print(f"table {table.path}: K={K}, h3 {k}x{k}, h1/h2 {m}x{m}; image {W}x{H}", file=sys.stderr)
+    log = lambda *a: print(*a, file=sys.stderr, flush=True)  # noqa: E731
 
-    configs = [("ratio", 65, None), ("ratio", 65, 1e-6),
-               ("ratio", runtime.default_window(table, "ratio"), None),
-               ("equalize", 87, None),
-               ("equalize", runtime.default_window(table, "equalize"), None),
-               ("equalize", runtime.default_window(table, "equalize"), 1e-6)]
-    for method, n, tol in configs:
-        best, first, res, cpu = timed(lambda: runtime.estimate_depth(
-            table, i1, i2, window=n, method=method, rank_tol=tol))
-        valid = int((res.entry >= 0).sum())
-        # literal eq. (72) on a crop x crop block of output pixels at the image centre
-        c = args.crop
-        pix = [(H // 2 + dy, W // 2 + dx) for dy in range(c) for dx in range(c)]
-        t = time.perf_counter()
-        ref = runtime.reference_cost(table, i1, i2, n, pix, method)
-        t_lit = (time.perf_counter() - t) / len(pix)
-        same = all(res.entry[y, x] == a for (y, x), a in zip(pix, ref.argmin(axis=1)))
-        cost_err = max(abs(res.cost[y, x] - r.min()) / r.min() for (y, x), r in zip(pix, ref))
-        t_fast = best / valid
-        peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=n, method=method,
-                                                          rank_tol=tol))
-        ranks = [runtime._Convolver(h, (8, 8), 1, tol).rank
-                 for h in table.kernels(method) if h is not None]
-        ok = np.isfinite(res.depth)
-        rms = float(np.sqrt(np.mean(((res.depth[ok] - truth[ok]) / truth[ok]) ** 2)))
-        rows.append(dict(load=os.getloadavg()[0], method=method, window=n, basis="/".join(map(str, ranks)) if tol else "exact",
-                         first=first, best=best, cpu=cpu, valid=valid,
-                         mpxe=valid * K / best / 1e6, lit_px=t_lit, ratio=t_lit / t_fast,
-                         same=same, npix=len(pix), cost_err=cost_err, peak=peak,
-                         rms=rms, kept=ok.sum() / valid))
-        print(rows[-1], file=sys.stderr)
+    rows = {}
+    t0 = time.perf_counter()
+    fast_est = runtime.DepthEstimator(table, SHAPE)
+    t_setup_fast = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    exact_est = runtime.DepthEstimator(table, SHAPE, mode="exact")
+    t_setup_exact = time.perf_counter() - t0
+    fast_est.estimate(i1, i2)                                      # warm-up
+    rows["fast"] = timed(lambda: fast_est.estimate(i1, i2), args.repeat) + (os.getloadavg()[0],)
+    log("fast", rows["fast"][:2])
+    rows["exact"] = timed(lambda: exact_est.estimate(i1, i2), max(2, args.repeat // 2)) + (
+        os.getloadavg()[0],)
+    log("exact", rows["exact"][:2])
+    rows["plain"] = timed(lambda: plain_depth(table, i1, i2, n), max(2, args.repeat // 2)) + (
+        os.getloadavg()[0],)
+    log("plain", rows["plain"][:2])
+    fast, exact, plain = rows["fast"][2], rows["exact"][2], rows["plain"][2]
+    h0 = n // 2
+    valid = exact.entry >= 0
+    plain_same = float(np.mean(plain == exact.entry[h0:h0 + plain.shape[0], h0:h0 + plain.shape[1]]))
+    agree = agreement(fast, exact, truth)
+    # literal eq. (72) on a few pixels at the centre
+    pix = [(SHAPE[0] // 2 + dy, SHAPE[1] // 2 + dx) for dy in range(2) for dx in range(2)]
+    t = time.perf_counter()
+    ref = runtime.reference_cost(table, i1, i2, n, pix, runtime.DEFAULT_COST_METHOD)
+    literal_px = (time.perf_counter() - t) / len(pix)
+    literal_same = all(exact.entry[y, x] == a for (y, x), a in zip(pix, ref.argmin(axis=1)))
+    mem = {name: peak_memory(fn) for name, fn in (
+        ("fast", lambda: fast_est.estimate(i1, i2)), ("exact", lambda: exact_est.estimate(i1, i2)),
+        ("plain", lambda: plain_depth(table, i1, i2, n)))}
+    log("memory", mem)
 
-    # scaling: tile size, threads (ratio, window 65)
-    scal = []
-    for tile, threads in ((64, 2), (130, 1), (130, 2), (256, 2), (10_000, 1)):
-        best, _, _, cpu = timed(lambda: runtime.estimate_depth(table, i1, i2, window=65,
-                                                               tile=tile, threads=threads))
-        peak = peak_memory(lambda: runtime.estimate_depth(table, i1, i2, window=65, tile=tile,
-                                                          threads=threads))
-        scal.append((tile, threads, best, cpu, peak))
-        print(scal[-1], file=sys.stderr)
-    # memory with image size: bounded by the tiles, the rest is the H x W outputs
-    big = []
-    for f in (1, 2):
-        b1, b2 = np.tile(i1, (f, f)), np.tile(i2, (f, f))
-        best, _, _, _ = timed(lambda: runtime.estimate_depth(table, b1, b2, window=65), repeat=1)
-        peak = peak_memory(lambda: runtime.estimate_depth(table, b1, b2, window=65))
-        big.append((b1.shape, best, peak))
-        print(big[-1], file=sys.stderr)
+    # how cost grows: image size (64 entries) and entries (800 x 600)
+    sizes = []
+    for shape in ((300, 400), (600, 800), (900, 1200)):
+        a, b = (np.tile(i, (2, 2))[:shape[0], :shape[1]] for i in (i1, i2))
+        fe = runtime.DepthEstimator(table, shape)
+        fe.estimate(a, b)
+        tf = timed(lambda: fe.estimate(a, b), 3)[0]
+        te = timed(lambda: runtime.DepthEstimator(table, shape, mode="exact").estimate(a, b), 1)[0]
+        sizes.append((shape, tf, te))
+        log("size", sizes[-1])
+    entries = []
+    for step in (4, 2, 1):
+        sub = sub_table(table, step)
+        fe = runtime.DepthEstimator(sub, SHAPE)
+        fe.estimate(i1, i2)
+        tf = timed(lambda: fe.estimate(i1, i2), 3)[0]
+        te = timed(lambda: runtime.DepthEstimator(sub, SHAPE, mode="exact").estimate(i1, i2), 1)[0]
+        entries.append((sub.entries, tf, te, fe._fast.rank))
+        log("entries", entries[-1])
 
-    write_report(args.out, table, (H, W), rows, scal, big)
+    write_report(args.out, table, n, fast_est, rows, (t_setup_fast, t_setup_exact), agree,
+                 plain_same, literal_px, literal_same, int(valid.sum()), mem, sizes, entries)
     print(f"wrote {args.out}")
 
 
-def write_report(path, table, shape, rows, scal, big):
-    K, k = table.entries, table.h3.shape[-1]
-    mib = 2**20
+def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, literal_px,
+                 literal_same, valid, mem, sizes, entries):
+    K, mib = table.entries, 2**20
+    f = fast_est._fast
+    mpx = valid / 1e6
     lines = [
         "# Depth runtime speed",
         "",
         "Generated by `python benchmarks/runtime_speed.py` (do not edit by hand).",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs "
-        f"(shared with other jobs), Python {platform.python_version()}, numpy {np.__version__}. "
-        f"The load average is given per row: above ~1 other jobs were competing for the two "
-        f"cores and the wall times are inflated (the CPU time is less affected). Load at the "
-        f"end: {os.getloadavg()[0]:.2f}.",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"**shared with other jobs**: the 1-minute load average is given with each row (above 2 "
+        f"the two cores were oversubscribed and wall times are inflated; CPU time, summed over "
+        f"threads, is less affected). Python {platform.python_version()}, numpy {np.__version__}, "
+        f"FFT: {runtime._fft.__name__}. Load at the end: {os.getloadavg()[0]:.1f}.",
         "",
-        f"Table: `{Path(table.path).name}` ({TABLE_ORIGIN}), reference camera, {K} entries over "
-        f"{table.depth_m.min():.2f}-{table.depth_m.max():.2f} m, h3 {k}x{k}"
-        + f", h1/h2 {table.h1.shape[-1]}x{table.h1.shape[-1]}"
-        + f". Image: {shape[1]}x{shape[0]} simulated slanted alphabet sheet "
-          "(0.95 m left to 0.80 m right, sensor noise, 4 frames averaged, vignetting).",
+        f"Table `{Path(table.path).name}`: {K} entries over {table.depth_m.min():.2f}-"
+        f"{table.depth_m.max():.2f} m, h1/h2 {table.h1.shape[-1]} px. Images {SHAPE[1]}x{SHAPE[0]}: "
+        "the slanted alphabet sheet (0.95 m left to 0.80 m right) through the reference lens, "
+        f"sensor noise, 4 frames averaged, vignetting. Blur equalization, window N = {n} "
+        f"(the defaults); {valid} pixels have a window inside the image.",
         "",
-        "Windows are centred on **every** output pixel (no stride); 'valid px' are the pixels",
-        "whose window fits in the image (a border of N/2 has no estimate).",
-        "The literal implementation is `runtime.reference_cost`: per window and entry, a direct",
-        "valid convolution (sum over k x k for each of the (N-k+1)^2 pixels), the least-squares",
-        "gain and the normalized residual of eq. (72). It runs on a crop at the image centre.",
+        "## One 800x600 depth map, 64 entries",
         "",
-        "| method | window N | kernels (SVD rank) | fast: first call [s] | fast: best of 3 [s] | CPU time of it [s] "
-        "| valid px | Mpx-entries/s "
-        "| literal [s/px] | speed ratio per px | argmin identical | max rel. cost diff "
-        "| peak traced memory [MiB] | rms depth error [% of distance] | load avg (1 min) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| implementation | median wall [s] | maps/s | CPU [s] | maps/s at CPU / 2 cores "
+        "| ms per Mpx per entry (wall) | peak traced memory [MiB] | load avg |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['method']} | {r['window']} | {r['basis']} | {r['first']:.2f} | {r['best']:.2f} | {r['cpu']:.2f} "
-            f"| {r['valid']} "
-            f"| {r['mpxe']:.1f} | {r['lit_px']:.3f} | {r['ratio']:.0f}x "
-            f"| {'yes' if r['same'] else 'NO'} ({r['npix']} px) | {r['cost_err']:.1e} "
-            f"| {r['peak'] / mib:.0f} | {100 * r['rms']:.2f} ({100 * r['kept']:.0f} % kept) "
-            f"| {r['load']:.1f} |")
+    names = {"fast": "`DepthEstimator(mode=\"fast\")`", "exact": "`DepthEstimator(mode=\"exact\")` "
+             "= `estimate_depth`", "plain": "plain FFT + `uniform_filter` (`plain_depth`)"}
+    for key in ("fast", "exact", "plain"):
+        wall, cpu, _, load = rows[key]
+        lines.append(f"| {names[key]} | {wall:.3f} | {1 / wall:.2f} | {cpu:.3f} | {2 / cpu:.1f} "
+                     f"| {1e3 * wall / mpx / K:.3f} | {mem[key] / mib:.0f} | {load:.1f} |")
+    lit = literal_px * valid
     lines += [
+        f"| literal eq. (72) (`reference_cost`, {literal_px:.2f} s per pixel, extrapolated) "
+        f"| {lit:.0f} | {1 / lit:.1e} | | | {1e3 * lit / mpx / K:.0f} | | |",
         "",
-        "Targets (issue 6): literal >= 100x slower per pixel; a 640x480 map in < 1 s on 2 cores.",
-        "Mpx-entries/s = valid pixels x K / best wall time. The speed ratio compares the literal",
-        "time per pixel with the fast wall time per valid pixel.",
+        f"Speed-up of the fast mode: **{rows['exact'][0] / rows['fast'][0]:.1f}x** over the exact "
+        f"mode, **{rows['plain'][0] / rows['fast'][0]:.1f}x** over the plain implementation, "
+        f"{lit / rows['fast'][0]:.0e}x over literal eq. (72) (wall times of the same run). "
+        f"The exact mode takes {rows['exact'][0] / rows['plain'][0]:.2f} times the plain one's "
+        f"wall time ({rows['exact'][1] / rows['plain'][1]:.2f} times its CPU time) "
+        f"and has the same integer argmin at {100 * plain_same:.2f} % of the pixels "
+        f"(rounding ties); literal eq. (72) gives the exact mode's entry at the "
+        f"{'4 pixels checked' if literal_same else 'pixels checked: NO'}.",
         "",
-        "## Tiles and threads (ratio, N = 65)",
+        f"Setup (`DepthEstimator(...)`, once per table and image size): fast {setup[0]:.2f} s "
+        f"(basis, kernel spectra at the FFT size), exact {setup[1]:.2f} s.",
         "",
-        "| tile [output px] | threads | best of 3 [s] | CPU time [s] | peak traced memory [MiB] |",
+        "## Fast against exact (same images)",
+        "",
+        f"Fast mode: stride {f.s} (compared region {f.m} px), basis ranks {f.rank[0]} (h2, on "
+        f"image 1) and {f.rank[1]} (h1, on image 2) at weighted tolerance "
+        f"{runtime.FAST_BASIS_TOL:g}.",
+        "",
+        f"- same entry as the exact mode at **{100 * agree['same']:.2f} %** of the pixels with "
+        f"an exact depth (target >= 99 %);",
+        f"- depth differs from the exact mode's by **{100 * agree['rms']:.4f} %** rms of the "
+        f"distance (target <= 0.05 %);",
+        f"- pixels with a depth: fast {100 * agree['kept_fast']:.1f} %, exact "
+        f"{100 * agree['kept_exact']:.1f} % of the image;",
+        f"- error against the true depth: fast {100 * agree['truth_fast']:.3f} %, exact "
+        f"{100 * agree['truth_exact']:.3f} % rms of the distance.",
+        "",
+        "'maps/s at CPU / 2 cores' is what an otherwise idle machine would give if the two",
+        "cores were used fully (an upper bound; the fast mode's prefix sums and element-wise",
+        "steps run on one thread, its FFTs and matrix products on both).",
+        "",
+        "## How the cost grows",
+        "",
+        "Image size (64 entries; larger images are the scene tiled):",
+        "",
+        "| image | fast [s] | fast ms per Mpx per entry | exact [s] | exact ms per Mpx per entry |",
         "|---|---|---|---|---|",
     ]
-    for tile, threads, best, cpu, peak in scal:
-        lines.append(f"| {'untiled' if tile >= 10_000 else tile} | {threads} | {best:.2f} "
-                     f"| {cpu:.2f} | {peak / mib:.0f} |")
+    for shape, tf, te in sizes:
+        v = (shape[0] - n + 1) * (shape[1] - n + 1) / 1e6
+        lines.append(f"| {shape[1]}x{shape[0]} | {tf:.3f} | {1e3 * tf / v / K:.3f} | {te:.2f} "
+                     f"| {1e3 * te / v / K:.3f} |")
     lines += [
         "",
-        "## Image size (ratio, N = 65, default tiles: at most 2 N = 130 a side)",
+        "Entries (800x600; every 4th, 2nd, every entry of the table):",
         "",
-        "| image | time [s] | peak traced memory [MiB] | of which H x W outputs [MiB] |",
-        "|---|---|---|---|",
+        "| entries | fast [s] | basis ranks | exact [s] | exact ms per Mpx per entry |",
+        "|---|---|---|---|---|",
     ]
-    for shp, best, peak in big:
-        outputs = shp[0] * shp[1] * (5 * 8 + 1)  # five float64 maps + the bool flag map
-        lines.append(f"| {shp[1]}x{shp[0]} | {best:.2f} | {peak / mib:.0f} | {outputs / mib:.0f} |")
+    for k, tf, te, rank in entries:
+        lines.append(f"| {k} | {tf:.3f} | {rank[0]}/{rank[1]} | {te:.2f} | {1e3 * te / mpx / k:.3f} |")
     lines += [
         "",
-        "Memory beyond the H x W outputs is bounded by the tiles (cost volume K x tile^2 plus",
-        "per-chunk temporaries), independent of the image size.",
+        "The exact mode's cost is linear in pixels x entries (one inverse FFT per entry and",
+        "image, three box sums). The fast mode's is linear in the pixels and almost flat in",
+        "the entries: R1 + R2 inverse FFTs, Gram matrices of (R1 + R2)^2 / 2 products summed",
+        "per cell, and the K entries only in one matrix product on the stride grid.",
         "",
-        "## Where the time goes",
+        "## Where the fast mode's time goes",
         "",
-        "Per tile and per chunk of 4 entries: one inverse FFT per entry (the forward FFT of the",
-        "tile is shared), two products and two box filters (integral images in float64) for",
-        "S_ab and S_aa (S_bb once per tile for `ratio`; per entry for `equalize`), then the",
-        "argmin, parabola and confidence over the cost volume. Profiling a 130 x 130 tile",
-        "(ratio, N = 65) shows the cumulative sums of the box filters as the largest item",
-        "(~40 %), the inverse FFTs next (~25 %), then the element-wise arithmetic. Chunks of",
-        "4 entries (instead of 8 or 16) and tiles of 2 N (instead of 128 for every N) cut the",
-        "CPU time by ~25 % (cache reuse; less overlap for large windows).",
-        "",
-        "`rank_tol` (off by default) replaces the kernels by a truncated SVD basis (rows with",
-        "an SVD rank above): the block is convolved with the r basis kernels and each entry is",
-        "a matrix product of the r basis images. The FFTs are not where the time goes, and the",
-        "matrix products run in OpenBLAS, whose own threads compete with the tile threads (on",
-        "one tile with single-threaded BLAS the basis saved ~24 % CPU for `ratio`; with the",
-        "default BLAS threading the CPU time doubled). The exact kernels stay the default.",
+        "Profiled (CPU time, 800x600, ranks 8/6, stride 3): FFTs ~50 ms, cell Gram matrices",
+        "(batched matrix products) ~30 ms, their sums over the regions (float64 prefix sums:",
+        "the costs at the minimum are ~1e-5, so the Gram sums need double precision) ~70 ms,",
+        "the K quadratic forms ~50 ms, argmin / confidence / interpolation ~40 ms. Measured",
+        "alternatives: a stride of 4 is ~30 % faster but keeps the exact entry at only",
+        "98.0-98.9 % of the pixels; basis tolerance 1e-3 (ranks 6/5) 15 % faster, 98.4-99.2 %;",
+        "an unweighted SVD basis needs ranks ~16 for the same agreement (weighting by the",
+        "blurred-scene spectrum, fast.py); the products and prefix sums per pair of basis",
+        "images with numpy instead of cell matrix products were 10x slower.",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
-    _ = resource  # ru_maxrss is not reported: tracemalloc covers numpy allocations
 
 
 if __name__ == "__main__":

@@ -87,27 +87,27 @@ def _blocks(x: np.ndarray, s: int, r: int) -> dict:
 def _window(a: np.ndarray, q: int, n: int, axis: int) -> np.ndarray:
     """Sums of q consecutive cells along ``axis`` for the first n starting cells, by float64
     prefix sums (the windows are differences of sums up to n / q times larger)."""
-    a = np.moveaxis(a, axis, 0)
-    c = np.empty((a.shape[0] + 1,) + a.shape[1:])
-    c[0] = 0.0
-    np.cumsum(a, axis=0, dtype=np.float64, out=c[1:])
-    return np.moveaxis(c[q:q + n] - c[:n], 0, axis)
+    c = np.cumsum(a, axis=axis, dtype=np.float64)
+    lead = (slice(None),) * (axis % a.ndim)
+    out = c[lead + (slice(q - 1, q - 1 + n),)].copy()
+    out[lead + (slice(1, None),)] -= c[lead + (slice(0, n - 1),)]
+    return out
 
 
 def _region_sums(cells: dict, q: int, r: int, ng: tuple[int, int]) -> np.ndarray:
-    """Sums over the compared regions of the grid nodes [gy, gx, n], from the per-cell sums
-    of the parts of ``_blocks`` (each [ncy, ncx, n]). The region of node (j, i) is the q x q
+    """Sums over the compared regions of the grid nodes [n, gy, gx], from the per-cell sums
+    of the parts of ``_blocks`` (each [n, ncy, ncx]). The region of node (j, i) is the q x q
     cells from cell (j, i) on plus the first r rows and columns of the next cells; summed
     down the rows first (whole cells and first-r-column strips together), then along the
     columns."""
     gy, gx = ng
     if not r:
-        return _window(_window(cells["full"], q, gy, 0), q, gx, 1)
-    n = cells["full"].shape[-1]
-    down = _window(np.concatenate([cells["full"], cells["cols"]], axis=-1), q, gy, 0)
-    down += np.concatenate([cells["rows"], cells["corner"]], axis=-1)[q:q + gy]
-    out = _window(down[..., :n], q, gx, 1)
-    out += down[:, q:q + gx, n:]                            # + first r columns of the next
+        return _window(_window(cells["full"], q, gy, 1), q, gx, 2)
+    n = cells["full"].shape[0]
+    down = _window(np.concatenate([cells["full"], cells["cols"]]), q, gy, 1)
+    down += np.concatenate([cells["rows"], cells["corner"]])[:, q:q + gy]
+    out = _window(down[:n], q, gx, 2)
+    out += down[n:, :, q:q + gx]                            # + first r columns of the next
     return out
 
 
@@ -221,12 +221,12 @@ class FastCost:
         return out
 
     def gram(self, feats: np.ndarray) -> np.ndarray:
-        """Packed local Gram matrices [gy, gx, pairs] (float64) over the compared regions:
+        """Packed local Gram matrices [pairs, gy, gx] (float64) over the compared regions:
         per cell one batched matrix product (pixels x features), then ``_region_sums``."""
         cells = {}
         for key, x in _blocks(feats, self.s, self.r).items():
             g = np.matmul(np.swapaxes(x, -1, -2), x)
-            cells[key] = g.reshape(g.shape[:2] + (-1,))[..., self.flat_pairs]
+            cells[key] = np.moveaxis(g.reshape(g.shape[:2] + (-1,))[..., self.flat_pairs], -1, 0)
         return _region_sums(cells, self.q, self.r, self.ng)
 
     def contrast2(self, i2: np.ndarray) -> np.ndarray:
@@ -235,17 +235,18 @@ class FastCost:
         k, (H, W) = self.k, self.shape
         c = self._pad(i2[None, k // 2:H - k // 2, k // 2:W - k // 2])
         c = np.concatenate([c, c * c]).astype(np.float64)
-        cells = {key: v.sum(axis=2) for key, v in _blocks(c, self.s, self.r).items()}
+        cells = {key: np.moveaxis(v.sum(axis=2), -1, 0)
+                 for key, v in _blocks(c, self.s, self.r).items()}
         s = _region_sums(cells, self.q, self.r, self.ng) / self.m**2
         with np.errstate(divide="ignore", invalid="ignore"):
-            c2 = np.maximum(s[..., 1] - s[..., 0] ** 2, 0.0) / s[..., 0] ** 2
+            c2 = np.maximum(s[1] - s[0] ** 2, 0.0) / s[0] ** 2
         return np.where(np.isfinite(c2), c2, 0.0)
 
     def cost(self, i1, i2):
         """(cost [K, gy, gx] float64, gain [K, gy, gx]) at the grid nodes."""
         g = self.gram(self._features(i1, i2))
         gy, gx = self.ng
-        s = (self.forms @ g.reshape(gy * gx, -1).T).reshape(3, self.K, gy, gx)
+        s = (self.forms @ g.reshape(-1, gy * gx)).reshape(3, self.K, gy, gx)
         s_aa, s_bb, s_ab = s
         with np.errstate(divide="ignore", invalid="ignore"):
             gain = s_ab / s_aa

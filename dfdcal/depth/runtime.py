@@ -10,6 +10,8 @@ turns a pair of linear images into a depth map:
     table = load_table("table.h5")                      # same checks, TableError
     result = estimate_depth(table, image1, image2)      # image 1 = smaller aperture
     result.depth          # metres, NaN where no confident estimate
+    est = DepthEstimator(table, image1.shape)           # many pairs: precomputed once
+    result = est.estimate(image1, image2)               # mode="fast" (needs fast.py)
 
 Cost (``method``), for the window of N x N pixels centred on every output pixel:
 
@@ -40,6 +42,12 @@ equals the untiled one to floating-point rounding (the argmin is identical).
 
 ``reference_cost`` is the literal, obviously correct per-window implementation of the same
 costs (direct valid convolution), for checking this or any other runtime.
+
+``DepthEstimator`` holds everything that does not depend on the images (tiles, kernel
+spectra); ``estimate_depth`` is its exact mode for one pair. Its fast mode (the default of
+``DepthEstimator``) lives in the numpy-only sibling module fast.py: a weighted low-rank
+kernel basis, window sums as quadratic forms of local Gram matrices, windows on a stride
+interpolated to every pixel (docs/runtime.md).
 """
 
 from __future__ import annotations
@@ -754,9 +762,10 @@ class DepthEstimator:
         _check_window(kern1.shape[-1], n, self.shape, self.method)
         self.threshold, self.contrast, self.sharpness = float(threshold), contrast, sharpness
         if mode == "fast":
+            stride = stride or max(1, (n - kern1.shape[-1] + 1) // FAST_REGION_PER_STRIDE)
             self._fast = _fast_module().FastCost(
                 kern1, kern2, table.h1, None if kern2 is None else table.h2, self.shape, n,
-                stride or max(1, (n - kern1.shape[-1] + 1) // FAST_REGION_PER_STRIDE), FAST_BASIS_TOL if basis_tol is None else basis_tol,
+                stride, FAST_BASIS_TOL if basis_tol is None else basis_tol,
                 lambda x, s: _fft.rfft2(x, s, axes=(-2, -1), **_FFT_KW),
                 lambda x, s: _fft.irfft2(x, s, axes=(-2, -1), **_FFT_KW), _fast_len)
             return

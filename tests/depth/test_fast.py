@@ -24,7 +24,7 @@ DEPTH_RMS = 5e-4
 
 
 def _pair(kind, shape, seed, lens):
-    radiance, depth, occluders, truth = simulate.scene_truth(kind, shape, seed=seed)
+    radiance, depth, occluders, _ = simulate.scene_truth(kind, shape, seed=seed)
     i1, i2 = simulate.simulate_pair(radiance, depth, lens, simulate.Sensor(),
                                     np.random.default_rng(seed), n_frames=4,
                                     occluders=occluders, vignetting=0.1)
@@ -77,7 +77,7 @@ def test_fast_matches_exact_for_ratio_on_another_table():
     another kernel size and a region (41 - k + 1) that is not a multiple of the stride."""
     table = _small_table()
     i1, i2, _ = T.slanted_pair(shape=(120, 240), seed=5)
-    same, rms, kept, _, _ = _compare(table, i1, i2, method="ratio", window=T.WINDOW)
+    same, rms, _, _, _ = _compare(table, i1, i2, method="ratio", window=T.WINDOW)
     assert same >= SAME_ENTRY, same
     assert rms <= DEPTH_RMS, rms
 
