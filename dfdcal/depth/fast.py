@@ -27,6 +27,8 @@ blur-equalization form), each measured in docs/runtime-speed.md:
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 #: Keys' cubic convolution parameter (-0.5: third-order accurate, interpolating).
@@ -86,28 +88,30 @@ def _blocks(x: np.ndarray, s: int, r: int) -> dict:
 
 def _window(a: np.ndarray, q: int, n: int, axis: int) -> np.ndarray:
     """Sums of q consecutive cells along ``axis`` for the first n starting cells, by float64
-    prefix sums (the windows are differences of sums up to n / q times larger)."""
-    c = np.cumsum(a, axis=axis, dtype=np.float64)
-    lead = (slice(None),) * (axis % a.ndim)
-    out = c[lead + (slice(q - 1, q - 1 + n),)].copy()
-    out[lead + (slice(1, None),)] -= c[lead + (slice(0, n - 1),)]
-    return out
+    prefix sums (the windows are differences of sums up to n / q times larger). The prefix
+    sums are a loop of whole-slice additions: numpy's cumsum along an axis is ~5x slower."""
+    a = np.moveaxis(a, axis, 0)
+    c = np.empty((a.shape[0] + 1,) + a.shape[1:])
+    c[0] = 0.0
+    for i in range(a.shape[0]):
+        np.add(c[i], a[i], out=c[i + 1])
+    return np.moveaxis(c[q:q + n] - c[:n], 0, axis)
 
 
 def _region_sums(cells: dict, q: int, r: int, ng: tuple[int, int]) -> np.ndarray:
-    """Sums over the compared regions of the grid nodes [n, gy, gx], from the per-cell sums
-    of the parts of ``_blocks`` (each [n, ncy, ncx]). The region of node (j, i) is the q x q
+    """Sums over the compared regions of the grid nodes [gy, gx, n], from the per-cell sums
+    of the parts of ``_blocks`` (each [ncy, ncx, n]). The region of node (j, i) is the q x q
     cells from cell (j, i) on plus the first r rows and columns of the next cells; summed
     down the rows first (whole cells and first-r-column strips together), then along the
     columns."""
     gy, gx = ng
     if not r:
-        return _window(_window(cells["full"], q, gy, 1), q, gx, 2)
-    n = cells["full"].shape[0]
-    down = _window(np.concatenate([cells["full"], cells["cols"]]), q, gy, 1)
-    down += np.concatenate([cells["rows"], cells["corner"]])[:, q:q + gy]
-    out = _window(down[:n], q, gx, 2)
-    out += down[n:, :, q:q + gx]                            # + first r columns of the next
+        return _window(_window(cells["full"], q, gy, 0), q, gx, 1)
+    n = cells["full"].shape[-1]
+    down = _window(np.concatenate([cells["full"], cells["cols"]], axis=-1), q, gy, 0)
+    down += np.concatenate([cells["rows"], cells["corner"]], axis=-1)[q:q + gy]
+    out = _window(down[..., :n], q, gx, 1)
+    out += down[:, q:q + gx, n:]                            # + first r columns of the next
     return out
 
 
@@ -175,8 +179,8 @@ class FastCost:
         self._forms()
 
     def _forms(self):
-        """Index pairs of the packed Gram and the coefficient products of the K quadratic
-        forms (S_aa, S_bb, S_ab = Q @ packed Gram)."""
+        """Index pairs of the packed Gram (the upper triangles of the A-A and B-B blocks, then
+        all A-B pairs) and the coefficient products of the K quadratic forms."""
         r1, r2 = self.rank
         ia, ja = np.triu_indices(r1)
         ib, jb = np.triu_indices(r2)
@@ -187,11 +191,10 @@ class FastCost:
         c1, c2 = self.coef1, self.coef2
         sym = lambda c, i, j: c[:, i] * c[:, j] * np.where(i == j, 1.0, 2.0)  # noqa: E731
         na, nb = len(ia), len(ib)
-        q = np.zeros((3, self.K, len(self.pairs[0])))
-        q[0, :, :na] = sym(c1, ia, ja)
-        q[1, :, na:na + nb] = sym(c2, ib, jb)
-        q[2, :, na + nb:] = (c1[:, :, None] * c2[:, None, :]).reshape(self.K, -1)
-        self.forms = q.reshape(3 * self.K, -1)
+        # S_aa, S_bb, S_ab: (coefficient products [K, pairs], their slice of the packed Gram)
+        self.forms = ((sym(c1, ia, ja), slice(0, na)), (sym(c2, ib, jb), slice(na, na + nb)),
+                      ((c1[:, :, None] * c2[:, None, :]).reshape(self.K, -1),
+                       slice(na + nb, None)))
 
     def _features(self, i1, i2) -> np.ndarray:
         """[R1 + R2, rows, cols] float32: the basis responses of image 1 (and 2), valid
@@ -220,14 +223,15 @@ class FastCost:
         out[:, :x.shape[1], :x.shape[2]] = x
         return out
 
-    def gram(self, feats: np.ndarray) -> np.ndarray:
-        """Packed local Gram matrices [pairs, gy, gx] (float64) over the compared regions:
-        per cell one batched matrix product (pixels x features), then ``_region_sums``."""
+    def gram(self, feats: np.ndarray, ng: tuple[int, int] | None = None) -> np.ndarray:
+        """Packed local Gram matrices [gy, gx, pairs] (float64) over the compared regions of
+        the first ng nodes of ``feats`` (default all): per cell one batched matrix product
+        (pixels x features), then ``_region_sums``."""
         cells = {}
         for key, x in _blocks(feats, self.s, self.r).items():
             g = np.matmul(np.swapaxes(x, -1, -2), x)
-            cells[key] = np.moveaxis(g.reshape(g.shape[:2] + (-1,))[..., self.flat_pairs], -1, 0)
-        return _region_sums(cells, self.q, self.r, self.ng)
+            cells[key] = g.reshape(g.shape[:2] + (-1,))[..., self.flat_pairs]
+        return _region_sums(cells, self.q, self.r, ng or self.ng)
 
     def contrast2(self, i2: np.ndarray) -> np.ndarray:
         """Squared contrast var / mean^2 of image 2 over each grid node's compared region
@@ -235,19 +239,17 @@ class FastCost:
         k, (H, W) = self.k, self.shape
         c = self._pad(i2[None, k // 2:H - k // 2, k // 2:W - k // 2])
         c = np.concatenate([c, c * c]).astype(np.float64)
-        cells = {key: np.moveaxis(v.sum(axis=2), -1, 0)
-                 for key, v in _blocks(c, self.s, self.r).items()}
+        cells = {key: v.sum(axis=2) for key, v in _blocks(c, self.s, self.r).items()}
         s = _region_sums(cells, self.q, self.r, self.ng) / self.m**2
         with np.errstate(divide="ignore", invalid="ignore"):
-            c2 = np.maximum(s[1] - s[0] ** 2, 0.0) / s[0] ** 2
+            c2 = np.maximum(s[..., 1] - s[..., 0] ** 2, 0.0) / s[..., 0] ** 2
         return np.where(np.isfinite(c2), c2, 0.0)
 
-    def cost(self, i1, i2):
-        """(cost [K, gy, gx] float64, gain [K, gy, gx]) at the grid nodes."""
-        g = self.gram(self._features(i1, i2))
-        gy, gx = self.ng
-        s = (self.forms @ g.reshape(-1, gy * gx)).reshape(3, self.K, gy, gx)
-        s_aa, s_bb, s_ab = s
+    def _cost_rows(self, feats, j0: int, j1: int):
+        """(cost, gain) [K, j1 - j0, gx] of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q - 1)."""
+        s, gx = self.s, self.ng[1]
+        g = self.gram(feats[:, j0 * s:(j1 + self.q) * s], (j1 - j0, gx)).reshape((j1 - j0) * gx, -1)
+        s_aa, s_bb, s_ab = ((c @ g[:, sl].T).reshape(self.K, j1 - j0, gx) for c, sl in self.forms)
         with np.errstate(divide="ignore", invalid="ignore"):
             gain = s_ab / s_aa
             den = s_aa * s_bb
@@ -256,3 +258,13 @@ class FastCost:
         cost[black] = 1.0
         gain[black] = np.nan
         return cost, gain
+
+    def cost(self, i1, i2, threads: int = 1):
+        """(cost [K, gy, gx] float64, gain [K, gy, gx]) at the grid nodes; the node rows
+        are split between ``threads`` threads (numpy releases the GIL in the array work)."""
+        feats = self._features(i1, i2)
+        edges = np.linspace(0, self.ng[0], min(threads, self.ng[0]) + 1).astype(int)
+        with ThreadPoolExecutor(len(edges) - 1) as pool:
+            parts = list(pool.map(lambda j: self._cost_rows(feats, edges[j], edges[j + 1]),
+                                  range(len(edges) - 1)))
+        return tuple(np.concatenate(p, axis=1) for p in zip(*parts))

@@ -768,6 +768,7 @@ class DepthEstimator:
                 stride, FAST_BASIS_TOL if basis_tol is None else basis_tol,
                 lambda x, s: _fft.rfft2(x, s, axes=(-2, -1), **_FFT_KW),
                 lambda x, s: _fft.irfft2(x, s, axes=(-2, -1), **_FFT_KW), _fast_len)
+            self._threads = max(1, threads or os.cpu_count() or 1)
             return
         ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
         tile = int(tile or max(128, 2 * n))
@@ -831,7 +832,7 @@ class DepthEstimator:
 
     def _estimate_fast(self, i1, i2, out):
         f, K, h0 = self._fast, self.table.entries, self.window // 2
-        m = _minimum(*f.cost(i1, i2))
+        m = _minimum(*f.cost(i1, i2, self._threads))
         conf = _confidence(m, f.contrast2(i2), K, self.contrast, self.sharpness)
         dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
         up = lambda g: _fast_module().upsample(g, f.s, f.nout)  # noqa: E731
