@@ -53,6 +53,7 @@ interpolated to every pixel (docs/runtime.md).
 from __future__ import annotations
 
 import hashlib
+import importlib
 import os
 import re
 from concurrent.futures import ThreadPoolExecutor
@@ -722,11 +723,12 @@ MODES = ("exact", "fast")
 
 def _fast_module():
     """dfdcal/depth/fast.py, or fast.py beside a vendored copy of this file."""
+    name = f"{__package__}.fast" if __package__ else "fast"   # vendored: fast.py beside it
     try:
-        from dfdcal.depth import fast
-    except ImportError:  # pragma: no cover - vendored: fast.py copied next to runtime.py
-        import fast
-    return fast
+        return importlib.import_module(name)
+    except ImportError as e:
+        raise ImportError("mode='fast' needs fast.py (dfdcal/depth/fast.py) beside this "
+                          "file; copy it too, or use mode='exact'") from e
 
 
 class DepthEstimator:

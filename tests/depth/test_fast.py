@@ -98,6 +98,28 @@ def test_estimator_is_reusable_and_checks_the_image_size(reference_table):
         runtime.DepthEstimator(reference_table, i1.shape, mode="quick")
 
 
+def test_fast_mode_works_vendored_with_fast_py(tmp_path):
+    """runtime.py and fast.py copied out of the package run the fast mode without dfdcal;
+    runtime.py alone says what is missing."""
+    import shutil
+    import subprocess
+    import sys
+    table = T.write(tmp_path / "table.h5")
+    shutil.copy(runtime.__file__, tmp_path / "dfd_runtime.py")
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np, dfd_runtime as r; "
+            "t = r.load_table(sys.argv[2]); rng = np.random.default_rng(0); "
+            "i = rng.random((60, 70)); "
+            "e = r.DepthEstimator(t, i.shape, 'ratio', 41).estimate(i, i); "
+            "assert not any(m.split('.')[0] == 'dfdcal' for m in sys.modules); print(e.entry.max())")
+    run = lambda: subprocess.run([sys.executable, "-c", code, str(tmp_path), str(table)],  # noqa: E731
+                                 capture_output=True, text=True, cwd=tmp_path)
+    alone = run()
+    assert alone.returncode != 0 and "needs fast.py" in alone.stderr
+    shutil.copy(fast.__file__, tmp_path / "fast.py")
+    both = run()
+    assert both.returncode == 0, both.stderr
+
+
 def test_keys_upsampling_reproduces_quadratics():
     """Keys' cubic convolution (a = -0.5) is exact for polynomials up to degree 2 away
     from the ends, and interpolates the nodes."""

@@ -52,9 +52,7 @@ def test_runtime_imports_only_numpy_h5py_scipy_and_stdlib():
             assert node.level == 0, "relative import in runtime.py"
             roots.add(node.module.split(".")[0])
     third_party = roots - set(sys.stdlib_module_names)
-    # dfdcal / fast: only the lazy import of the fast mode's sibling module fast.py
-    assert third_party <= {"numpy", "h5py", "scipy", "dfdcal", "fast"}, third_party
-    assert "import dfdcal" not in RUNTIME_PY.read_text().replace("from dfdcal.depth import fast", "")
+    assert third_party <= {"numpy", "h5py", "scipy"}, third_party
 
 
 def test_runtime_works_vendored_alone(tmp_path, table_path):
