@@ -149,7 +149,7 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
     names = FAMILY_NAMES if model in ("auto", "measured") else (model,)
     fits = {}
     for name in names:
-        fam = get_family(name, **kw)
+        fam = get_family(name, **kw).for_camera(ms.camera)
         prior = Prior.for_family(fam, ms.camera)
         check_coverage(edges, source, len(prior.names) + 1)
         lik = Likelihood(edges, fam, prior)

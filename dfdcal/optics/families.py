@@ -30,6 +30,9 @@ Family-specific shape parameters:
                    sigma = hypot(sigma0, sigma_per_px * R) (aberrations, sensor crosstalk)
 ``diffraction``    none; ``wavelength_m`` is a fixed, documented setting (default 550 nm):
                    defocused circular pupil, Hopkins' OTF computed numerically
+``wavefront``      ``w040_waves``, ``chroma_waves``, ``sigma_px``: polychromatic defocused
+                   circular pupil with spherical aberration and longitudinal colour
+                   (dfdcal.optics.wavefront), plus a sensor Gaussian
 ``measured``       non-parametric: the measured LSFs themselves (:class:`MeasuredLens`)
 =================  =========================================================================
 """
@@ -45,6 +48,8 @@ from scipy.special import j1
 from dfdcal.optics.camera import Camera
 from dfdcal.optics.diffraction import hopkins_otf
 from dfdcal.optics.psf import RadialPSF
+from dfdcal.optics.wavefront import (DEFAULT_WAVELENGTHS_M, DEFAULT_WEIGHTS,
+                                     monochromatic_otf)
 
 #: Camera parameters of every parametric family, in theta order.
 CAMERA_PARAMS = ("focal_length_m", "focus_distance_m", "f_number_1", "f_number_2")
@@ -117,6 +122,10 @@ class Family:
     def config(self) -> dict:
         """Fixed (not fitted) settings that define the family, stored in psf.h5."""
         return {}
+
+    def for_camera(self, camera: Camera) -> "Family":
+        """The family with any settings taken from the nominal camera (default: unchanged)."""
+        return self
 
     def psf(self, radius_px, f_number, shape, pixel_pitch_m) -> "FamilyPSF":
         return FamilyPSF(self, float(radius_px), float(f_number),
@@ -197,6 +206,80 @@ class DiffractionFamily(Family):
         return {"wavelength_m": self.wavelength_m}
 
 
+#: Prior boxes of the wavefront family: |W040| up to 3 waves at the larger aperture (a fast
+#: photographic lens wide open), |chroma| up to 4 waves (an achromat's focal shift over the
+#: visible band at f/1.4 is ~30 um = 4 waves of W020), a sensor Gaussian up to 2 px.
+W040_BOUND, CHROMA_BOUND, SIGMA_BOUND = 3.0, 4.0, 2.0
+
+
+@dataclass(frozen=True)
+class WavefrontFamily(Family):
+    """Polychromatic defocused circular pupil with W040 and longitudinal colour
+    (dfdcal.optics.wavefront, Goodman ch. 6, Hopkins 1955), times a sensor Gaussian.
+
+    Shape parameters: ``w040_waves`` (W040 at ``reference_f_number`` in waves of the central
+    wavelength lambda0; at f-number f it is (f_ref / f)^4 times that: the same lens stopped
+    down), ``chroma_waves`` (W020(lambda_max) - W020(lambda_min) at f_ref, scaling as
+    (f_ref / f)^2), ``sigma_px``. Fixed settings: the spectrum and the reference f-number
+    (the nominal larger aperture, set by :meth:`for_camera`)."""
+
+    wavelengths_m: tuple[float, ...] = DEFAULT_WAVELENGTHS_M
+    weights: tuple[float, ...] = DEFAULT_WEIGHTS
+    reference_f_number: float = 2.0
+    name: str = field(default="wavefront", init=False)
+    shape_params = ("w040_waves", "chroma_waves", "sigma_px")
+    shape_bounds = ((-W040_BOUND, W040_BOUND), (-CHROMA_BOUND, CHROMA_BOUND), (0.0, SIGMA_BOUND))
+
+    def __post_init__(self):
+        object.__setattr__(self, "wavelengths_m", tuple(float(v) for v in self.wavelengths_m))
+        object.__setattr__(self, "weights", tuple(float(v) for v in self.weights))
+        w = np.asarray(self.weights)
+        if len(w) != len(self.wavelengths_m) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError("wavefront family: one non-negative weight per wavelength")
+
+    @property
+    def central_wavelength_m(self) -> float:
+        """lambda0: the weighted mean wavelength (the unit of the shape parameters)."""
+        return float(np.dot(self.weights, self.wavelengths_m) / np.sum(self.weights))
+
+    def for_camera(self, camera: Camera) -> "WavefrontFamily":
+        return WavefrontFamily(self.wavelengths_m, self.weights, float(camera.f_numbers[1]))
+
+    def _aberrations(self, f_number, shape):
+        """W040 (m) and dW020/dlambda (m per m) at f-number f (module dfdcal.optics.wavefront)."""
+        w040, chroma, _ = shape
+        ratio = self.reference_f_number / np.asarray(f_number, float)
+        lam0 = self.central_wavelength_m
+        span = max(self.wavelengths_m) - min(self.wavelengths_m)
+        w40 = np.asarray(w040, float) * lam0 * ratio**4
+        return w40, np.asarray(chroma, float) * lam0 * ratio**2 / (span if span > 0 else 1.0)
+
+    def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
+        rho, R, f = (np.asarray(v, float) for v in (rho, radius_px, f_number))
+        w40, dw20 = self._aberrations(f, shape)
+        lam0 = self.central_wavelength_m
+        out = 0.0
+        for lam, wl in zip(self.wavelengths_m, np.divide(self.weights, np.sum(self.weights))):
+            s = 2.0 * rho * lam * f / pixel_pitch_m           # units of half the cutoff p/(lam f)
+            sa = s * np.clip(1.0 - s / 2.0, 0.0, None)
+            w20 = -R * pixel_pitch_m / (4.0 * f) + dw20 * (lam - lam0)   # W020 = -R / (4 f)
+            out = out + wl * monochromatic_otf(s, sa * w20 / lam, sa * w40 / lam)
+        return out * np.exp(-2.0 * np.pi**2 * np.square(shape[2]) * rho**2)
+
+    def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
+        """|R| + the ray aberrations 2 f dW/du at u = 1 of W040 and colour + Airy rings."""
+        w40, dw20 = self._aberrations(f_number, tuple(np.abs(np.asarray(s, float)) for s in shape))
+        span = max(self.wavelengths_m) - min(self.wavelengths_m)
+        ray = 2.0 * f_number * (4.0 * float(np.max(w40)) + 2.0 * float(np.max(dw20)) * span)
+        airy = 1.22 * max(self.wavelengths_m) * f_number
+        return (abs(radius_px) + (ray + SUPPORT_AIRY_RADII * airy) / pixel_pitch_m
+                + AIRY_MARGIN_PX + SUPPORT_SIGMAS * float(np.max(np.abs(shape[2]))))
+
+    def config(self):
+        return {"wavelengths_m": list(self.wavelengths_m), "weights": list(self.weights),
+                "reference_f_number": self.reference_f_number}
+
+
 @dataclass(frozen=True)
 class FamilyPSF(RadialPSF):
     """The PSF of a parametric family at one blur radius (pixel aperture applied when sampled)."""
@@ -215,12 +298,13 @@ class FamilyPSF(RadialPSF):
         return self.family.support_px(self.radius_px, self.f_number, self.shape, self.pixel_pitch_m)
 
 
-FAMILY_NAMES = ("pillbox", "gauss", "pillbox-gauss", "diffraction")
+FAMILY_NAMES = ("pillbox", "gauss", "pillbox-gauss", "diffraction", "wavefront")
 MODEL_NAMES = FAMILY_NAMES + ("measured",)
 
 
-def get_family(name: str, wavelength_m: float = DEFAULT_WAVELENGTH_M) -> Family:
-    """The parametric family called ``name`` (one of FAMILY_NAMES)."""
+def get_family(name: str, wavelength_m: float = DEFAULT_WAVELENGTH_M, **settings) -> Family:
+    """The parametric family called ``name`` (one of FAMILY_NAMES); ``settings`` are the
+    wavefront family's fixed settings (its :meth:`WavefrontFamily.config`)."""
     if name == "pillbox":
         return PillboxFamily()
     if name == "gauss":
@@ -229,6 +313,8 @@ def get_family(name: str, wavelength_m: float = DEFAULT_WAVELENGTH_M) -> Family:
         return PillboxGaussFamily()
     if name == "diffraction":
         return DiffractionFamily(wavelength_m)
+    if name == "wavefront":
+        return WavefrontFamily(**settings)
     raise ValueError(f"unknown model family {name!r}; choose one of {', '.join(MODEL_NAMES)}")
 
 

@@ -1,0 +1,141 @@
+"""The `wavefront` family: scalar diffraction of a circular pupil with defocus, spherical
+aberration and longitudinal colour (Goodman, Introduction to Fourier Optics, ch. 6;
+Hopkins 1955, Proc. R. Soc. A 231, 91), polychromatic, plus an optional Gaussian (sensor).
+
+Wave aberration over the normalized pupil radius u in [0, 1] (Goodman's sign: W > 0 for a
+beam focusing in front of the sensor)::
+
+    W(u) = W020 u^2 + W040 u^4
+
+Defocus from the thin-lens geometry. A beam of f-number f focusing a distance dz behind the
+sensor has W020 = -dz / (8 f^2) (Goodman eq. 6-34 with the pupil radius r = D_i / (2 f)), and
+its geometric blur circle has radius R = dz / (2 f) (similar triangles, eq. 7), so
+
+    W020 = -R / (4 f)            (R signed as in eq. 7: R > 0 for objects nearer than focus)
+
+(the ray aberration 2 f dW/du at u = 1 is the blur radius; the same relation
+:mod:`dfdcal.optics.diffraction` uses). Spherical aberration of one lens stopped down: the
+stop scales the marginal ray height h ~ 1 / f while the wave aberration of a ray at height h
+stays W040_full (h / h_full)^4 (Seidel; Welford, Aberrations of Optical Systems, sec. 7.2), so
+
+    W040(f) = w040 lambda0 (f_ref / f)^4 ,
+
+``w040`` in waves of lambda0 at the reference f-number (the larger nominal aperture).
+Longitudinal colour: the image of wavelength lambda lies dz(lambda) behind that of lambda0,
+linear across the spectrum (one parameter); it adds -dz / (8 f^2) to W020, i.e.
+
+    W020(lambda, f) = -R / (4 f) + chroma lambda0 (f_ref / f)^2 (lambda - lambda0) / span ,
+
+``chroma`` = W020(lambda_max) - W020(lambda_min) in waves of lambda0 at f_ref, span =
+lambda_max - lambda_min. The polychromatic OTF is the weighted sum of the monochromatic
+ones (incoherent light), each at its own cutoff p / (lambda f), times exp(-2 pi^2 sigma^2 rho^2).
+
+The monochromatic OTF is the pupil autocorrelation (Goodman eq. 6-28). With frequency
+s = 2 rho lambda f / p in [0, 2] (units of half the cutoff) the two shifted pupils differ by
+W(|r + s/2|^2) - W(|r - s/2|^2) = 2 s x (W020 + 2 W040 (x^2 + y^2 + s^2/4)), so
+
+    H(s) = (4/pi) int_0^a dx int_0^Y(x) cos(4 pi s x (w20 + 2 w40 (x^2 + y^2 + s^2/4))) dy
+
+(w in waves, a = 1 - s/2, Y = sqrt(1 - (x + s/2)^2)). The y-integral is a Fresnel integral
+in closed form; with x = a xi, V = s a w20 and b = s a w40 what remains is a Fourier integral
+over xi, so one FFT per (s, b) gives H on a uniform V grid (Hopkins' reduction, extended by
+the y^2 term of W040). H(s, V, b) is smooth in s at fixed (V, b), and the table is looked up
+trilinearly; V = rho R a / 2 does not depend on lambda or f. H(s, -V, -b) = H(s, V, b).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy import fft as sfft
+from scipy.special import fresnel
+
+#: Default spectrum: three wavelengths across the visible band with luminance-like weights
+#: (a coarse sampling of a Bayer green + neighbours; each weight is one third of the band).
+DEFAULT_WAVELENGTHS_M = (450e-9, 550e-9, 650e-9)
+DEFAULT_WEIGHTS = (0.25, 0.5, 0.25)
+#: Table steps. s: H is smooth in s at fixed (V, b) (the oscillation is all in V and b).
+#: V and b: the phase steps by 4 pi dV and ~10 pi db per node at the pupil edge; linear
+#: interpolation errs by < (phase step)^2 / 8 there, a few 1e-3 in H after the pupil integral.
+S_STEP = 0.05
+V_STEP = 0.02
+B_STEP = 0.02
+#: Pupil samples per unit xi of the Fourier integral (the y-Fresnel factor varies on 1/64).
+XI_SAMPLES = 512
+#: Pupil profiles per batched FFT (bounds the memory of one batch to ~25 MB).
+FFT_BATCH = 64
+#: Table extents are rounded up to these quanta so a few tables serve every call.
+V_QUANTUM, B_QUANTUM = 8.0, 0.5
+
+
+def _fresnel_y(Y, B):
+    """int_0^Y exp(i B y^2) dy (complex), by the Fresnel integrals (Abramowitz & Stegun 7.3)."""
+    aB = np.abs(B)
+    small = aB * Y * Y < 1e-6
+    k = np.sqrt(2.0 * np.where(small, 1.0, aB) / np.pi)
+    S, C = fresnel(Y * k)
+    big = np.sqrt(np.pi / (2.0 * np.where(small, 1.0, aB))) * (C + 1j * np.sign(B) * S)
+    return np.where(small, Y * (1.0 + 1j * B * Y * Y / 3.0), big)
+
+
+def _slices(s, b, n_v):
+    """H(s, V_j, b_k) for V_j = j V_STEP (j < n_v) and every b_k: one FFT over xi per b
+    (module docstring); rows b, columns V."""
+    b = np.asarray(b, float)[:, None]
+    a = 1.0 - s / 2.0
+    if a <= 0.0:
+        return np.zeros((b.size, n_v))
+    xi = np.arange(XI_SAMPLES + 1) / XI_SAMPLES
+    x = a * xi
+    Y = np.sqrt(np.clip(1.0 - (x + s / 2.0) ** 2, 0.0, None))
+    g = np.exp(8j * np.pi * b * xi * (x * x + s * s / 4.0)) * _fresnel_y(Y, 8.0 * np.pi * b * xi)
+    g[:, [0, -1]] *= 0.5                                           # trapezoid weights
+    n_fft = int(round(XI_SAMPLES / (2.0 * V_STEP)))                # 4 pi dV k j / N = 2 pi k j / n
+    spec = sfft.ifft(g, n_fft, axis=1)[:, :n_v] * (n_fft / XI_SAMPLES)
+    return (4.0 / np.pi) * a * spec.real
+
+
+@lru_cache(maxsize=4)
+def otf_table(s_max: float, v_max: float, b_max: float):
+    """H on s = 0..S_STEP..s_max, b = -b_max..B_STEP..b_max, V = 0..V_STEP..v_max (float32,
+    axes s, b, V); see the module docstring."""
+    s = np.arange(0.0, s_max + S_STEP / 2, S_STEP)
+    b = np.arange(-b_max, b_max + B_STEP / 2, B_STEP)
+    n_v = int(round(v_max / V_STEP)) + 2
+    table = np.empty((s.size, b.size, n_v), np.float32)
+    for i, si in enumerate(s):
+        for j in range(0, b.size, FFT_BATCH):
+            table[i, j:j + FFT_BATCH] = _slices(si, b[j:j + FFT_BATCH], n_v)
+    return table
+
+
+def _ceil_to(x, q):
+    return q * max(1.0, float(np.ceil(float(x) / q)))
+
+
+def monochromatic_otf(s, V, b):
+    """H(s, V, b) of the module docstring by trilinear lookup (s clipped to [0, 2], 0 at s >= 2)."""
+    s, V, b = np.broadcast_arrays(*(np.asarray(t, float) for t in (s, V, b)))
+    flip = V < 0
+    V, b = np.where(flip, -V, V), np.where(flip, -b, b)
+    s_max = min(2.0, _ceil_to(np.max(s, initial=0.0), 0.25))
+    table = otf_table(s_max, _ceil_to(np.max(V, initial=0.0), V_QUANTUM),
+                      _ceil_to(np.max(np.abs(b), initial=0.0), B_QUANTUM))
+    ns, nb, nv = table.shape
+    b_max = (nb - 1) / 2 * B_STEP
+    fs = np.clip(s, 0.0, s_max) / S_STEP
+    fb = (b + b_max) / B_STEP
+    fv = V / V_STEP
+    i = np.minimum(fs.astype(np.int64), ns - 2)
+    j = np.minimum(fb.astype(np.int64), nb - 2)
+    k = np.minimum(fv.astype(np.int64), nv - 2)
+    ts, tb, tv = fs - i, fb - j, fv - k
+    flat = table.reshape(-1)
+    base = (i * nb + j) * nv + k
+    out = 0.0
+    for di, wi in ((0, 1 - ts), (1, ts)):
+        for dj, wj in ((0, 1 - tb), (1, tb)):
+            o = base + (di * nb + dj) * nv
+            out = out + wi * wj * ((1 - tv) * flat[o] + tv * flat[o + 1])
+    return np.where(s < 2.0, out, 0.0)
