@@ -45,8 +45,6 @@ trilinearly; V = rho R a / 2 does not depend on lambda or f. H(s, -V, -b) = H(s,
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 from scipy import fft as sfft
 from scipy.special import fresnel
@@ -66,7 +64,7 @@ XI_SAMPLES = 512
 #: Pupil profiles per batched FFT (bounds the memory of one batch to ~25 MB).
 FFT_BATCH = 64
 #: Table extents are rounded up to these quanta so a few tables serve every call.
-V_QUANTUM, B_QUANTUM = 8.0, 0.5
+S_QUANTUM, V_QUANTUM, B_QUANTUM = 0.25, 8.0, 0.5
 
 
 def _fresnel_y(Y, B):
@@ -96,8 +94,7 @@ def _slices(s, b, n_v):
     return (4.0 / np.pi) * a * spec.real
 
 
-@lru_cache(maxsize=4)
-def otf_table(s_max: float, v_max: float, b_max: float):
+def _build_table(s_max, v_max, b_max):
     """H on s = 0..S_STEP..s_max, b = -b_max..B_STEP..b_max, V = 0..V_STEP..v_max (float32,
     axes s, b, V); see the module docstring."""
     s = np.arange(0.0, s_max + S_STEP / 2, S_STEP)
@@ -110,32 +107,53 @@ def otf_table(s_max: float, v_max: float, b_max: float):
     return table
 
 
+#: The one table in use, (s_max, v_max, b_max, table): it only grows, so a fit that asks for
+#: slightly different extents per call builds it once or twice, never per call.
+_TABLE: list = []
+
+
+def otf_table(s_need: float, v_need: float, b_need: float):
+    """A table covering s <= s_need, |V| <= v_need, |b| <= b_need: (s_max, b_max, table)."""
+    if _TABLE and all(have >= need for have, need in zip(_TABLE[:3], (s_need, v_need, b_need))):
+        return _TABLE[0], _TABLE[2], _TABLE[3]
+    old = _TABLE[:3] if _TABLE else (0.0, 0.0, 0.0)
+    ext = (min(2.0, _ceil_to(max(old[0], s_need), S_QUANTUM)),
+           _ceil_to(max(old[1], v_need), V_QUANTUM), _ceil_to(max(old[2], b_need), B_QUANTUM))
+    _TABLE[:] = [*ext, _build_table(*ext)]
+    return ext[0], ext[2], _TABLE[3]
+
+
 def _ceil_to(x, q):
     return q * max(1.0, float(np.ceil(float(x) / q)))
 
 
 def monochromatic_otf(s, V, b):
-    """H(s, V, b) of the module docstring by trilinear lookup (s clipped to [0, 2], 0 at s >= 2)."""
-    s, V, b = np.broadcast_arrays(*(np.asarray(t, float) for t in (s, V, b)))
-    flip = V < 0
-    V, b = np.where(flip, -V, V), np.where(flip, -b, b)
-    s_max = min(2.0, _ceil_to(np.max(s, initial=0.0), 0.25))
-    table = otf_table(s_max, _ceil_to(np.max(V, initial=0.0), V_QUANTUM),
-                      _ceil_to(np.max(np.abs(b), initial=0.0), B_QUANTUM))
+    """H(s, V, b) of the module docstring by trilinear lookup in float32 (the fit evaluates it
+    ~1e9 times; float32 rounding, 6e-8, is far below the table's interpolation error).
+    H = 0 for s >= 2: the table's last row (s = 2, no pupil overlap) is zero and s is clipped."""
+    sign = np.where(np.asarray(V) < 0, -1.0, 1.0)
+    s, V, b = np.broadcast_arrays(np.asarray(s, float), np.asarray(V, float) * sign,
+                                  np.asarray(b, float) * sign)
+    s_max, b_max, table = otf_table(min(2.0, np.max(s, initial=0.0)), np.max(V, initial=0.0),
+                                    np.max(np.abs(b), initial=0.0))
     ns, nb, nv = table.shape
-    b_max = (nb - 1) / 2 * B_STEP
-    fs = np.clip(s, 0.0, s_max) / S_STEP
-    fb = (b + b_max) / B_STEP
-    fv = V / V_STEP
-    i = np.minimum(fs.astype(np.int64), ns - 2)
-    j = np.minimum(fb.astype(np.int64), nb - 2)
-    k = np.minimum(fv.astype(np.int64), nv - 2)
+    fs = (np.minimum(s, s_max) * (1.0 / S_STEP)).astype(np.float32)
+    fb = ((b + b_max) * (1.0 / B_STEP)).astype(np.float32)
+    fv = (V * (1.0 / V_STEP)).astype(np.float32)
+    i = np.minimum(fs.astype(np.int32), ns - 2)
+    j = np.minimum(fb.astype(np.int32), nb - 2)
+    k = np.minimum(fv.astype(np.int32), nv - 2)
     ts, tb, tv = fs - i, fb - j, fv - k
     flat = table.reshape(-1)
-    base = (i * nb + j) * nv + k
-    out = 0.0
-    for di, wi in ((0, 1 - ts), (1, ts)):
-        for dj, wj in ((0, 1 - tb), (1, tb)):
-            o = base + (di * nb + dj) * nv
-            out = out + wi * wj * ((1 - tv) * flat[o] + tv * flat[o + 1])
-    return np.where(s < 2.0, out, 0.0)
+    base = (i.astype(np.int64) * nb + j) * nv + k
+    planes = []
+    for o in (base, base + nb * nv):                 # the two s rows
+        lo = flat[o]
+        lo += tv * (flat[o + 1] - lo)                # b row j, interpolated in V
+        hi = flat[o + nv]
+        hi += tv * (flat[o + nv + 1] - hi)           # b row j + 1
+        lo += tb * (hi - lo)
+        planes.append(lo)
+    out = planes[0]
+    out += ts * (planes[1] - out)
+    return out

@@ -1,0 +1,94 @@
+"""Fit recovery of the wavefront family from LSFs made by a different path: the 2-D FFT of a
+sampled pupil exp(i 2 pi W / lambda) per wavelength, |.|^2, summed along the edge, boxed by
+the pixel and sampled like `dfdcal measure` (nothing of dfdcal.optics is used to make them).
+
+The truth follows the conventions the family states (eq. 7 blur radius R from the lens law,
+W020 = -R / (4 f), W040 scaling as f^-4, colour linear in lambda); only the numerics differ.
+"""
+
+import numpy as np
+import pytest
+
+from dfdcal.fit.run import fit_measurements
+from dfdcal.io.measurements import CaptureMeasurement, EdgeMeasurement, MeasurementSet
+from dfdcal.optics.camera import Camera
+
+# a camera unlike the paper's: 35 mm at f/4 and f/2.8, focused at 2 m, 6 um pixels
+F, DF, PITCH, FNUM = 0.035, 2.0, 6e-6, (4.0, 2.8)
+TRUE_DF = 2.04
+W040_WAVES, CHROMA_WAVES = 0.8, 1.0              # at f/2.8, in waves of 550 nm
+LAMS, WTS = (450e-9, 550e-9, 650e-9), (0.25, 0.5, 0.25)
+DISTANCES = 1.0 / np.linspace(1 / 1.45, 1 / 1.85, 4)
+SAMPLE, NOISE = 0.25, 0.002
+PUPIL, GRID = 256, 1024                          # pupil diameter and FFT size in samples
+
+
+def true_lsf(distance, f):
+    """Polychromatic LSF of the true lens (pixel box included) by 2-D FFT: (x_px, lsf)."""
+    di = F * TRUE_DF / (TRUE_DF - F)                            # lens law at focus
+    R = F * di * (1 / distance - 1 / TRUE_DF) / (2 * f * PITCH)  # eq. 7, pixels
+    lam0 = np.dot(WTS, LAMS)
+    c = (np.arange(GRID) - GRID / 2 + 0.5) / (PUPIL / 2)
+    u2 = c[None, :] ** 2 + c[:, None] ** 2
+    fine = np.arange(-40, 40, 1 / 32)                           # px
+    total = np.zeros_like(fine)
+    for lam, w in zip(LAMS, WTS):
+        w20 = -R * PITCH / (4 * f) + CHROMA_WAVES * lam0 * (2.8 / f) ** 2 * (lam - lam0) / 200e-9
+        w40 = W040_WAVES * lam0 * (2.8 / f) ** 4
+        pupil = np.where(u2 <= 1, np.exp(2j * np.pi * (w20 * u2 + w40 * u2 * u2) / lam), 0)
+        psf = np.abs(np.fft.fftshift(np.fft.fft2(pupil))) ** 2
+        line = psf.sum(axis=0)
+        dx = lam * f * PUPIL / GRID / PITCH                     # image sampling lambda f M / N
+        xs = (np.arange(GRID) - GRID / 2) * dx
+        line = np.interp(fine, xs, line, left=0, right=0)
+        total += w * line / line.sum()
+    kernel = np.ones(33)
+    kernel[[0, -1]] = 0.5                                       # 1-px pixel box, centred
+    box = np.convolve(total, kernel, mode="same")
+    box /= box.sum() * (1 / 32)
+    return fine, box
+
+
+def chart_set(seed=0, edges=4):
+    rng = np.random.default_rng(seed)
+    ms = MeasurementSet(camera=Camera(F, DF, PITCH, FNUM), chart_id="pupil-fft")
+    for f in FNUM:
+        for d in DISTANCES:
+            x = np.arange(-14, 14 + SAMPLE / 2, SAMPLE)
+            cap = CaptureMeasurement(f"d{d:.3f}_f{f:g}", float(d), f, n_frames=4, images=[])
+            fine, lsf = true_lsf(d, f)
+            for _ in range(edges):
+                true = np.interp(x - rng.normal(0, 0.03), fine, lsf)
+                esf = np.cumsum(true) * SAMPLE
+                sigma = NOISE * np.sqrt(0.5 + np.clip(esf, 0, 1))
+                cap.edges.append(EdgeMeasurement(x, true + sigma * rng.normal(size=x.size), sigma,
+                                                 esf, np.zeros(1), np.ones(1), 0.0, (0.0, 0.0),
+                                                 "vertical"))
+            ms.captures.append(cap)
+    return ms
+
+
+@pytest.fixture(scope="module")
+def charts():
+    return chart_set()
+
+
+@pytest.fixture(scope="module")
+def fit(charts):
+    return fit_measurements(charts, model="wavefront", n_steps=200, n_walkers=18, seed=1)
+
+
+def test_wavefront_fit_recovers_spherical_aberration_and_focus(fit):
+    rec = fit.record
+    names = list(rec.param_names)
+    samples = rec.samples
+    for name, truth in (("w040_waves", W040_WAVES), ("focus_distance_m", TRUE_DF)):
+        col = samples[:, names.index(name)]
+        # a 200-step chain estimates the sd to ~10 %; 3 sd is the coverage the brief asks for
+        assert abs(np.mean(col) - truth) < 3 * np.std(col), (name, np.mean(col), np.std(col))
+    assert 0.5 < rec.noise_scale < 2.0             # the model explains the scatter
+
+
+def test_pillbox_gauss_cannot_fit_the_aberrated_lens_as_well(charts, fit):
+    other = fit_measurements(charts, model="pillbox-gauss", n_steps=0)
+    assert fit.map.log_like > other.map.log_like + 50
