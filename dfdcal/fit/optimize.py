@@ -142,6 +142,27 @@ def _whitened_polish(objective, single, u, local_algorithm, seed):
     return u, evals + n
 
 
+def _sign_starts(single, u, prior, local_algorithm, seed):
+    """Polish the global optimum and its mirror images in the shape parameters whose prior
+    box is symmetric about 0 (the wavefront family's W040 and colour): a polychromatic
+    through-focus series is nearly unchanged when a signed aberration flips, and a global
+    search that found one basin rarely visits the mirrored one. Returns (best u, evaluations)."""
+    signed = [4 + i for i in range(len(prior.lo) - 4) if prior.lo[4 + i] == -prior.hi[4 + i] != 0]
+    if not signed:
+        return u, 0
+    best, evals = u, 0
+    for flips in range(1, 2 ** len(signed)):
+        v = u.copy()
+        for b, i in enumerate(signed):
+            if flips >> b & 1:
+                v[i] = 1.0 - v[i]
+        v, n = _nlopt_run(local_algorithm, single, v, len(u), LOCAL_EVALS_PER_DIM * (len(u) + 1), seed)
+        evals += n
+        if single(v) < single(best):
+            best = v
+    return best, evals
+
+
 def find_map(lik: Likelihood, global_algorithm="GN_CRS2_LM", local_algorithm="LN_BOBYQA",
              seed=0, global_evals=None, shift_rounds=SHIFT_ROUNDS) -> MapResult:
     """MAP of the physical parameters (noise scale profiled), then per-edge shifts, repeated.
@@ -172,6 +193,8 @@ def find_map(lik: Likelihood, global_algorithm="GN_CRS2_LM", local_algorithm="LN
         u, n = _nlopt_run(global_algorithm, single, u, dim,
                           global_evals or GLOBAL_EVALS_PER_DIM * (dim + 1), seed, GLOBAL_XTOL_REL)
         evals += n
+    u, n = _sign_starts(single, u, p, local_algorithm, seed)
+    evals += n
     for _ in range(shift_rounds + 1):
         u, n = _nlopt_run(local_algorithm, single, u, dim, LOCAL_EVALS_PER_DIM * (dim + 1), seed)
         u, m = _along_ridge(single, u)

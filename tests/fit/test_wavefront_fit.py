@@ -80,12 +80,19 @@ def fit(charts):
 
 def test_wavefront_fit_recovers_spherical_aberration_and_focus(fit):
     rec = fit.record
-    names = list(rec.param_names)
-    samples = rec.samples
-    for name, truth in (("w040_waves", W040_WAVES), ("focus_distance_m", TRUE_DF)):
-        col = samples[:, names.index(name)]
+    col = {n: rec.samples[:, i] for i, n in enumerate(rec.param_names)}
+    # What an image shows of W040 is its transverse ray aberration 2 f dW/du = 8 f W040(f) at
+    # the rim: with W040(f) = w040 lambda0 (2.8 / f)^4 it is 8 w040 lambda0 2.8^4 / f^3. W040
+    # in waves alone is tied to the f-number, which only diffraction and the prior fix.
+    lam0 = np.dot(WTS, LAMS)
+    ray = 8 * col["w040_waves"] * lam0 * 2.8**4 / col["f_number_2"] ** 3 / PITCH
+    ray_true = 8 * W040_WAVES * lam0 * 2.8 / PITCH                       # 1.64 px
+    for name, values, truth in (("spherical ray px", ray, ray_true),
+                                ("focus_distance_m", col["focus_distance_m"], TRUE_DF),
+                                ("w040_waves", col["w040_waves"], W040_WAVES)):
         # a 200-step chain estimates the sd to ~10 %; 3 sd is the coverage the brief asks for
-        assert abs(np.mean(col) - truth) < 3 * np.std(col), (name, np.mean(col), np.std(col))
+        assert abs(np.mean(values) - truth) < 3 * np.std(values), (name, np.mean(values),
+                                                                   np.std(values))
     assert 0.5 < rec.noise_scale < 2.0             # the model explains the scatter
 
 
