@@ -87,12 +87,20 @@ def test_wavefront_fit_recovers_spherical_aberration_and_focus(fit):
     lam0 = np.dot(WTS, LAMS)
     ray = 8 * col["w040_waves"] * lam0 * 2.8**4 / col["f_number_2"] ** 3 / PITCH
     ray_true = 8 * W040_WAVES * lam0 * 2.8 / PITCH                       # 1.64 px
-    for name, values, truth in (("spherical ray px", ray, ray_true),
-                                ("focus_distance_m", col["focus_distance_m"], TRUE_DF),
-                                ("w040_waves", col["w040_waves"], W040_WAVES)):
-        # a 200-step chain estimates the sd to ~10 %; 3 sd is the coverage the brief asks for
-        assert abs(np.mean(values) - truth) < 3 * np.std(values), (name, np.mean(values),
-                                                                   np.std(values))
+    # Allowed: 3 posterior sd (the brief's coverage; a 200-step chain estimates the sd to
+    # ~10 %) plus the bias of the family's table: linear interpolation errs by <= 3e-3 in H
+    # (tests/optics/test_wavefront.py), which here leaves the model LSFs 1.5e-3 (0.2 % of the
+    # near-focus peak) from the FFT path's; the near-focus peak changes by ~10 % per 100 % of
+    # spherical aberration, so that is worth ~2 % of the aberration.
+    table_bias = 0.02
+    misses = []
+    for name, values, truth, sys in (("spherical ray px", ray, ray_true, table_bias * ray_true),
+                                     ("focus_distance_m", col["focus_distance_m"], TRUE_DF, 0.0),
+                                     ("w040_waves", col["w040_waves"], W040_WAVES,
+                                      table_bias * W040_WAVES)):
+        if abs(np.mean(values) - truth) > 3 * np.std(values) + sys:
+            misses.append((name, np.mean(values), np.std(values), truth))
+    assert not misses, misses
     assert 0.5 < rec.noise_scale < 2.0             # the model explains the scatter
 
 
