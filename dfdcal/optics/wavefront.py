@@ -49,13 +49,14 @@ import numpy as np
 from scipy import fft as sfft
 from scipy.special import fresnel
 
-#: Default spectrum: three wavelengths across the visible band with luminance-like weights
-#: (a coarse sampling of a Bayer green + neighbours; each weight is one third of the band).
+#: Default spectrum: three wavelengths across the visible band, weighted like a luminance
+#: response (peak at green, half weight at the band edges); a fixed setting stored in psf.h5.
 DEFAULT_WAVELENGTHS_M = (450e-9, 550e-9, 650e-9)
 DEFAULT_WEIGHTS = (0.25, 0.5, 0.25)
 #: Table steps. s: H is smooth in s at fixed (V, b) (the oscillation is all in V and b).
 #: V and b: the phase steps by 4 pi dV and ~10 pi db per node at the pupil edge; linear
-#: interpolation errs by < (phase step)^2 / 8 there, a few 1e-3 in H after the pupil integral.
+#: interpolation errs by < (phase step)^2 / 8 there, <= 3e-3 in H after the pupil integral
+#: (measured against exact slices and against the Hopkins table; tests/optics/test_wavefront.py).
 S_STEP = 0.05
 V_STEP = 0.02
 B_STEP = 0.02
