@@ -9,7 +9,7 @@ from dfdcal.optics.camera import Camera
 from dfdcal.optics.diffraction import hopkins_otf
 from dfdcal.optics.families import WavefrontFamily, get_family
 from dfdcal.optics.psf import Pillbox
-from dfdcal.optics.wavefront import B_STEP, V_STEP, monochromatic_otf
+from dfdcal.optics.wavefront import monochromatic_otf
 
 LAM = 550e-9
 MONO = WavefrontFamily((LAM,), (1.0,), reference_f_number=2.8)
