@@ -11,6 +11,7 @@ import click
 
 from dfdcal.cli.bars import progress_bar
 from dfdcal.cli.options import output_options
+from dfdcal.depth.runtime import MODES
 from dfdcal.errors import InputError
 
 #: Extensions of the plot outputs (the maps': dfdcal.depth.batch.OUTPUT_KINDS).
@@ -124,10 +125,13 @@ def _pairs(images, pairs_file, pattern, partner, pattern2, video):
 @click.option("--allow-size-mismatch", is_flag=True, default=False,
               help="Accept frames of another size than the table's calibration captures "
                    "(a warning instead of an error).")
+@click.option("--mode", type=click.Choice(MODES), default="exact", show_default=True,
+              help="exact: every window and entry; fast: low-rank kernels on a stride, "
+                   "~6x faster, the same entry at >= 99 % of pixels (docs/runtime.md).")
 @click.option("--fail-fast", is_flag=True, help="Stop at the first pair that fails.")
 def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, method,
           confidence, sigma, depth_mm, colour, preview, window, response, black_level,
-          white_level, allow_size_mismatch, fail_fast):
+          white_level, allow_size_mismatch, mode, fail_fast):
     """Depth maps from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
     aperture), or from many pairs, with an h3 TABLE from `dfdcal build-table`."""
     from dfdcal.depth.batch import Outputs
@@ -146,7 +150,8 @@ def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, 
                          "white": white_level, "allow_size_mismatch": allow_size_mismatch}
         for outcome in run_pairs(table, pairs, outputs, method, window, linearization, total,
                                  stack=stack, keep_result=any(plots.values()), progress=progress,
-                                 log=lambda m: click.echo(f"dfdcal: warning: {m}", err=True)):
+                                 log=lambda m: click.echo(f"dfdcal: warning: {m}", err=True),
+                                 mode=mode):
             if outcome.ok and any(plots.values()):
                 _write_plots(outcome, plots, single)
             if not run.add(outcome):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import glob
-import inspect
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,25 +26,6 @@ from dfdcal.io.atomic import output_dir
 INVERSE_FILTER = "inverse-filter"
 #: The baseline's window when none is given: the paper's N = 64.
 INVERSE_FILTER_WINDOW = 64
-#: Options that tune how, not what, an estimator computes (results do not depend on them):
-#: dropped for an estimator that does not take them.
-HINTS = ("threads",)
-
-
-class _EstimateDepthAdapter:
-    """``.estimate`` over ``runtime.estimate_depth`` for runtimes without DepthEstimator
-    (``mode`` is accepted and ignored: estimate_depth has only its exact path)."""
-
-    def __init__(self, table, shape, method=None, window=None, mode="fast", **options):
-        self.table, self.shape = table, tuple(shape)
-        self.method = method or runtime.DEFAULT_COST_METHOD
-        self.window, self.options = window, options
-
-    def estimate(self, image1, image2):
-        return runtime.estimate_depth(self.table, image1, image2, window=self.window,
-                                      method=self.method, **self.options)
-
-
 class _InverseFilterEstimator:
     """``.estimate`` over the paper's inverse-filtering baseline (dfdcal.depth.baselines)."""
 
@@ -58,23 +38,15 @@ class _InverseFilterEstimator:
         return inverse_filter_depth(self.table, image1, image2, window=self.window)
 
 
-def _accepts(factory, name: str) -> bool:
-    params = inspect.signature(factory).parameters.values()
-    return any(p.name == name or p.kind is p.VAR_KEYWORD for p in params)
-
-
-def make_estimator(table, shape, **options):
-    """An object with ``.estimate(image1, image2) -> DepthResult`` for images of ``shape``.
-
-    ``options``: method (``runtime.COST_METHODS`` or "inverse-filter"), window, mode and
-    whatever else the runtime's estimator takes. ``HINTS`` (threads) are passed only to an
-    estimator that takes them.
+def make_estimator(table, shape, mode: str = "exact", **options):
+    """An object with ``.estimate(image1, image2) -> DepthResult`` for images of ``shape``:
+    ``runtime.DepthEstimator`` (``mode`` "exact", the default, or "fast": docs/runtime.md),
+    or the inverse-filtering baseline for ``method="inverse-filter"``. ``options``: method,
+    window, threads and the estimator's other keywords.
     """
     if options.get("method") == INVERSE_FILTER:
         return _InverseFilterEstimator(table, shape, **options)
-    factory = getattr(runtime, "DepthEstimator", None) or _EstimateDepthAdapter
-    options = {k: v for k, v in options.items() if k not in HINTS or _accepts(factory, k)}
-    return factory(table, tuple(shape), **options)
+    return runtime.DepthEstimator(table, tuple(shape), mode=mode, **options)
 
 
 class EstimatorCache:

@@ -17,26 +17,14 @@ def table(tmp_path_factory):
     return runtime.load_table(T.write(tmp_path_factory.mktemp("t") / "table.h5"))
 
 
-def test_seam_uses_the_runtimes_estimator_when_it_has_one(monkeypatch, table):
-    built = []
-
-    class Estimator:                     # the documented interface, without a threads option
-        def __init__(self, table, shape, method=None, window=None, mode="fast"):
-            built.append((shape, method, window, mode))
-
-    monkeypatch.setattr(runtime, "DepthEstimator", Estimator, raising=False)
-    est = batch.make_estimator(table, [60, 80], method="ratio", window=41, mode="exact", threads=1)
-    assert isinstance(est, Estimator) and built == [((60, 80), "ratio", 41, "exact")]
-    with pytest.raises(TypeError):       # real options are never dropped silently
-        batch.make_estimator(table, (60, 80), tile=64)
-
-
-def test_adapter_equals_estimate_depth(monkeypatch, table):
-    monkeypatch.delattr(runtime, "DepthEstimator", raising=False)
+def test_make_estimator_is_the_runtimes_estimator_exact_by_default(table):
     i1, i2, _ = T.slanted_pair(shape=(60, 90))
     est = batch.make_estimator(table, i1.shape, method="ratio", window=T.WINDOW, threads=1)
+    assert isinstance(est, runtime.DepthEstimator)
     ref = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method="ratio")
     np.testing.assert_array_equal(est.estimate(i1, i2).depth, ref.depth)
+    with pytest.raises(TypeError):       # real options are never dropped silently
+        batch.make_estimator(table, (60, 90), no_such_option=64)
 
 
 def test_cache_builds_once_per_shape_and_thread(monkeypatch, table):

@@ -93,7 +93,7 @@ def test_tasks_run_with_one_thread_each(table, pair, monkeypatch):
 
     class Recorder:
         def __init__(self, table, shape, **options):
-            self.inner = batch._EstimateDepthAdapter(table, shape, **options)
+            self.inner = runtime.DepthEstimator(table, shape, mode="exact", **options)
             self.options = options
 
         def estimate(self, i1, i2):
