@@ -15,8 +15,8 @@ from dfdcal.cli.bars import progress_bar
               help="Write a PNG per capture (edge regions, ESF, LSF, MTF) into this folder.")
 @click.option("--skip-bad", is_flag=True,
               help="Report and leave out captures that cannot be measured instead of stopping.")
-@click.option("--channel", type=click.Choice(["luma", "r", "g", "b"]), default="luma",
-              show_default=True, help="Colour frames: luminance or one channel.")
+@click.option("--channel", type=click.Choice(["luma", "r", "g", "b", "g1"]), default="luma",
+              show_default=True, help="Colour frames: luminance (of linear RGB) or one channel; g1: RAW only, one Bayer green site (half resolution).")
 def measure(manifest, output, plots_dir, skip_bad, channel):
     """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5."""
     from dfdcal.io.measurements import write_measurements

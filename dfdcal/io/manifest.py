@@ -7,14 +7,17 @@ Format (see docs/optics.md)::
       focus_distance_m: 1.0
       pixel_pitch_um: 12.0
       response: linear          # linear | srgb | gamma:<g>
-      black_level: 0            # DN
-      white_level: 65535        # DN; values at or above it count as clipped
+      black_level: 0            # DN; default 0 (RAW files: the file's levels)
+      white_level: 65535        # DN; values at or above it count as clipped; default: the
+                                # largest code of the file's bit depth (255 for 8-bit)
+      page: 1                   # optional: the page of multi-page TIFFs (also per capture)
     target: chart.yaml          # the chart spec written by `dfdcal target`
     captures:
       - images: ["cal/d0.800_f2.0_*.png"]   # globs relative to this file; frames are averaged
         distance_m: 0.800                  # lens to chart plane
         f_number: 2.0
         # roi: [x, y, w, h]   optional: one straight edge in this pixel box, no chart needed
+        # page: 0             optional: TIFF page to read (overrides camera.page)
 
 This module is the only place that knows the format; it parses into typed objects and
 validates every field, raising ``InputError`` naming the manifest, the entry and the fix.
@@ -23,7 +26,7 @@ validates every field, raising ``InputError`` naming the manifest, the entry and
 from __future__ import annotations
 
 import glob
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import yaml
@@ -35,9 +38,9 @@ from dfdcal.io.yamlfile import read_yaml
 from dfdcal.optics.camera import Camera, OpticsError
 
 _CAMERA_REQUIRED = {key for key, _ in camera_codec.MANIFEST_KEYS}
-_CAMERA_KEYS = _CAMERA_REQUIRED | {"response", "black_level", "white_level"}
+_CAMERA_KEYS = _CAMERA_REQUIRED | {"response", "black_level", "white_level", "page"}
 _TOP_KEYS = {"camera", "target", "captures"}
-_CAPTURE_KEYS = {"images", "distance_m", "f_number", "roi", "name"}
+_CAPTURE_KEYS = {"images", "distance_m", "f_number", "roi", "name", "page"}
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,7 @@ class CaptureSpec:
     distance_m: float
     f_number: float
     roi: tuple[int, int, int, int] | None = None
+    page: int | None = None      # TIFF page; None = a single-page file
 
 
 @dataclass(frozen=True)
@@ -56,8 +60,8 @@ class Manifest:
     path: Path
     camera: Camera
     response: str
-    black_level: float
-    white_level: float
+    black_level: float | None    # None: 0, or the RAW file's levels
+    white_level: float | None    # None: the largest code of each file's bit depth
     target: Path | None
     captures: tuple[CaptureSpec, ...]
 
@@ -98,9 +102,13 @@ def _parse_camera(d, where: str, f_numbers: tuple[float, float]):
         parse_response(response)
     except InputError as e:
         raise InputError(f"{where}: camera.{e}") from None
-    black = _number(d.get("black_level", 0), f"{where}: camera.black_level", positive=False)
-    white = _number(d.get("white_level", 65535), f"{where}: camera.white_level")
-    if white <= black:
+    black = d.get("black_level")
+    white = d.get("white_level")
+    if black is not None:
+        black = _number(black, f"{where}: camera.black_level", positive=False)
+    if white is not None:
+        white = _number(white, f"{where}: camera.white_level")
+    if white is not None and white <= (black or 0.0):
         raise InputError(f"{where}: camera.white_level ({white}) must exceed black_level ({black})")
     try:
         cam = camera_codec.from_manifest(lengths, f_numbers)
@@ -137,7 +145,16 @@ def _parse_capture(d, i: int, base: Path, where: str) -> CaptureSpec:
             raise InputError(f"{here}.roi: expected [x, y, w, h] in whole pixels with w, h > 0, got {roi!r}")
         roi = tuple(roi)
     name = str(d.get("name", f"c{i:02d}_d{distance:.3f}_f{f_number:g}"))
-    return CaptureSpec(name, tuple(files), distance, f_number, roi)
+    page = _page(d.get("page"), f"{here}.page")
+    return CaptureSpec(name, tuple(files), distance, f_number, roi, page)
+
+
+def _page(value, where: str) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise InputError(f"{where}: expected a page number 0, 1, ..., got {value!r}")
+    return value
 
 
 def load_manifest(path) -> Manifest:
@@ -164,6 +181,9 @@ def load_manifest(path) -> Manifest:
         raise InputError(f"{where}: captures must use exactly two f-numbers (found {fn}); "
                          "depth from defocus compares two apertures")
     camera, response, black, white = _parse_camera(doc["camera"], where, (fn[0], fn[1]))
+    page = _page(doc["camera"].get("page"), f"{where}: camera.page")
+    if page is not None:
+        captures = tuple(c if c.page is not None else replace(c, page=page) for c in captures)
     target = doc.get("target")
     if target is not None:
         target = base / str(target)

@@ -4,17 +4,17 @@ by :mod:`dfdcal.measure.detect`, or one edge in a pixel box), measure each by
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from dfdcal.errors import InputError
 from dfdcal.io.chartspec import load_spec
-from dfdcal.io.images import read_frame
+from dfdcal.io.exif import exif_warnings
+from dfdcal.io.images import read_linear
 from dfdcal.io.manifest import load_manifest
 from dfdcal.io.measurements import CaptureMeasurement, MeasurementSet
-from dfdcal.io.response import linearize
 from dfdcal.measure.detect import ChartNotFound, detect_chart
 from dfdcal.measure.edge import measure_edge
 from dfdcal.progress import Progress, report
@@ -35,26 +35,36 @@ class CaptureImage:
     var: np.ndarray | None      # None for a single frame (then estimated per edge)
     clipped: np.ndarray          # any frame at or above the white level
     n_frames: int
+    white_level: float = 65535.0  # DN the frames were scaled by (file's bit depth unless given)
+    black_level: float = 0.0
+    pixel_pitch_factor: float = 1.0  # frame pixel / sensor pixel (2: RAW CFA plane)
 
 
-def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
-                 channel="luma") -> CaptureImage:
-    """Read, check, linearize and average the frames of one capture."""
+def load_capture(files, response="linear", black_level=None, white_level=None,
+                 channel="luma", page=None) -> CaptureImage:
+    """Read (dfdcal.io.images.read_linear), check and average the frames of one capture.
+
+    ``black_level`` / ``white_level`` None: from each file (0 and its bit depth's max code,
+    or a RAW file's levels)."""
     frames, clipped, shape = [], None, None
     for f in files:
-        raw = read_frame(f, channel)
+        fr = read_linear(f, response, black_level, white_level, channel, page)
         if shape is None:
-            shape = raw.shape
-        elif raw.shape != shape:
-            raise InputError(f"{f}: frame is {raw.shape[1]}x{raw.shape[0]} px, the capture's first "
-                             f"frame {files[0]} is {shape[1]}x{shape[0]}; all frames of a capture "
-                             "must have the same size")
-        if raw.max() <= black_level:
-            raise InputError(f"{f}: frame is all black (max {raw.max():g} DN <= black_level "
-                             f"{black_level:g}); check the exposure or remove the file")
-        c = raw >= white_level
-        clipped = c if clipped is None else clipped | c
-        frames.append(linearize(raw, response, black_level, white_level))
+            shape, first = fr.linear.shape, fr
+        elif fr.linear.shape != shape:
+            raise InputError(f"{f}: frame is {fr.linear.shape[1]}x{fr.linear.shape[0]} px, the "
+                             f"capture's first frame {files[0]} is {shape[1]}x{shape[0]}; all "
+                             "frames of a capture must have the same size")
+        elif (fr.white_level, fr.black_level) != (first.white_level, first.black_level):
+            raise InputError(f"{f}: black/white level {fr.black_level:g}/{fr.white_level:g} DN "
+                             f"differ from {files[0]} ({first.black_level:g}/"
+                             f"{first.white_level:g}); set camera.black_level/white_level")
+        if fr.linear.max() <= 0:
+            raise InputError(f"{f}: frame is all black (max <= black_level "
+                             f"{fr.black_level:g} DN); check the exposure or remove the file")
+        clipped = fr.clipped if clipped is None else clipped | fr.clipped
+        frames.append(fr.linear)
+    white_level, black_level = first.white_level, first.black_level
     stack = np.asarray(frames)
     n = len(frames)
     var = None
@@ -63,7 +73,8 @@ def load_capture(files, response="linear", black_level=0.0, white_level=65535.0,
         # (a dark level clipped at 0 DN) still carry an honest, non-zero uncertainty
         q2 = 1.0 / 12.0 / (white_level - black_level) ** 2
         var = np.maximum(stack.var(axis=0, ddof=1), q2) / n
-    return CaptureImage(stack.mean(axis=0), var, clipped, n)
+    return CaptureImage(stack.mean(axis=0), var, clipped, n, white_level, black_level,
+                        first.pixel_pitch_factor)
 
 
 def roi_edge_line(img, roi):
@@ -205,6 +216,27 @@ def _record_size(ms: MeasurementSet, cap, image: CaptureImage) -> None:
                          "calibration needs one image size (crop or re-shoot the capture)")
 
 
+def _record_levels(ms: MeasurementSet, man, cap, image: CaptureImage, log) -> None:
+    """Record the black/white levels the frames were read with and the effective pixel pitch
+    (sensor pitch x ``pixel_pitch_factor``, 2 for a RAW CFA plane) from the first capture:
+    one setting per calibration, so a later capture read with others is refused."""
+    levels = (image.black_level, image.white_level, image.pixel_pitch_factor)
+    if ms.black_level is None:
+        ms.black_level, ms.white_level = image.black_level, image.white_level
+        ms.camera = replace(man.camera,
+                            pixel_pitch_m=man.camera.pixel_pitch_m * image.pixel_pitch_factor)
+        if image.pixel_pitch_factor != 1:
+            log(f"pixel pitch factor {image.pixel_pitch_factor:g} (channel {ms.channel} at the "
+                f"CFA's own sites): effective pixel pitch {ms.camera.pixel_pitch_m * 1e6:g} um")
+    elif levels != (ms.black_level, ms.white_level,
+                    ms.camera.pixel_pitch_m / man.camera.pixel_pitch_m):
+        raise InputError(f"{cap.images[0]}: read with black/white level {image.black_level:g}/"
+                         f"{image.white_level:g} DN and pixel pitch factor "
+                         f"{image.pixel_pitch_factor:g}, unlike the earlier captures "
+                         f"({ms.black_level:g}/{ms.white_level:g} DN); use one file type "
+                         "and bit depth, or set camera.black_level/white_level")
+
+
 def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=False,
                      progress: Progress | None = None, log=None) -> MeasureResult:
     """`dfdcal measure`: every capture of a manifest -> MeasurementSet (not yet written).
@@ -218,7 +250,8 @@ def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=
     """
     man = load_manifest(manifest_path)
     chart = load_spec(man.target) if man.target is not None else None
-    ms = MeasurementSet(man.camera, man.response, man.black_level, man.white_level,
+    # levels None until the first capture is read (from the files unless the manifest says)
+    ms = MeasurementSet(man.camera, man.response, None, None,
                         chart["chart_id"] if chart else "", channel=channel)
     log = log or (lambda m: None)
     res = MeasureResult(ms, [], [])
@@ -227,9 +260,13 @@ def measure_manifest(manifest_path, channel="luma", skip_bad=False, keep_images=
     for done, cap in enumerate(man.captures, 1):
         try:
             image = load_capture(cap.images, man.response, man.black_level, man.white_level,
-                                 channel)
+                                 channel, cap.page)
             _record_size(ms, cap, image)
-            cm, summary, _ = measure_capture(cap, image, chart, man.camera)
+            _record_levels(ms, man, cap, image, log)
+            for f in cap.images:
+                for note in exif_warnings(f, cap.f_number, man.camera.focal_length_m * 1e3):
+                    log(f"warning: {note}")
+            cm, summary, _ = measure_capture(cap, image, chart, ms.camera)
         except InputError as e:
             if not skip_bad:
                 raise
