@@ -195,15 +195,16 @@ def load_manifest(path) -> Manifest:
 
 
 def dump_manifest(path, camera: Camera, captures, target=None, response: str = "linear",
-                  black_level: float = 0, white_level: float = 65535) -> None:
-    """Write a manifest (used by the simulator); image globs are made relative to ``path``."""
+                  black_level: float | None = 0, white_level: float | None = 65535) -> None:
+    """Write a manifest (used by the simulator); image globs are made relative to ``path``.
+    A level None is left out (then read from each file)."""
     path = Path(path)
+    levels = {"black_level": black_level, "white_level": white_level}
     doc = {
         "camera": {
             **camera_codec.to_manifest(camera),
             "response": response,
-            "black_level": black_level,
-            "white_level": white_level,
+            **{k: v for k, v in levels.items() if v is not None},
         },
         "captures": [
             {k: v for k, v in {
@@ -212,6 +213,7 @@ def dump_manifest(path, camera: Camera, captures, target=None, response: str = "
                 "distance_m": float(c.distance_m),
                 "f_number": float(c.f_number),
                 "roi": list(c.roi) if c.roi else None,
+                "page": c.page,
             }.items() if v is not None}
             for c in captures
         ],

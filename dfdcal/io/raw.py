@@ -75,20 +75,20 @@ def _plane(raw, channel: str, path):
     return lin, clipped
 
 
-def _luma(raw, path, weights):
+def _luma(raw, weights):
     import rawpy
 
-    black = np.asarray(raw.black_level_per_channel, dtype=np.float64)
+    # read the CFA and its levels first: postprocess rewrites LibRaw's buffers
+    black = float(np.mean(raw.black_level_per_channel))
     white = float(raw.white_level)
+    cfa = np.array(raw.raw_image_visible)
+    h, w = (cfa.shape[0] // 2) * 2, (cfa.shape[1] // 2) * 2
+    clipped = cfa[:h, :w].reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3)) >= white
     rgb = raw.postprocess(half_size=True, gamma=(1, 1), no_auto_bright=True, no_auto_scale=True,
                           use_camera_wb=True, output_bps=16, output_color=rawpy.ColorSpace.sRGB,
                           user_flip=0)
     # no_auto_scale: LibRaw subtracts the black level and keeps raw units
-    lin = rgb.astype(np.float64) @ np.asarray(weights) / (white - black.mean())
-    raw_img = np.asarray(raw.raw_image_visible)
-    h, w = (raw_img.shape[0] // 2) * 2, (raw_img.shape[1] // 2) * 2
-    cells = raw_img[:h, :w].reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3))
-    clipped = cells >= white
+    lin = rgb.astype(np.float64) @ np.asarray(weights) / (white - black)
     hh, ww = min(lin.shape[0], clipped.shape[0]), min(lin.shape[1], clipped.shape[1])
     return lin[:hh, :ww], clipped[:hh, :ww]
 
@@ -97,9 +97,10 @@ def read_raw(path, channel: str, weights) -> tuple[np.ndarray, np.ndarray, float
     """A RAW file -> (linear [0, 1] frame, clipped mask, black level, white level) at half
     resolution (``HALF_RESOLUTION``); black level returned is the mean over the CFA sites."""
     with _open(path) as raw:
+        black = float(np.mean(raw.black_level_per_channel))
+        white = float(raw.white_level)
         if channel == "luma":
-            lin, clipped = _luma(raw, path, weights)
+            lin, clipped = _luma(raw, weights)
         else:
             lin, clipped = _plane(raw, channel, path)
-        black = float(np.mean(raw.black_level_per_channel))
-        return lin, clipped, black, float(raw.white_level)
+        return lin, clipped, black, white
