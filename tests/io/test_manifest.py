@@ -46,6 +46,9 @@ def test_valid_manifest_parses_to_typed_objects(tmp_path):
     (lambda d: d["captures"][1].update(f_number=2.0), "exactly two f-numbers"),
     (lambda d: d["captures"][0].update(roi=[1, 2, 3]), r"roi: expected \[x, y, w, h\]"),
     (lambda d: d.update(target="missing.yaml"), "does not exist"),
+    (lambda d: d["captures"][0].update(page=-1), r"captures\[0\].page: expected a page number"),
+    (lambda d: d["camera"].update(page="first"), r"camera.page: expected a page number"),
+    (lambda d: d["camera"].update(black_level=5000), "must exceed black_level"),
 ])
 def test_bad_manifest_is_one_clear_line(tmp_path, mutate, message):
     doc = _doc()
@@ -61,3 +64,16 @@ def test_roi_captures_need_no_target(tmp_path):
     for c in doc["captures"]:
         c["roi"] = [0, 0, 8, 8]
     assert load_manifest(_write(tmp_path, doc)).target is None
+
+
+def test_levels_default_to_the_files_and_pages_are_per_capture_or_camera_wide(tmp_path):
+    """No black/white level: None (read from each file: 0 and the bit depth's max code, or a
+    RAW file's levels); camera.page applies to every capture that names none."""
+    doc = _doc()
+    for key in ("black_level", "white_level"):
+        del doc["camera"][key]
+    doc["camera"]["page"] = 1
+    doc["captures"][0]["page"] = 0
+    m = load_manifest(_write(tmp_path, doc))
+    assert m.black_level is None and m.white_level is None
+    assert [c.page for c in m.captures] == [0, 1]
