@@ -6,8 +6,11 @@ formats (DNG, CR2, NEF, ARW, ...) alike; a file without EXIF gives no check.
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
+
+from dfdcal.io.raw import is_raw
 
 #: Warn when EXIF and manifest f-numbers differ by more than half a 1/3 stop, a factor
 #: 2^(1/12) = 1.059: cameras write the nominal 1/3-stop marking (f/5.6 for 2^2.5 = 5.66,
@@ -17,6 +20,12 @@ F_NUMBER_TOLERANCE = 2.0 ** (1.0 / 12.0)
 #: be 5% off the true one, and EXIF usually rounds it to whole millimetres.
 FOCAL_REL_TOLERANCE = 0.05
 FOCAL_ABS_TOLERANCE_MM = 0.5
+
+#: Formats that carry EXIF here (PNG eXIf chunks are rare and exifread only warns on them).
+_EXIF_SUFFIXES = (".jpg", ".jpeg", ".tif", ".tiff")
+# exifread logs warnings on odd files; without a handler Python would print them to stderr,
+# and a library does not print: the caller's logging configuration still receives them.
+logging.getLogger("exifread").addHandler(logging.NullHandler())
 
 _TAGS = {"f_number": ("EXIF FNumber", "Image FNumber"),
          "focal_length_mm": ("EXIF FocalLength", "Image FocalLength")}
@@ -34,6 +43,8 @@ def read_exif(path) -> dict[str, float]:
     """``{'f_number': .., 'focal_length_mm': ..}`` for the tags present (may be empty)."""
     import exifread
 
+    if not (Path(path).suffix.lower() in _EXIF_SUFFIXES or is_raw(path)):
+        return {}
     try:
         with open(path, "rb") as fh:
             tags = exifread.process_file(fh, details=False)
