@@ -59,9 +59,10 @@ class Frame:
 
     ``linear`` is exposure in [0, 1] of the white level (response undone per channel, black
     level subtracted); ``clipped`` marks pixels where a contributing channel reached
-    ``white_level``, the highest code the data can hold (max code of the bit depth, or the
-    RAW white level), unless the manifest names one. ``pixel_pitch_factor`` is the frame pixel
-    size over the sensor pixel pitch (2 for a RAW CFA plane at half resolution).
+    ``white_level``: ``full_scale``, the highest code the data can hold (max code of the bit
+    depth, or the RAW white level), unless the manifest names another. ``pixel_pitch_factor``
+    is the frame pixel size over the sensor pixel pitch (2 for a RAW CFA plane at half
+    resolution).
     """
 
     linear: np.ndarray
@@ -69,6 +70,7 @@ class Frame:
     black_level: float
     white_level: float
     channel: str
+    full_scale: float
     pixel_pitch_factor: float = 1.0
 
 
@@ -154,10 +156,11 @@ def read_linear(path, response: str = "linear", black_level: float | None = None
     img, bits, order = _read_pixels(path, page)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
-    white = float(white_level) if white_level is not None else _reachable_white(img, bits)
+    full = _reachable_white(img, bits)
+    white = float(white_level) if white_level is not None else full
     black = float(black_level or 0.0)
     lin, clipped = _combine(img.astype(np.float64), channel, order, path, response, black, white)
-    return Frame(lin, clipped, black, white, channel)
+    return Frame(lin, clipped, black, white, channel, full)
 
 
 def _read_raw(path, response, black_level, white_level, channel) -> Frame:
@@ -168,7 +171,7 @@ def _read_raw(path, response, black_level, white_level, channel) -> Frame:
         raise InputError(f"{path}: RAW files carry their own black and white levels; remove "
                          "black_level / white_level from the manifest")
     lin, clipped, black, white = raw_io.read_raw(path, channel, LUMA)
-    return Frame(lin, clipped, black, white, channel, raw_io.HALF_RESOLUTION)
+    return Frame(lin, clipped, black, white, channel, white, raw_io.HALF_RESOLUTION)
 
 
 def write_image(path, img: np.ndarray) -> None:

@@ -60,7 +60,7 @@ def test_white_level_is_the_bit_depths_max_code_and_clipping_is_per_channel(tmp_
     assert np.argwhere(fr.clipped).tolist() == [[0, 0]]          # luma: any channel clipped
     assert not read_linear(tmp_path / "a.png", "srgb", channel="g").clipped.any()
     told = read_linear(tmp_path / "a.png", "srgb", black_level=10, white_level=100)
-    assert told.white_level == 100 and told.clipped.all()         # at or above the given level
+    assert told.white_level == 100 and told.full_scale == 255 and told.clipped.all()         # at or above the given level
     assert told.linear[1, 1] == pytest.approx(1.0, abs=1e-12)  # (100 - 10) / (100 - 10)
     wide = np.full((3, 4), 40000, np.uint16)
     wide[2, 3] = 65535
