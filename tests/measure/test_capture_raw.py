@@ -74,3 +74,23 @@ def test_an_8_bit_capture_gets_white_level_255_and_its_clipping(tmp_path):
     assert cap.white_level == 255 and cap.pixel_pitch_factor == 1
     assert np.argwhere(cap.clipped).tolist() == [[3, 4]]
     np.testing.assert_allclose(cap.mean[0, 0], 120 / 255, rtol=1e-12)
+
+
+def test_measure_refuses_a_multi_page_tiff_capture_with_one_line(tmp_path, capsys):
+    """`dfdcal -q measure` on a capture of two-page TIFFs (preview first): exit 2, one line
+    naming the file and the page count, nothing written."""
+    import tifffile
+
+    from dfdcal.cli import main
+
+    for name in ("a", "b"):
+        with tifffile.TiffWriter(tmp_path / f"{name}.tif") as tif:
+            tif.write(np.zeros((10, 15), np.uint16), subfiletype=1)
+            tif.write(np.full((20, 30), 1000, np.uint16))
+    caps = [CaptureSpec(n, (f"{n}.tif",), 2.5, f, (2, 2, 20, 10)) for n, f in (("a", 4.0), ("b", 2.8))]
+    dump_manifest(tmp_path / "m.yaml", CAM, caps)
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "measure", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "out.h5")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and not (tmp_path / "out.h5").exists()
+    assert len(err) == 1 and "a.tif" in err[0] and "2 pages" in err[0], err
