@@ -60,7 +60,8 @@ def test_white_level_is_the_bit_depths_max_code_and_clipping_is_per_channel(tmp_
     assert np.argwhere(fr.clipped).tolist() == [[0, 0]]          # luma: any channel clipped
     assert not read_linear(tmp_path / "a.png", "srgb", channel="g").clipped.any()
     told = read_linear(tmp_path / "a.png", "srgb", black_level=10, white_level=100)
-    assert told.white_level == 100 and told.full_scale == 255 and told.clipped.all()         # at or above the given level
+    # told: clipped at or above the given level, the file's own full scale still known
+    assert told.white_level == 100 and told.full_scale == 255 and told.clipped.all()
     assert told.linear[1, 1] == pytest.approx(1.0, abs=1e-12)  # (100 - 10) / (100 - 10)
     wide = np.full((3, 4), 40000, np.uint16)
     wide[2, 3] = 65535
@@ -182,7 +183,8 @@ def _jpeg_with_exif(path, f_number, focal_mm):
     """An OpenCV JPEG with an APP1 EXIF block (a TIFF structure written by tifffile)."""
     buf = io.BytesIO()
     tifffile.imwrite(buf, np.zeros((1, 1), np.uint8), metadata=None, extratags=[
-        (33437, "2I", 1, (int(f_number * 10), 10), True), (37386, "2I", 1, (int(focal_mm), 1), True)])
+        (33437, "2I", 1, (int(f_number * 10), 10), True),
+        (37386, "2I", 1, (int(focal_mm), 1), True)])
     app1 = b"Exif\x00\x00" + buf.getvalue()
     jpeg = cv2.imencode(".jpg", np.full((8, 8, 3), 128, np.uint8))[1].tobytes()
     path.write_bytes(jpeg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpeg[2:])

@@ -87,7 +87,8 @@ def test_measure_refuses_a_multi_page_tiff_capture_with_one_line(tmp_path, capsy
         with tifffile.TiffWriter(tmp_path / f"{name}.tif") as tif:
             tif.write(np.zeros((10, 15), np.uint16), subfiletype=1)
             tif.write(np.full((20, 30), 1000, np.uint16))
-    caps = [CaptureSpec(n, (f"{n}.tif",), 2.5, f, (2, 2, 20, 10)) for n, f in (("a", 4.0), ("b", 2.8))]
+    caps = [CaptureSpec(n, (f"{n}.tif",), 2.5, f, (2, 2, 20, 10))
+            for n, f in (("a", 4.0), ("b", 2.8))]
     dump_manifest(tmp_path / "m.yaml", CAM, caps)
     with pytest.raises(SystemExit) as e:
         main(["-q", "measure", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "out.h5")])
