@@ -192,9 +192,12 @@ _GROUPS = {"camera": _CAMERA,
            "regularization": ("lambda_smooth", "lambda_tail", "smooth_operator",
                               "tail_operator", "kernel_size"),
            "provenance": ("family", "command_line", "parameters")}
+#: The group attributes that are strings (sec. 6); the others of _GROUPS are numbers.
+_GROUP_STRINGS = {"regularization": ("smooth_operator", "tail_operator"),
+                  "provenance": ("family", "command_line", "parameters")}
 _REQUIRED = ("depth_m", "h3", "h3_profile", "h1", "h2", "residual", "residual_profile")
 _HEX64 = re.compile(r"^[0-9a-f]{64}$")
-_UTC = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d+)?Z$")
+_UTC = re.compile(r"[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}(\.[0-9]+)?Z")
 
 
 def table_id(depth_m, h3, h1, h2) -> str:
@@ -230,6 +233,9 @@ def _field(b: bytes) -> bytes:
 def _encode_value(v) -> bytes:
     """A value of sec. 5.1: type tag, item size, rank, dimensions, then the elements
     (numbers as little-endian bytes of their stored size, strings length-prefixed UTF-8)."""
+    if isinstance(v, (h5py.Reference, h5py.RegionReference)) or (
+            isinstance(v, np.ndarray) and h5py.check_ref_dtype(v.dtype) is not None):
+        raise ContentError("an object reference is not a type the format uses")
     a = np.asarray(v)
     kind = a.dtype.kind
     if kind in "OSU":
@@ -272,6 +278,8 @@ def _read(ds: h5py.Dataset, path: str):
 
 def _hash_object(h, obj, path: str, known: dict) -> None:
     """Object record, its attribute records, then its members (groups), sec. 5.1."""
+    if isinstance(obj, h5py.Datatype):
+        raise ContentError(f"{path}: is a named datatype; the format has none")
     if isinstance(obj, h5py.Dataset):
         data = known[path] if path in known else _read(obj, path)
         try:
@@ -522,7 +530,8 @@ def safe_attrs(obj) -> tuple[dict, str | None]:
 
 def _number(v) -> float | None:
     """A number attribute as float (sec. 2.1), None when it is not a number."""
-    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
+    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) \
+            and np.isfinite(v):
         return float(v)
     return None
 
@@ -537,7 +546,8 @@ def version_problem(attrs, name: str = FORMAT, version: str = FORMAT_VERSION,
         shown = _text(fmt) if isinstance(fmt, bytes) else fmt
         return f"root attribute format is {shown!r}, expected {name!r} ({hint})"
     v = attrs.get("format_version")
-    m = re.fullmatch(r"(\d+)\.(\d+)", _text(v)) if v is not None else None
+    m = (re.fullmatch(r"([0-9]+)\.([0-9]+)", _text(v)) if isinstance(v, (str, bytes))
+         else None)                                 # a string (sec. 3.1), ASCII digits
     if m is None:
         return f"root attribute format_version is {v!r}, expected 'MAJOR.MINOR' like {version!r}"
     major, ours = int(m.group(1)), int(version.split(".")[0])
@@ -553,11 +563,25 @@ def _minor(attrs: dict) -> int:
     return int(_text(attrs["format_version"]).split(".")[1])
 
 
+def _utc_ok(v) -> bool:
+    """created_utc: a string YYYY-MM-DDTHH:MM:SS[.f]Z naming a real date and time."""
+    import datetime
+
+    text = _text(v) if isinstance(v, (str, bytes)) else None
+    if text is None or not _UTC.fullmatch(text):
+        return False
+    try:
+        datetime.datetime.strptime(text[:19], "%Y-%m-%dT%H:%M:%S")
+    except ValueError:
+        return False
+    return True
+
+
 def _root_problems(attrs: dict) -> list[str]:
     """Checklist item 3: root attributes (format and version are checked first)."""
     names = _ROOT + (_ROOT_1_1 if _minor(attrs) >= 1 else ())
     problems = [f"root attribute {a} is missing" for a in names if a not in attrs]
-    if "created_utc" in attrs and not _UTC.match(_text(attrs["created_utc"])):
+    if "created_utc" in attrs and not _utc_ok(attrs["created_utc"]):
         problems.append(f"root attribute created_utc {_text(attrs['created_utc'])!r} is not "
                         "ISO 8601 UTC (YYYY-MM-DDTHH:MM:SSZ)")
     problems += [f"root attribute {a} is not 64 lowercase hex digits"
@@ -709,7 +733,7 @@ def _group_problems(f, k, problems) -> dict:
     if all(n in cam for n in _CAMERA):
         vals = {n: _number(cam[n]) for n in _CAMERA}
         if any(v is None for v in vals.values()):
-            problems.append("/camera: attributes MUST be numbers")
+            problems.append("/camera: attributes MUST be finite numbers")
         elif not all(v > 0 for v in vals.values()):
             problems.append("/camera: attributes MUST be positive")
         elif not vals["f_number_1"] > vals["f_number_2"]:
@@ -719,8 +743,12 @@ def _group_problems(f, k, problems) -> dict:
     for n in ("kernel_size", "lambda_smooth", "lambda_tail"):
         if n in reg and _number(reg[n]) is None:
             problems.append(f"/regularization: {n} MUST be a number")
-    if _number(reg.get("kernel_size")) is not None and k is not None and int(reg["kernel_size"]) != k:
-        problems.append(f"/regularization: kernel_size {int(reg['kernel_size'])} != /h3 "
+    for g, names in _GROUP_STRINGS.items():
+        problems += [f"/{g}: {n} MUST be a string" for n in names
+                     if n in groups.get(g, {}) and not isinstance(groups[g][n], (str, bytes))]
+    size = _number(reg.get("kernel_size"))
+    if size is not None and k is not None and size != k:
+        problems.append(f"/regularization: kernel_size {size:g} != /h3 "
                         f"kernel size {k}")
     problems += [f"/regularization: {n} MUST be >= 0" for n in ("lambda_smooth", "lambda_tail")
                  if _number(reg.get(n)) is not None and not _number(reg[n]) >= 0]

@@ -125,8 +125,8 @@ def test_unknown_objects_of_a_1_1_table_are_hashed_not_trusted(table):
 
 
 @pytest.mark.parametrize("where, attr, value, expect", [
-    ("camera", "focal_length_m", np.ones((2, 2)), "/camera: attributes MUST be numbers"),
-    ("camera", "f_number_1", "2.0", "/camera: attributes MUST be numbers"),
+    ("camera", "focal_length_m", np.ones((2, 2)), "/camera: attributes MUST be finite numbers"),
+    ("camera", "f_number_1", "2.0", "/camera: attributes MUST be finite numbers"),
     ("/", "format", np.array((1, 2.0), dtype=[("a", "i4"), ("b", "f8")]),
      "root attribute format is <has type"),
     ("/", "created_utc", np.bytes_(b"\xff\xfe"), "created_utc"),

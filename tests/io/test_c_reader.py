@@ -40,30 +40,6 @@ WORKERS = max(2, 2 * (os.cpu_count() or 1))
 FUZZ_SEED = 20261216
 FUZZ_CASES = 240
 
-#: Entries where the current Python validator disagrees with the spec (and the C reader);
-#: each reason names the disagreement, for the Python side to fix.
-PY_DISAGREES = {
-    "unknown_unfiltered_dataset": "dfdcal validate checks the filters of every dataset and rejects "
-                                  "an unknown one, which the spec says MUST be ignored",
-    "unknown_huge_dataset_1_0": "dfdcal validate applies the 1.1 all-chunks-written rule to an "
-                                "unknown dataset of a 1.0 file, which a 1.0 reader MUST ignore",
-    "unknown_reference_attribute": "dfdcal's content hash encodes an object-reference attribute as "
-                                   "its repr string instead of refusing the type (sec. 5.1)",
-    "unknown_named_datatype": "dfdcal's content hash records a named datatype as a group (G) "
-                              "instead of refusing the object (sec. 5.1)",
-    "version_is_a_number": "dfdcal validate accepts a float format_version (str(1.0) == '1.0'); "
-                           "the spec requires a string",
-    "version_non_ascii_digits": "dfdcal validate's \\d and int() accept non-ASCII decimal digits",
-    "created_utc_month_13": "dfdcal validate checks the created_utc syntax only, not the date",
-    "created_utc_newline": "dfdcal validate's regex '$' accepts a newline after the Z",
-    "focus_inf": "dfdcal validate accepts infinite camera values (checks > 0 only)",
-    "smooth_operator_number": "dfdcal validate checks that string attributes exist, not their type",
-    "kernel_size_fraction": "dfdcal validate compares int(kernel_size): 37.5 passes as 37",
-    "lambda_inf": "dfdcal validate accepts infinite lambdas (checks >= 0 only)",
-    "h1_external_link_to_fifo": "dfdcal validate follows an external link at /h1 to a FIFO and "
-                                "hangs",
-}
-
 
 @pytest.fixture(scope="module")
 def reader(tmp_path_factory):
@@ -203,7 +179,7 @@ def c_verdicts(reader, corpus):
 @pytest.fixture(scope="module")
 def py_verdicts(corpus, tmp_path_factory):
     # the known disagreements first: a hang among them then overlaps the other runs
-    names = sorted(corpus, key=lambda n: n not in PY_DISAGREES)
+    names = sorted(corpus)
     verdicts = run_py_all([corpus[n][0] for n in names], tmp_path_factory.mktemp("py"))
     return dict(zip(names, verdicts))
 
@@ -215,9 +191,8 @@ def _expected(name):
     return "accepted" if next(e for e in table_corpus.ENTRIES if e.name == name).good else "rejected"
 
 
-def test_the_corpus_names_are_unique_and_the_disagreements_exist():
+def test_the_corpus_names_are_unique():
     assert len(set(NAMES)) == len(NAMES)
-    assert set(PY_DISAGREES) <= set(NAMES)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -225,9 +200,9 @@ def test_the_c_reader_accepts_good_and_rejects_bad_tables(name, c_verdicts):
     assert c_verdicts[name] == _expected(name), table_corpus.ENTRIES[NAMES.index(name)].rule
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(reason=PY_DISAGREES[n]))
-                                  if n in PY_DISAGREES else n for n in NAMES])
+@pytest.mark.parametrize("name", NAMES)
 def test_dfdcal_validate_agrees(name, py_verdicts):
+    """The Python validator and the C reader agree on every MUST of the corpus."""
     assert py_verdicts[name] == _expected(name), table_corpus.ENTRIES[NAMES.index(name)].rule
 
 
