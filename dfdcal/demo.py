@@ -2,12 +2,14 @@
 
 1. a chart for the reference camera (``dfdcal target``);
 2. calibration captures at the plan's 11 distances, both f-numbers, 4 noisy frames each,
-   through a lens that is *outside* every fitted family (a pillbox with a bright rim and a
-   growing Gaussian, with aperture-dependent vignetting) -- the fits must cope, as with a
-   real lens;
+   through a lens rendered by the independent 2-D pupil-FFT path (dfdcal.simulate.pupil;
+   by default DEMO_LENS: spherical aberration and longitudinal colour, with
+   aperture-dependent vignetting) that shares no code with the fitted families -- the fits
+   must cope, as with a real lens;
 3. ``measure`` -> ``fit`` (model comparison; and the non-parametric ``measured`` model) ->
    ``build-table`` for both, like the paper's geometric-optics and experimentally derived
-   tables (sec. III-A-2);
+   tables (sec. III-A-2); and the oracle table from the lens's own PSFs
+   (dfdcal.table.oracle), the floor any calibrated table is measured against;
 4. depth on the paper's scenes: the slanted alphabet sheet (sec. III-A) and the scene with
    a shadow edge, an occlusion edge and a printed grey ramp edge (sec. III-B), by the table
    runtime (eq. 72 and blur equalization) and by constrained inverse filtering (eq. 41-62);
@@ -24,14 +26,22 @@ from pathlib import Path
 import numpy as np
 
 from dfdcal.depth.evaluate import PAPER, DepthError, depth_error
-from dfdcal.optics.lens import AberratedLens
 from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE
 from dfdcal.optics.plan import plan_range
 from dfdcal.simulate import Sensor, edges_scene, simulate_calibration, simulate_scene
+from dfdcal.simulate.lenses import simulated_lens
+
+#: The demo's default lens (dfdcal.simulate.lenses): 0.5 waves of spherical aberration at
+#: f/1.3 and 40 um of longitudinal colour over 450-650 nm, a lens no fitted family is built
+#: from (issue 11); `dfdcal demo --lens` takes any other name of the registry.
+DEMO_LENS = "sa+0.5+lca"
+#: Table label of the oracle table built from the simulated lens's own PSFs.
+ORACLE = "true PSFs"
 
 #: Methods scored on every scene: (table label, depth method).
 METHODS = (("measured", "equalize"), ("measured", "ratio"), ("parametric", "equalize"),
-           ("parametric", "ratio"), ("measured", "inverse-filter"))
+           ("parametric", "ratio"), (ORACLE, "equalize"), (ORACLE, "ratio"),
+           ("measured", "inverse-filter"))
 #: Points per edge in the various-edges scene, as in the paper's Tables II-III.
 EDGE_POINTS = 11
 
@@ -60,7 +70,7 @@ def _label(table: str, method: str, family: str) -> str:
     """The method column of the results table."""
     if method == "inverse-filter":
         return "inverse filtering (eq. 52, 62)"
-    return f"table {table if table == 'measured' else family}, {method}"
+    return f"table {family if table == 'parametric' else table}, {method}"
 
 
 def _paper(scene: str, row: str, method: str) -> str:
@@ -101,11 +111,12 @@ def silent_bar(desc, unit="it", **_):
 
 
 def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
-             image_shape=(480, 640), scene_frames: int = 16) -> DemoReport:
+             image_shape=(480, 640), scene_frames: int = 16, lens: str = DEMO_LENS) -> DemoReport:
     """Run the pipeline into ``out_dir``; returns the scores (see module docstring).
 
     ``bar(desc, unit, leave=...)`` is a context manager yielding ``(progress, note)`` for one
     stage (the CLI passes :func:`dfdcal.cli.bars.progress_bar`; the default is silent).
+    ``lens`` names the simulated lens (dfdcal.simulate.lenses.SIMULATED_LENSES).
     """
     import tifffile
 
@@ -125,7 +136,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cam, (near, far) = REFERENCE_CAMERA, REFERENCE_RANGE
-    lens = AberratedLens(cam)
+    lens_name, lens = lens, simulated_lens(cam, lens)
     sensor = Sensor()
     vignetting = 0.08
     t = time.perf_counter()
@@ -133,7 +144,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
 
     log(f"dfdcal demo: reference camera {cam.focal_length_m * 1e3:g} mm, focus "
         f"{cam.focus_distance_m:g} m, f/{cam.f_numbers[0]:g} and f/{cam.f_numbers[1]:g}, "
-        f"range {near}-{far} m; simulated lens: {lens.family} (outside the fitted families)")
+        f"range {near}-{far} m; simulated lens: {lens_name} (outside the fitted families)")
     chart = write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
     write_chart_pdf(out / "chart" / chart["pdf"], chart)
     plan = plan_range(cam, near, far)
@@ -171,6 +182,9 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
         with bar("h3 entries", "entry") as (progress, _):
             build_table_file(TableRequest(str(path), str(tables[label]), near, far),
                              progress=progress)
+    tables[ORACLE] = out / "table_true_psf.h5"
+    with bar("h3 entries (true PSFs)", "entry") as (progress, _):
+        write_oracle_table(lens, fits["measured"], tables[ORACLE], near, far, progress)
     t = _stage(report, "build tables", log, t)
 
     bands = edges_scene(image_shape, near, far, seed)[4]
@@ -183,7 +197,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
             run = run_depth(tables[tab], paths["image1"], paths["image2"], method=method)
             res = run.result
             report.maps[(scene, tab, method)] = res.depth
-            stem = out / "scenes" / scene / f"depth_{tab}_{method}"
+            stem = out / "scenes" / scene / f"depth_{tab.replace(' ', '_')}_{method}"
             write_map(stem.with_suffix(".tiff"), res.depth, map_metadata("depth", "m", run.table.table_id))
             write_preview(stem.with_suffix(".png"), res.depth, f"{scene}: {_label(tab, method, report.family)}")
             if scene == "slanted":
@@ -206,6 +220,19 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     log(report.table())
     log(f"total {sum(report.timings.values()):.1f} s; artifacts in {out}")
     return report
+
+
+def write_oracle_table(lens, psf_path, out_path, near_m: float, far_m: float, progress=None):
+    """Write the true-PSF table of ``lens`` (dfdcal.table.oracle) with the build-table defaults
+    and the capture settings of the calibration fit at ``psf_path`` (the same sensor took
+    the scenes), so the runtime reads the scene images as it does for the fitted tables."""
+    from dfdcal.io.table import write_table
+    from dfdcal.table.oracle import true_psf_table
+    from dfdcal.table.source import open_source
+
+    table = true_psf_table(lens, near_m, far_m, progress=progress)
+    table.capture = open_source(str(psf_path)).capture
+    return write_table(out_path, table)
 
 
 def _pool(errs: list[DepthError]) -> DepthError:

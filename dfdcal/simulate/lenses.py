@@ -2,7 +2,7 @@
 
 The pupil variants (dfdcal.simulate.pupil) are the independent ground truth that fitted PSF
 families are tested against (issue 11): spherical aberration of both signs and two
-strengths, longitudinal colour, a Gaussian-ish (apodized) lens and an aberration-free one.
+strengths, longitudinal colour (alone and with spherical aberration), a Gaussian-ish (apodized) lens and an aberration-free one.
 Coefficients are given at the camera's larger aperture and scale with the stop
 (:class:`~dfdcal.simulate.pupil.PupilLens`). Every name is a `dfdcal simulate --psf` choice.
 """
@@ -31,6 +31,7 @@ PUPIL_VARIANTS = {
     "sa-1.5": {"w040_waves": -1.5},
     "lca": {"lca_um_per_100nm": LCA_UM_PER_100NM},
     "apodized": {"apodization": APODIZATION},
+    "sa+0.5+lca": {"w040_waves": 0.5, "lca_um_per_100nm": LCA_UM_PER_100NM},
 }
 #: Every simulated lens name (`dfdcal simulate --psf`): radial models, then pupil lenses.
 SIMULATED_LENSES = LENS_KINDS + tuple(PUPIL_VARIANTS)

@@ -43,3 +43,35 @@ def test_results_table_quotes_the_paper():
     r.scores[("edges", "occlusion edge", "measured", "inverse-filter")] = DepthError(50, 9, 11, 1.0)
     text = r.table()
     assert "7.40, 1.30" in text and "no valid result" in text
+
+
+def test_results_table_has_true_psf_rows_beside_the_calibrated_ones():
+    from dfdcal.demo import METHODS, ORACLE
+
+    # the oracle is scored by both criteria, like the calibrated tables
+    assert (ORACLE, "equalize") in METHODS and (ORACLE, "ratio") in METHODS
+    r = DemoReport(out_dir=".", family="pillbox-gauss")
+    for tab, method in METHODS:
+        r.scores[("alphabet", "alphabet sheet", tab, method)] = DepthError(5.0, 0.9, 100, 1.0)
+    lines = r.table().splitlines()[1:]
+    labels = [line[23:55].strip() for line in lines]
+    assert labels == ["table measured, equalize", "table measured, ratio",
+                      "table pillbox-gauss, equalize", "table pillbox-gauss, ratio",
+                      "table true PSFs, equalize", "table true PSFs, ratio",
+                      "inverse filtering (eq. 52, 62)"]
+    # the true-PSF rows quote the paper's table-method figure (Table III / sec. III-A)
+    assert all(line.endswith("7.40, 1.30") for line in lines[4:6])
+
+
+def test_demo_lens_option_offers_the_lens_registry():
+    from click.testing import CliRunner
+
+    from dfdcal.cli.demo import demo
+    from dfdcal.demo import DEMO_LENS
+    from dfdcal.simulate.lenses import PUPIL_VARIANTS
+
+    # the default is a pupil (2-D diffraction) lens with both aberrations of issue 11
+    assert PUPIL_VARIANTS[DEMO_LENS]["w040_waves"] != 0
+    assert PUPIL_VARIANTS[DEMO_LENS]["lca_um_per_100nm"] != 0
+    res = CliRunner().invoke(demo, ["--lens", "no-such-lens"])
+    assert res.exit_code == 2 and "sa+0.5+lca" in res.output
