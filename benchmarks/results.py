@@ -11,6 +11,7 @@ import argparse
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,7 +49,9 @@ def main(argv=None):
     ap.add_argument("--lens", default=DEMO_LENS, help="simulated lens (dfdcal demo --lens)")
     args = ap.parse_args(argv)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="dfdcal-results-"))
+    cpu = time.process_time()
     report = run_demo(out, seed=args.seed, lens=args.lens)
+    cpu = time.process_time() - cpu
     img = ROOT / "docs" / "img"
     img.mkdir(parents=True, exist_ok=True)
     shutil.copy(out / "plots" / "depth_vs_expected.png", img / "depth_vs_expected.png")
@@ -84,7 +87,8 @@ or outside the window's reach).
 
 {table}
 
-Stage timings of this run: {timings}.
+Stage timings of this run (wall clock, so they depend on the machine's load): {timings};
+CPU time of the whole run {cpu:.0f} s.
 
 ![depth vs expected](img/depth_vs_expected.png)
 
