@@ -16,7 +16,7 @@ PACKAGE = ROOT / "dfdcal"
 #: layer of each top-level room; stages share a layer but may not import one another
 LAYERS = {"errors": 0, "progress": 0, "runtime": 0, "optics": 1, "io": 2,
           "measure": 3, "fit": 3, "table": 3, "depth": 3, "simulate": 3,
-          "plots": 4, "demo": 5, "cli": 6, "__main__": 7}
+          "plots": 4, "demo": 5, "cli": 6, "launch": 7, "__main__": 8}
 STAGES = {"measure", "fit", "table", "depth", "simulate"}
 #: ~500 lines: a newcomer reads a module in one sitting. The runtime is the one exception:
 #: it is vendored as a single file into other projects (docs/runtime.md).
