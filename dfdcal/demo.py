@@ -43,6 +43,8 @@ ORACLE = "true PSFs"
 METHODS = (("measured", "equalize"), ("measured", "ratio"), ("parametric", "equalize"),
            ("parametric", "ratio"), (ORACLE, "equalize"), (ORACLE, "ratio"),
            ("measured", "inverse-filter"))
+#: Folders the demo lays out inside its output folder (the leaves are made by each stage).
+DEMO_FOLDERS = ("plots", "scenes")
 #: Points per edge in the various-edges scene, as in the paper's Tables II-III.
 EDGE_POINTS = 11
 
@@ -135,6 +137,8 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     from dfdcal.table.request import TableRequest, build_table_file
 
     out = output_dir(out_dir)
+    for sub in DEMO_FOLDERS:          # the demo's own layout inside the folder it was given
+        (out / sub).mkdir(exist_ok=True)
     cam, (near, far) = REFERENCE_CAMERA, REFERENCE_RANGE
     lens_name, lens = lens, simulated_lens(cam, lens)
     sensor = Sensor()
