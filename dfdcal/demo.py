@@ -148,7 +148,8 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
 
     log(f"dfdcal demo: reference camera {cam.focal_length_m * 1e3:g} mm, focus "
         f"{cam.focus_distance_m:g} m, f/{cam.f_numbers[0]:g} and f/{cam.f_numbers[1]:g}, "
-        f"range {near}-{far} m; simulated lens: {lens_name} (outside the fitted families)")
+        f"range {near}-{far} m; simulated lens: {lens_name} (rendered by a path that "
+        "shares no code with the fitted families)")
     chart = write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
     write_chart_pdf(out / "chart" / chart["pdf"], chart)
     plan = plan_range(cam, near, far)
