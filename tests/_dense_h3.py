@@ -6,20 +6,13 @@ import numpy as np
 from scipy import linalg, signal
 
 from dfdcal.table.operators import annulus_basis, tail_weight
+from dfdcal.table.solvers import _penalized  # the eq. (81) weighting both solvers share
 
 
 def _circulant_second_difference(k):
     return linalg.circulant(np.r_[-2.0, 1.0, np.zeros(k - 3), 1.0])
 
 
-def _penalized(AtA, penalties):
-    scale = np.trace(AtA)
-    M = AtA.copy()
-    for lam, BtB in penalties:
-        tr = np.trace(BtB)
-        if lam > 0 and tr > 0:
-            M += lam * scale / tr * BtB
-    return M
 
 
 def _solve_unit_sum(M, rhs, ones=None):

@@ -5,6 +5,7 @@ import _tables as T
 import cv2
 import numpy as np
 import pytest
+from _cli import run_cli as _cli
 
 import dfdcal.depth.batch as batch
 import dfdcal.depth.runtime as runtime
@@ -33,18 +34,6 @@ def captures(tmp_path_factory):
         cv2.imwrite(str(d / f"s{seed}_f1.3.png"), np.rint(i2).astype(np.uint16))
     cv2.imwrite(str(d / "bad_f1.3.png"), np.zeros((50, 60), np.uint16))
     return d, truth
-
-
-def _cli(argv, capsys):
-    from dfdcal.cli import main
-
-    try:
-        main([str(a) for a in argv])
-        code = 0
-    except SystemExit as e:
-        code = e.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture

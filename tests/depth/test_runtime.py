@@ -10,6 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from _cli import run_cli as _cli
 
 import dfdcal.depth.runtime as runtime
 import dfdcal.io.table as tableio
@@ -425,18 +426,6 @@ def frames(tmp_path_factory, slanted):
     for key, img in (("i1", i1), ("i2", i2), ("narrow", i2[:, :-5])):
         cv2.imwrite(str(paths[key]), np.rint(img).astype(np.uint16))
     return paths
-
-
-def _cli(argv, capsys):
-    from dfdcal.cli import main
-
-    try:
-        main([str(a) for a in argv])
-        code = 0
-    except SystemExit as e:
-        code = e.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_cli_depth_writes_maps_and_preview(table, table_path, frames, tmp_path, capsys, slanted):
