@@ -13,8 +13,6 @@ def _circulant_second_difference(k):
     return linalg.circulant(np.r_[-2.0, 1.0, np.zeros(k - 3), 1.0])
 
 
-
-
 def _solve_unit_sum(M, rhs, ones=None):
     ones = np.ones_like(rhs) if ones is None else ones
     cf = linalg.cho_factor(M)
