@@ -120,8 +120,9 @@ def _pairs(images, pairs_file, pattern, partner, pattern2, video):
               help="Black level in DN, subtracted before linearizing [default: the table's "
                    "calibration setting, else 0].")
 @click.option("--white-level", type=float, default=None,
-              help="White level in DN [default: the table's calibration setting, else 255 if "
-              "every pixel is <= 255, else 65535] (e.g. 4095 for 12-bit data in 16-bit files).")
+              help="White level in DN [default: the table's calibration setting, else the "
+              "file's bit depth: 255 for 8-bit, 65535 for 16-bit] (e.g. 4095 for 12-bit data "
+              "in 16-bit files).")
 @click.option("--allow-size-mismatch", is_flag=True, default=False,
               help="Accept frames of another size than the table's calibration captures "
                    "(a warning instead of an error).")

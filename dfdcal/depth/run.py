@@ -56,26 +56,33 @@ class FrameReader:
     allow_size_mismatch: bool = False
 
     def __call__(self, pair: Pair):
-        from dfdcal.io.images import read_frame
+        """Files are read by dfdcal.io.images.read_linear, the path of `dfdcal measure`: the
+        response is undone per channel before channels are combined, and the white level
+        defaults to the file's bit depth. Arrays (video frames) are DN of one channel."""
+        from dfdcal.io.images import read_linear
         from dfdcal.io.response import linearize
 
-        dn = [read_frame(p, self.channel) if isinstance(p, str)
-              else np.asarray(p, dtype=np.float64) for p in (pair.image1, pair.image2)]
-        if dn[0].shape != dn[1].shape:
-            (h1, w1), (h2, w2) = dn[0].shape, dn[1].shape
+        arrays = [np.asarray(p, dtype=np.float64) for p in (pair.image1, pair.image2)
+                  if not isinstance(p, str)]
+        wl = self.white if self.white is not None or not arrays else white_level(*arrays)
+        frames = [read_linear(p, self.response, self.black_level, wl, self.channel).linear
+                  if isinstance(p, str) else
+                  linearize(np.asarray(p, dtype=np.float64), self.response, self.black_level, wl)
+                  for p in (pair.image1, pair.image2)]
+        if frames[0].shape != frames[1].shape:
+            (h1, w1), (h2, w2) = frames[0].shape, frames[1].shape
             raise InputError(f"{_label(pair.image1)} is {w1}x{h1} but {_label(pair.image2)} is "
                              f"{w2}x{h2} pixels: the two frames must have the same size")
-        h, w = dn[0].shape
+        h, w = frames[0].shape
         if self.size is not None and (w, h) != self.size and not self.allow_size_mismatch:
             raise InputError(f"{_label(pair.image1)} is {w}x{h} pixels but the table was "
                              f"calibrated at {self.size[0]}x{self.size[1]} (its /capture); pass "
                              "frames of that size, or --allow-size-mismatch")
-        wl = self.white if self.white is not None else white_level(*dn)
-        return tuple(linearize(d, self.response, self.black_level, wl) for d in dn)
+        return tuple(frames)
 
 
 #: Linearization defaults for a table without /capture (format 1.0): linear response,
-#: no black level, white level from the data (``white_level``).
+#: no black level, white level from the file's bit depth (video frames: ``white_level``).
 _DEFAULTS = {"response": "linear", "black_level": 0.0, "white_level": None}
 
 

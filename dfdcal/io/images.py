@@ -4,8 +4,8 @@
 (a multi-page TIFF only at a named page), RAW through :mod:`dfdcal.io.raw`. The camera
 response is undone per colour channel *before* channels are combined, so luminance is the
 Rec. 709 weighted sum of linear values (ITU-R BT.709 / IEC 61966-2-1: luminance is defined on
-linear RGB; luma of encoded values makes a saturated red 5.7x too dark). ``read_frame`` keeps
-the raw DN for callers that linearize themselves.
+linear RGB; luma of encoded values makes a saturated red 5.7x too dark). ``to_grey`` turns
+an already decoded frame (a video frame) into one channel of DN.
 """
 
 from __future__ import annotations
@@ -29,25 +29,6 @@ CHANNELS = ("luma", "r", "g", "b", "g1")
 _TIFF = (".tif", ".tiff")
 #: TIFF NewSubfileType bit 0: "reduced-resolution version of another image" (a preview).
 _REDUCED_RESOLUTION = 1
-
-
-def read_frame(path, channel: str = "luma") -> np.ndarray:
-    """One frame as float64 DN (no scaling), 2-D. Colour -> luma or one channel."""
-    return read_frame_dn(path, channel)[0]
-
-
-def read_frame_dn(path, channel: str = "luma") -> tuple[np.ndarray, float | None]:
-    """``read_frame`` and the file's full scale: the largest DN its integer type can hold
-    (255 for 8-bit, 65535 for 16-bit files), None for floating-point files."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: image file not found")
-    check_regular(path, "PNG, TIFF or JPEG image")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-    if img is None:
-        raise InputError(f"{path}: not a readable image (PNG, TIFF or JPEG expected)")
-    full = float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else None
-    return to_grey(img, channel, path), full
 
 
 def to_grey(img: np.ndarray, channel: str = "luma", source="image") -> np.ndarray:

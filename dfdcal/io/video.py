@@ -45,7 +45,7 @@ def paired_frame_count(path1, path2) -> int | None:
 
 def frame_pairs(path1, path2, channel: str = "luma"):
     """Yield (frame number, image 1 DN, image 2 DN) as 2-D float64 frames (colour -> luma,
-    as dfdcal.io.images.read_frame), until either video ends."""
+    dfdcal.io.images.to_grey), until either video ends."""
     caps = _open(path1), _open(path2)
     try:
         number = 0

@@ -2,6 +2,7 @@
 
 import threading
 
+import cv2
 import numpy as np
 import pytest
 
@@ -64,3 +65,17 @@ def test_outputs_folder_or_template(tmp_path):
     pair = batch.Pair("p", "a.png", "b.png")
     out = batch.Outputs(depth=str(tmp_path), confidence=str(tmp_path / "{name}-c.npy"))
     assert out.paths(pair) == {"depth": tmp_path / "p.tiff", "confidence": tmp_path / "p-c.npy"}
+
+
+def test_frame_reader_undoes_the_response_per_channel_before_luminance(tmp_path):
+    """sRGB pure red (255, 0, 0) is linear red 1.0, so its luminance is the Rec. 709 red
+    weight 0.2126 (luma of the encoded values, then linearized, gives 0.2126^2.4-ish)."""
+    from dfdcal.depth.run import FrameReader
+
+    red = np.zeros((8, 8, 3), np.uint8)
+    red[..., 2] = 255                          # OpenCV stores BGR
+    path = str(tmp_path / "red.png")
+    cv2.imwrite(path, red)
+    i1, i2 = FrameReader(response="srgb")(batch.Pair("red", path, path))
+    np.testing.assert_allclose(i1, 0.2126, rtol=1e-9)
+    np.testing.assert_array_equal(i1, i2)
