@@ -65,6 +65,10 @@ def collect_edges(ms: MeasurementSet, source: str = "measurements") -> EdgeSet:
         Name of the input in error messages (the measurements file).
     """
     nominal = ms.camera.f_numbers
+    if len(nominal) < 2:
+        raise InputError(f"{source}: measured at one f-number only (f/{nominal[0]:g}); the fit "
+                         "needs two apertures (eq. 7 at both): add captures at a second "
+                         "f-number to the manifest and re-run `dfdcal measure`")
     cols = {k: [] for k in ("capture", "edge_index", "distance_m", "f_index", "angle_rad",
                             "x", "y", "sigma")}
     for cap in ms.captures:

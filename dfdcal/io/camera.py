@@ -5,7 +5,8 @@ The fields keep the names they have always had in the files, so files stay ident
 - ``focal_length_m``, ``focus_distance_m``, ``pixel_pitch_m``, metres;
 - the f-numbers (image 1 = smaller aperture first) either as ``f_number_1``,
   ``f_number_2`` (HDF5 attributes of a table's /camera group, docs/table-format.md sec. 7)
-  or as a list ``f_numbers`` (the JSON camera of measurements.h5 and psf.h5).
+  or as a list ``f_numbers`` (the JSON camera of measurements.h5 and psf.h5; a
+  measurements file of one aperture holds one).
 
 The captures manifest (YAML written by hand) uses millimetres and micrometres instead
 (``focal_length_mm``, ``pixel_pitch_um``) and no f-numbers: ``MANIFEST_KEYS``,
@@ -32,11 +33,12 @@ def to_dict(camera: Camera, f_numbers: str = "pair") -> dict:
     """The camera's fields as floats; ``f_numbers`` "pair" writes ``f_number_1`` and
     ``f_number_2``, "list" a list ``f_numbers`` (see the module docstring)."""
     d = {k: float(getattr(camera, k)) for k in LENGTH_KEYS}
-    f1, f2 = (float(v) for v in camera.f_numbers)
+    fn = [float(v) for v in camera.f_numbers]
     if f_numbers == "pair":
+        f1, f2 = fn      # a table's camera: always two apertures
         return d | {F_NUMBER_KEYS[0]: f1, F_NUMBER_KEYS[1]: f2}
     if f_numbers == "list":
-        return d | {F_NUMBERS_KEY: [f1, f2]}
+        return d | {F_NUMBERS_KEY: fn}
     raise ValueError(f"f_numbers must be 'pair' or 'list', got {f_numbers!r}")
 
 
@@ -54,8 +56,8 @@ def to_manifest(camera: Camera) -> dict:
             for (key, per_m), k in zip(MANIFEST_KEYS, LENGTH_KEYS)}
 
 
-def from_manifest(lengths: dict, f_numbers: tuple[float, float]) -> Camera:
+def from_manifest(lengths: dict, f_numbers: tuple[float, ...]) -> Camera:
     """The Camera of the manifest's lengths (numbers keyed as in MANIFEST_KEYS) and the
-    captures' two f-numbers. OpticsError for values a camera cannot have."""
+    captures' f-numbers (two, larger first; or one). OpticsError for values a camera cannot have."""
     return Camera(*(lengths[key] if per_m == 1.0 else lengths[key] * (1.0 / per_m)
                     for key, per_m in MANIFEST_KEYS), f_numbers)

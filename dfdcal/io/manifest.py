@@ -88,7 +88,7 @@ def _unknown(d: dict, allowed: set, where: str):
                          f"allowed: {', '.join(sorted(allowed))}")
 
 
-def _parse_camera(d, where: str, f_numbers: tuple[float, float]):
+def _parse_camera(d, where: str, f_numbers: tuple[float, ...]):
     if not isinstance(d, dict):
         raise InputError(f"{where}: 'camera' must be a mapping with {', '.join(sorted(_CAMERA_REQUIRED))}")
     _unknown(d, _CAMERA_KEYS, f"{where}: camera")
@@ -176,11 +176,11 @@ def load_manifest(path) -> Manifest:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise InputError(f"{where}: capture names repeat: {', '.join(dup)}; give each a unique 'name'")
-    fn = sorted({c.f_number for c in captures}, reverse=True)
-    if len(fn) != 2:
-        raise InputError(f"{where}: captures must use exactly two f-numbers (found {fn}); "
-                         "depth from defocus compares two apertures")
-    camera, response, black, white = _parse_camera(doc["camera"], where, (fn[0], fn[1]))
+    fn = tuple(sorted({c.f_number for c in captures}, reverse=True))
+    if len(fn) > 2:
+        raise InputError(f"{where}: captures use {len(fn)} f-numbers {list(fn)}; use one (MTF "
+                         "measurement only) or two (depth from defocus compares two apertures)")
+    camera, response, black, white = _parse_camera(doc["camera"], where, fn)
     page = _page(doc["camera"].get("page"), f"{where}: camera.page")
     if page is not None:
         captures = tuple(c if c.page is not None else replace(c, page=page) for c in captures)

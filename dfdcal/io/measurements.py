@@ -1,6 +1,6 @@
 """measurements.h5: the artifact of `dfdcal measure`, read by `dfdcal fit` (docs/measurements-format.md).
 
-Layout (format_version 1.1)::
+Layout (format_version 1.2)::
 
     /                       attrs: format="dfdcal-measurements", format_version, dfdcal_version,
                                    chart_id, camera (JSON: focal_length_m, focus_distance_m,
@@ -12,12 +12,16 @@ Layout (format_version 1.1)::
                                    notes (JSON list, optional: frames left out and why)
     /captures/<name>/edges/<k>
         datasets: x_px, lsf, lsf_sigma, esf, freq_cy_per_px, mtf
-        attrs:    angle_deg, center_xy_px, orientation, used, reject_reason
+        attrs:    angle_deg, center_xy_px, orientation, used, reject_reason, and the
+                  measured figures (1.2: MTF50, MTF50P, MTF at Nyquist/2 in cycles/px and
+                  lp/mm, dfdcal.measure.sharpness), the analysed region and the fitted
+                  edge's ends (1.2: roi_corners_px, edge_ends_xy_px)
 
 Every dataset is chunked with Fletcher-32 and the root ``content_sha256`` covers every
 object (docs/table-format.md sec. 5.1); both are verified on read. Files of format 1.0
-(no /capture, no content hash) are still read. This module is the only place that reads
-or writes the format.
+(no /capture, no content hash) and 1.1 (no figures, regions or edge ends) are still read.
+A measurement at one f-number has a one-element ``f_numbers`` (``dfdcal fit`` refuses it).
+This module is the only place that reads or writes the format.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.camera import Camera
 
 FORMAT = "dfdcal-measurements"
-FORMAT_VERSION = "1.1"
+FORMAT_VERSION = "1.2"
 _ARRAYS = ("x_px", "lsf", "lsf_sigma", "esf", "freq_cy_per_px", "mtf")
 #: |x_px| bound (px): edge strips are 2.25 R + 4 px wide (`dfdcal target`), and a blur radius R
 #: of 450 px is beyond any kernel a table may hold (dfdcal.depth.runtime.MAX_KERNEL).
@@ -156,7 +160,6 @@ def read_measurements(path) -> MeasurementSet:
             ms.captures.append(_read_capture(r, r.get(captures, name)))
         # last: a malformed object is named by the checks above, a changed one by the hash
         ms.content_sha256 = check_content(path, f, "dfdcal measure")
-    return ms
     return ms
 
 

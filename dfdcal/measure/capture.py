@@ -17,6 +17,7 @@ from dfdcal.io.manifest import load_manifest
 from dfdcal.io.measurements import CaptureMeasurement, MeasurementSet
 from dfdcal.measure.detect import ChartNotFound, detect_chart
 from dfdcal.measure.edge import measure_edge
+from dfdcal.measure.sharpness import FIGURES, sharpness_figures
 from dfdcal.progress import Progress, report
 
 #: Smallest ROI side (px): room for a strip across the edge and enough rows along it.
@@ -157,7 +158,8 @@ class CaptureReport:
     n_used: int
     n_rejected: int
     rms_width_px: float          # median over used edges
-    mtf50: float                 # median over used edges
+    #: median over used edges of each figure of dfdcal.measure.sharpness.FIGURES
+    figures: dict
     located_by: str
     notes: list[str] = field(default_factory=list)
 
@@ -249,14 +251,25 @@ def _summary(cap, analyses, located) -> CaptureReport:
              for k, a in enumerate(analyses) if not a.measurement.used]
     notes += [f"edge {k}: warning: {w}" for k, a in enumerate(analyses) for w in a.warnings]
     med = lambda v: float(np.median(v)) if len(v) else float("nan")  # noqa: E731
+    figures = {k: med([a.measurement.extra[k] for a in used]) for k in FIGURES}
     return CaptureReport(cap.name, cap.distance_m, cap.f_number, len(used),
                          len(analyses) - len(used), med([a.rms_width_px for a in used]),
-                         med([a.mtf50 for a in used]), located, notes)
+                         figures, located, notes)
+
+
+def _add_figures(analyses, pixel_pitch_m) -> None:
+    """MTF50, MTF50P and MTF at Nyquist/2 (dfdcal.measure.sharpness) into every measured
+    edge's attributes, lp/mm from the pitch of the frame's pixels."""
+    for a in analyses:
+        m = a.measurement
+        if m.freq_cy_per_px.size:
+            m.extra.update(sharpness_figures(m.freq_cy_per_px, m.mtf, pixel_pitch_m))
 
 
 def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
     """All edges of one capture: chart mode (``chart`` spec) or ROI mode (``cap.roi``).
-    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check).
+    ``camera`` gives the expected chart scale at ``cap.distance_m`` (a size check) and the
+    pixel pitch of the frames for the lp/mm figures (NaN without it).
     Returns (CaptureMeasurement, CaptureReport, detection or None)."""
     if cap.roi is not None:
         p0, p1, half = roi_edge_line(image.mean, cap.roi)
@@ -265,6 +278,7 @@ def measure_capture(cap, image: CaptureImage, chart=None, camera=None):
     else:
         det, located = _locate_chart(cap, image, chart, camera)
         analyses = measure_chart_edges(image, chart, det)
+    _add_figures(analyses, None if camera is None else camera.pixel_pitch_m)
     cm = CaptureMeasurement(cap.name, cap.distance_m, cap.f_number, image.n_frames,
                             [str(p) for p in cap.images], [a.measurement for a in analyses],
                             list(image.notes))
@@ -286,10 +300,18 @@ class MeasureResult:
     def table(self) -> str:
         """The summary printed at the end of `dfdcal measure`."""
         lines = [f"{'capture':<24} {'D [m]':>7} {'f':>5} {'used':>5} {'rej':>4} "
-                 f"{'LSF rms [px]':>12} {'MTF50 [cy/px]':>13}"]
+                 f"{'LSF rms':>8} {'MTF50':>7} {'MTF50':>7} {'MTF50P':>7} {'MTF50P':>7} "
+                 f"{'MTF at':>7}",
+                 f"{'':<24} {'':>7} {'':>5} {'':>5} {'':>4} {'[px]':>8} {'[cy/px]':>7} "
+                 f"{'[lp/mm]':>7} {'[cy/px]':>7} {'[lp/mm]':>7} {'Nyq/2':>7}"]
         for r in self.reports:
+            g = r.figures
             lines.append(f"{r.name:<24} {r.distance_m:7.4f} {r.f_number:5.2g} {r.n_used:5d} "
-                         f"{r.n_rejected:4d} {r.rms_width_px:12.3f} {r.mtf50:13.4f}")
+                         f"{r.n_rejected:4d} {r.rms_width_px:8.3f} {g['mtf50_cy_per_px']:7.4f} "
+                         f"{g['mtf50_lp_per_mm']:7.2f} {g['mtf50p_cy_per_px']:7.4f} "
+                         f"{g['mtf50p_lp_per_mm']:7.2f} {g['mtf_half_nyquist']:7.3f}")
+        lines.append("medians over the used edges; MTF50P: 50 % of the MTF peak (ISO 12233, "
+                     "Burns 2000; dfdcal.measure.sharpness)")
         for name, why in self.skipped:
             lines.append(f"{name:<24} skipped: {why}")
         return "\n".join(lines)

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dfdcal.io.measurements import EdgeMeasurement
+from dfdcal.measure import sharpness
 from dfdcal.measure.strip import EdgeFit, Strip, describe_cut, extract_strip, fit_edge
 
 #: ESF bins per pixel along the edge normal (ISO 12233's 4x oversampling).
@@ -201,14 +202,17 @@ def _lsf(e, ev):
 
 def _geometry(strip: Strip, fit: EdgeFit, pol):
     """Normal angle (dark -> light, degrees from the image x axis), a centre point on the
-    edge (image px) and the slant from the nearest pixel axis."""
+    edge (image px), the slant from the nearest pixel axis and the fitted edge's ends at
+    the first and last row used (image px, 2 x 2)."""
     mid = strip.rows[len(strip.rows) // 2]
     sl = float(fit.slope(mid))
     nx, ny = pol / np.hypot(1, sl), -pol * sl / np.hypot(1, sl)
     centre = (float(fit.x(mid)), float(mid))
+    ends = np.array([[fit.x(r), r] for r in (strip.rows[0], strip.rows[-1])], float)
     if strip.transposed:
-        nx, ny, centre = ny, nx, centre[::-1]
-    return float(np.degrees(np.arctan2(ny, nx))), centre, abs(float(np.degrees(np.arctan(sl))))
+        nx, ny, centre, ends = ny, nx, centre[::-1], ends[:, ::-1]
+    return (float(np.degrees(np.arctan2(ny, nx))), centre, abs(float(np.degrees(np.arctan(sl)))),
+            ends)
 
 
 def _quality(strip: Strip, fit: EdgeFit, bins: _Binned, a, cnr, slant, half_width_px):
@@ -257,8 +261,8 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
     mu = float(np.sum(w * lsf * xm) * BIN_PX)
     rms = float(np.sqrt(max(np.sum(w * lsf * (xm - mu) ** 2) * BIN_PX, 0.0)))
     freq, mtf = lsf_mtf(lsf * w)
-    mtf50 = _mtf50(freq, mtf)
-    angle, centre, slant = _geometry(strip, fit, pol)
+    mtf50 = sharpness.mtf50(freq, mtf)
+    angle, centre, slant, ends = _geometry(strip, fit, pol)
     cnr = abs(hi - lo) / max(bins.pixel_sigma, 1e-12)
     reasons, warnings = _quality(strip, fit, bins, a, cnr, slant, half_width_px)
     extra = {"rms_width_px": rms, "mtf50_cy_per_px": mtf50, "window_flat_px": float(a),
@@ -266,7 +270,7 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
              "light_level": hi, "contrast_to_noise": float(cnr), "n_rows": fit.n_rows,
              "edge_poly_degree": len(fit.coef) - 1, "straightness_rms_px": fit.residual_rms_px,
              "lsf_filter": "forward difference of 1/4-px bins, then [-1/12, 7/6, -1/12]",
-             "warnings": json.dumps(warnings)}
+             "warnings": json.dumps(warnings), "edge_ends_xy_px": ends}
     m = EdgeMeasurement(x_px=xm, lsf=lsf, lsf_sigma=lsf_sigma, esf=0.5 * (e[1:] + e[:-1]),
                         freq_cy_per_px=freq, mtf=mtf, angle_deg=angle, center_xy_px=centre,
                         orientation="horizontal" if strip.transposed else "vertical",
@@ -284,14 +288,6 @@ def lsf_mtf(windowed_lsf):
     return freq[keep], mtf
 
 
-def _mtf50(freq, mtf):
-    below = np.where(mtf < 0.5)[0]
-    if not below.size or below[0] == 0:
-        return float("nan")
-    i = below[0]
-    return float(freq[i - 1] + (mtf[i - 1] - 0.5) / (mtf[i - 1] - mtf[i]) * (freq[i] - freq[i - 1]))
-
-
 def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None,
                  blocked=None) -> EdgeAnalysis:
     """Measure one edge predicted along p0-p1 (image px) within ``half_width_px`` of it.
@@ -301,22 +297,34 @@ def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None,
         clipped = np.zeros(img.shape, bool)
     strip = extract_strip(img, var, clipped, p0, p1, half_width_px, box, blocked)
     a, b = np.asarray(p0, float), np.asarray(p1, float)
+    roi = roi_corners(a, b, half_width_px)
     cut = describe_cut(strip)
     if len(strip.rows) < MIN_ROWS:
         centre = tuple(float(v) for v in 0.5 * (a + b))
         why = (f"strip cut by {cut}: {len(strip.rows)} clean rows < {MIN_ROWS}" if cut else
                f"region too short: {len(strip.rows)} complete rows inside the image < {MIN_ROWS}")
-        return _unmeasured(why, centre, strip.transposed)
+        res = _unmeasured(why, centre, strip.transposed)
+        res.measurement.extra["roi_corners_px"] = roi
+        return res
     if strip.transposed:
         a, b = a[::-1], b[::-1]
     slope = (b[0] - a[0]) / (b[1] - a[1])
     line0 = lambda r: a[0] + (np.asarray(r, float) - a[1]) * slope  # noqa: E731
     res = analyse_strip(strip, line0, half_width_px)
+    res.measurement.extra["roi_corners_px"] = roi
     if cut:
         res.warnings.append(f"strip trimmed to {len(strip.rows)} of {strip.n_nominal} rows: "
                             f"cut by {cut}")
         res.measurement.extra["warnings"] = json.dumps(res.warnings)
     return res
+
+
+def roi_corners(p0, p1, half_width_px) -> np.ndarray:
+    """The analysed region of an edge predicted along p0-p1: the rectangle within
+    ``half_width_px`` of the segment (4 x 2 image px, in drawing order)."""
+    u = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)
+    n = half_width_px * np.array([-u[1], u[0]])
+    return np.array([p0 - n, p1 - n, p1 + n, p0 + n], float)
 
 
 def _unmeasured(reason, centre, transposed) -> EdgeAnalysis:

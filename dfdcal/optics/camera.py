@@ -58,12 +58,14 @@ class Camera:
         Sensor pixel pitch; the digitization ratio of eq. (15) is P = 1 / pitch.
     f_numbers : tuple of float
         (f_1, f_2): image 1 is the smaller aperture (larger f-number), image 2 the larger.
+        A camera measured at one aperture only (``dfdcal measure`` of a single f-number,
+        for its MTF figures) has ``(f,)``; depth from defocus (fit, table) needs two.
     """
 
     focal_length_m: float
     focus_distance_m: float
     pixel_pitch_m: float
-    f_numbers: tuple[float, float] = field(default=(2.0, 1.3))
+    f_numbers: tuple[float, ...] = field(default=(2.0, 1.3))
 
     def __post_init__(self):
         for name in ("focal_length_m", "focus_distance_m", "pixel_pitch_m"):
@@ -73,10 +75,11 @@ class Camera:
             raise OpticsError(
                 f"focus distance {self.focus_distance_m} m must exceed the focal length "
                 f"{self.focal_length_m} m (a real image needs D_o > F)")
-        f1, f2 = self.f_numbers
-        if not (f1 > 0 and f2 > 0):
+        if len(self.f_numbers) not in (1, 2):
+            raise OpticsError(f"a camera has one or two f-numbers, got {self.f_numbers}")
+        if not all(f > 0 for f in self.f_numbers):
             raise OpticsError(f"f-numbers must be positive, got {self.f_numbers}")
-        if f1 <= f2:
+        if len(self.f_numbers) == 2 and self.f_numbers[0] <= self.f_numbers[1]:
             raise OpticsError(
                 f"f_numbers must be (smaller aperture, larger aperture) with f_1 > f_2, "
                 f"got {self.f_numbers}; swap them")

@@ -43,7 +43,7 @@ def test_valid_manifest_parses_to_typed_objects(tmp_path):
     (lambda d: d["captures"][1].update(images=["nothing_*.png"]), r"captures\[1\].images: pattern"),
     (lambda d: d["captures"][0].update(colour="red"), r"captures\[0\]: unknown key"),
     (lambda d: d["camera"].update(response="log"), "response"),
-    (lambda d: d["captures"][1].update(f_number=2.0), "exactly two f-numbers"),
+    (lambda d: d["captures"].append(dict(d["captures"][1], f_number=1.4)), "3 f-numbers"),
     (lambda d: d["captures"][0].update(roi=[1, 2, 3]), r"roi: expected \[x, y, w, h\]"),
     (lambda d: d.update(target="missing.yaml"), "does not exist"),
     (lambda d: d["captures"][0].update(page=-1), r"captures\[0\].page: expected a page number"),
