@@ -1,13 +1,27 @@
 """Plots of a `dfdcal measure`: per capture, the image with its numbered edges and the
-ESF, LSF and MTF of every edge (rejected edges faint)."""
+ESF, LSF and MTF of every edge (rejected edges faint); and the annotated overlay of a
+capture (analysed regions, fitted edges, MTF50 per edge, rejected edges with their reason)."""
 
 from __future__ import annotations
 
+import textwrap
 
+import numpy as np
 from matplotlib.figure import Figure
 
 from dfdcal.io.atomic import atomic_path, output_dir
 from dfdcal.measure.capture import MeasureResult
+from dfdcal.measure.sharpness import sharpness_figures
+
+#: Colours of the overlay: used edges, rejected edges, fitted edge lines.
+USED_COLOUR, REJECTED_COLOUR, LINE_COLOUR = "#00e5ff", "#ff3030", "#39ff14"
+#: Display gamma of the linear frame under the overlay (sRGB-like, so dark plateaus show).
+DISPLAY_GAMMA = 2.2
+#: Characters per line of a rejection reason written on the overlay.
+REASON_WRAP = 48
+#: Overlay text size relative to the image height (points per pixel row at OVERLAY_DPI).
+OVERLAY_DPI = 100
+TEXT_PT_PER_ROW = 0.018
 
 
 def plot_captures(plots_dir, result: MeasureResult) -> None:
@@ -47,3 +61,58 @@ def plot_capture(plots_dir, name, img, cm) -> None:
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png", dpi=80)
 
+
+
+def _edge_figures(e, pixel_pitch_m) -> dict:
+    """The MTF figures of an edge: stored (format 1.2) or computed from its MTF (older files)."""
+    if "mtf50p_cy_per_px" in e.extra:
+        return e.extra
+    return sharpness_figures(e.freq_cy_per_px, e.mtf, pixel_pitch_m)
+
+
+def plot_overlay(path, img, cm, pixel_pitch_m=None) -> None:
+    """``path`` (PNG, atomic, exactly the frame's size): the capture ``img`` (linear, 1 =
+    white level, shown with DISPLAY_GAMMA) with, per edge of ``cm`` (a CaptureMeasurement),
+    its analysed region, the fitted edge line and MTF50 in cycles/px (and lp/mm with
+    ``pixel_pitch_m``); rejected edges in REJECTED_COLOUR with their reason."""
+    h, w = img.shape
+    fig = Figure(figsize=(w / OVERLAY_DPI, h / OVERLAY_DPI), dpi=OVERLAY_DPI)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.imshow(np.clip(img, 0, 1) ** (1 / DISPLAY_GAMMA), cmap="gray", vmin=0, vmax=1,
+              interpolation="nearest")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.axis("off")
+    size = max(5.0, TEXT_PT_PER_ROW * h)
+    for k, e in enumerate(cm.edges):
+        colour = USED_COLOUR if e.used else REJECTED_COLOUR
+        roi = e.extra.get("roi_corners_px")
+        if roi is not None:
+            ring = np.vstack([roi, roi[:1]])
+            ax.plot(ring[:, 0], ring[:, 1], color=colour, lw=1.0)
+        ends = e.extra.get("edge_ends_xy_px")
+        if ends is not None:
+            ax.plot(ends[:, 0], ends[:, 1], color=LINE_COLOUR if e.used else colour, lw=1.2)
+        if e.used:
+            g = _edge_figures(e, pixel_pitch_m)
+            text = f"{k}: MTF50 {g['mtf50_cy_per_px']:.3f} cy/px"
+            if np.isfinite(g["mtf50_lp_per_mm"]):
+                text += f"\n{g['mtf50_lp_per_mm']:.1f} lp/mm"
+        else:
+            text = f"{k}: rejected\n" + textwrap.fill(e.reject_reason, REASON_WRAP)
+        ax.text(*e.center_xy_px, text, color=colour, fontsize=size, ha="center", va="center",
+                bbox=dict(facecolor="black", alpha=0.55, lw=0, pad=1.0))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=OVERLAY_DPI)
+
+
+def plot_overlays(directory, result: MeasureResult) -> list:
+    """<directory>/<capture>_overlay.png (:func:`plot_overlay`) for every capture of
+    ``result`` measured with ``keep_images=True``; returns the paths."""
+    out = output_dir(directory)
+    pitch = result.measurements.camera.pixel_pitch_m
+    paths = []
+    for cm in result.measurements.captures:
+        paths.append(out / f"{cm.name}_overlay.png")
+        plot_overlay(paths[-1], result.images[cm.name], cm, pitch)
+    return paths
