@@ -13,7 +13,8 @@
 4. depth on the paper's scenes: the slanted alphabet sheet (sec. III-A) and the scene with
    a shadow edge, an occlusion edge and a printed grey ramp edge (sec. III-B), by the table
    runtime (eq. 72 and blur equalization) and by constrained inverse filtering (eq. 41-62);
-5. a results table in the paper's two metrics beside the paper's own figures.
+5. a results table in the paper's two metrics beside the paper's own figures, and the
+   calibration's HTML page (`dfdcal report`, ``report.html``).
 """
 
 from __future__ import annotations
@@ -134,6 +135,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     from dfdcal.plots.depth import write_preview
     from dfdcal.plots.fit import write_plots
     from dfdcal.plots.measure import plot_captures
+    from dfdcal.plots.report import write_report
     from dfdcal.table.request import TableRequest, build_table_file
 
     out = output_dir(out_dir)
@@ -220,8 +222,10 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
 
     (out / "results.txt").write_text(report.table() + "\n")
     plot_depth_vs_expected(report, out / "plots" / "depth_vs_expected.png", _label)
+    with bar("report: overlays", "capture") as (progress, _):
+        page = write_report(out, progress=progress)
     report.artifacts = {"tables": tables, "psf": fits, "results": out / "results.txt",
-                        "plot": out / "plots" / "depth_vs_expected.png"}
+                        "plot": out / "plots" / "depth_vs_expected.png", "report": page.path}
     log(report.table())
     log(f"total {sum(report.timings.values()):.1f} s; artifacts in {out}")
     return report

@@ -22,6 +22,7 @@ from dfdcal.cli.fit import fit
 from dfdcal.cli.inspect import inspect
 from dfdcal.cli.measure import measure
 from dfdcal.cli.plan import plan
+from dfdcal.cli.report import report
 from dfdcal.cli.simulate import simulate
 from dfdcal.cli.target import target
 from dfdcal.cli.validate import validate
@@ -36,13 +37,15 @@ from dfdcal.optics.camera import OpticsError
 def cli(ctx, quiet):
     """dfdcal: calibrate a lens for depth from defocus (Ens & Lawrence 1993).
 
-    Pipeline: plan -> target -> (photograph the chart) -> measure -> fit -> build-table -> depth.
+    Pipeline: plan -> target -> (photograph the chart) -> measure -> fit -> build-table -> depth;
+    `dfdcal report` makes one HTML page of a calibration folder.
     `dfdcal demo` runs all of it on a simulated camera.
     """
     ctx.obj = {"quiet": quiet}
 
 
-for _command in (plan, target, simulate, measure, fit, build_table_cmd, inspect, validate, depth, demo):
+for _command in (plan, target, simulate, measure, fit, build_table_cmd, inspect, validate, depth,
+                 report, demo):
     cli.add_command(_command)
 
 

@@ -62,7 +62,7 @@ def command_line(ctx, params=None) -> str:
 OUTPUT_FLAGS = ("--mkdir", "--follow-symlinks")
 #: Parameter names of the output files and folders of the commands (checked up front).
 OUTPUT_FILES = ("output", "confidence", "preview", "plot", "sigma", "depth_mm", "colour")
-OUTPUT_DIRS = ("out_dir", "plots_dir")
+OUTPUT_DIRS = ("out_dir", "plots_dir", "csv_dir", "overlays_dir")
 
 
 #: In a file output's name, the pair's name (dfdcal depth with many pairs): "out/{name}.tiff".

@@ -77,6 +77,8 @@ def load_capture(files, response="linear", black_level=None, white_level=None,
     ``black_level`` / ``white_level`` None: from each file (0 and its bit depth's max code,
     or a RAW file's levels). An over-exposed frame among good ones is left out of the
     average (``_over_exposed``), with a note."""
+    if not files:
+        raise InputError("a capture needs at least one frame; none given")
     frames, clipped, shape = [], [], None
     for f in files:
         fr = read_linear(f, response, black_level, white_level, channel, page)
@@ -299,11 +301,11 @@ class MeasureResult:
 
     def table(self) -> str:
         """The summary printed at the end of `dfdcal measure`."""
-        lines = [f"{'capture':<24} {'D [m]':>7} {'f':>5} {'used':>5} {'rej':>4} "
-                 f"{'LSF rms':>8} {'MTF50':>7} {'MTF50':>7} {'MTF50P':>7} {'MTF50P':>7} "
-                 f"{'MTF at':>7}",
-                 f"{'':<24} {'':>7} {'':>5} {'':>5} {'':>4} {'[px]':>8} {'[cy/px]':>7} "
-                 f"{'[lp/mm]':>7} {'[cy/px]':>7} {'[lp/mm]':>7} {'Nyq/2':>7}"]
+        lines = [(f"{'capture':<24} {'D [m]':>7} {'f':>5} {'used':>5} {'rej':>4} "
+                  f"{'LSF rms':>8} {'MTF50':>7} {'MTF50':>7} {'MTF50P':>7} {'MTF50P':>7} "
+                  f"{'MTF at':>7}"),
+                 (f"{'':<24} {'':>7} {'':>5} {'':>5} {'':>4} {'[px]':>8} {'[cy/px]':>7} "
+                  f"{'[lp/mm]':>7} {'[cy/px]':>7} {'[lp/mm]':>7} {'Nyq/2':>7}")]
         for r in self.reports:
             g = r.figures
             lines.append(f"{r.name:<24} {r.distance_m:7.4f} {r.f_number:5.2g} {r.n_used:5d} "

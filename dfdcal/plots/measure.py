@@ -63,18 +63,18 @@ def plot_capture(plots_dir, name, img, cm) -> None:
 
 
 
-def _edge_figures(e, pixel_pitch_m) -> dict:
+def edge_figures(e, pixel_pitch_m) -> dict:
     """The MTF figures of an edge: stored (format 1.2) or computed from its MTF (older files)."""
     if "mtf50p_cy_per_px" in e.extra:
         return e.extra
     return sharpness_figures(e.freq_cy_per_px, e.mtf, pixel_pitch_m)
 
 
-def plot_overlay(path, img, cm, pixel_pitch_m=None) -> None:
-    """``path`` (PNG, atomic, exactly the frame's size): the capture ``img`` (linear, 1 =
-    white level, shown with DISPLAY_GAMMA) with, per edge of ``cm`` (a CaptureMeasurement),
-    its analysed region, the fitted edge line and MTF50 in cycles/px (and lp/mm with
-    ``pixel_pitch_m``); rejected edges in REJECTED_COLOUR with their reason."""
+def plot_overlay(path, img, cm, pixel_pitch_m=None, scale: float = 1.0) -> None:
+    """``path`` (PNG, atomic, the frame's size times ``scale``): the capture ``img``
+    (linear, 1 = white level, shown with DISPLAY_GAMMA) with, per edge of ``cm`` (a
+    CaptureMeasurement), its analysed region, the fitted edge line and MTF50 in cycles/px
+    (and lp/mm with ``pixel_pitch_m``); rejected edges in REJECTED_COLOUR with their reason."""
     h, w = img.shape
     fig = Figure(figsize=(w / OVERLAY_DPI, h / OVERLAY_DPI), dpi=OVERLAY_DPI)
     ax = fig.add_axes((0, 0, 1, 1))
@@ -94,16 +94,16 @@ def plot_overlay(path, img, cm, pixel_pitch_m=None) -> None:
         if ends is not None:
             ax.plot(ends[:, 0], ends[:, 1], color=LINE_COLOUR if e.used else colour, lw=1.2)
         if e.used:
-            g = _edge_figures(e, pixel_pitch_m)
+            g = edge_figures(e, pixel_pitch_m)
             text = f"{k}: MTF50 {g['mtf50_cy_per_px']:.3f} cy/px"
             if np.isfinite(g["mtf50_lp_per_mm"]):
                 text += f"\n{g['mtf50_lp_per_mm']:.1f} lp/mm"
         else:
             text = f"{k}: rejected\n" + textwrap.fill(e.reject_reason, REASON_WRAP)
         ax.text(*e.center_xy_px, text, color=colour, fontsize=size, ha="center", va="center",
-                bbox=dict(facecolor="black", alpha=0.55, lw=0, pad=1.0))
+                bbox={"facecolor": "black", "alpha": 0.55, "lw": 0, "pad": 1.0})
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=OVERLAY_DPI)
+        fig.savefig(tmp, format="png", dpi=OVERLAY_DPI * scale)
 
 
 def plot_overlays(directory, result: MeasureResult) -> list:

@@ -56,12 +56,12 @@ def _measure(folder, capsys, *extra):
 
 
 def test_one_aperture_is_measured_and_fit_refuses_it_in_one_line(one_aperture, capsys):
-    code, out, err = _measure(one_aperture, capsys)
+    code, _, err = _measure(one_aperture, capsys)
     assert code == 0, err
     ms = read_measurements(one_aperture / "m.h5")
     assert ms.camera.f_numbers == (4.0,) and [c.f_number for c in ms.captures] == [4.0, 4.0]
     assert all(e.used for c in ms.captures for e in c.edges)
-    code, out, err = run_cli(["fit", one_aperture / "m.h5", "-o", one_aperture / "psf.h5"],
+    code, _, err = run_cli(["fit", one_aperture / "m.h5", "-o", one_aperture / "psf.h5"],
                              capsys)
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and "Traceback" not in err
@@ -137,6 +137,6 @@ def test_overlay_png_per_capture_has_the_frame_size(one_aperture, capsys):
         assert img.shape == SHAPE + (3,)
         # the used edge's region is drawn in the used colour (cyan: high G and B, low R)
         cyan = (img[..., 0] > 200) & (img[..., 1] > 200) & (img[..., 2] < 80)
-        ys, xs = np.nonzero(cyan)
+        xs = np.nonzero(cyan)[1]
         assert cyan.sum() > 100
         assert ROI[0] - 3 <= xs.min() and xs.max() <= ROI[0] + ROI[2] + 3
