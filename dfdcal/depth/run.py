@@ -37,15 +37,11 @@ class DepthRun:
     warnings: tuple[str, ...]
 
 
-def white_level(*images) -> float:
-    """255 for 8-bit data (every value <= 255), else 65535."""
-    return 255.0 if max(float(np.max(i)) for i in images) <= 255 else 65535.0
-
-
 @dataclass(frozen=True)
 class FrameReader:
-    """``reader(pair) -> (image1, image2)``: both frames (paths or DN arrays) as linear
-    float images (dfdcal.io.response.linearize); white level per pair when None."""
+    """``reader(pair) -> (image1, image2)``: both frames (paths, or decoded video frames in
+    DN) as linear float images; white level None: the largest code of the data (255 for
+    8-bit files and frames)."""
 
     response: str = "linear"
     black_level: float = 0.0
@@ -56,18 +52,14 @@ class FrameReader:
     allow_size_mismatch: bool = False
 
     def __call__(self, pair: Pair):
-        """Files are read by dfdcal.io.images.read_linear, the path of `dfdcal measure`: the
-        response is undone per channel before channels are combined, and the white level
-        defaults to the file's bit depth. Arrays (video frames) are DN of one channel."""
-        from dfdcal.io.images import read_linear
-        from dfdcal.io.response import linearize
+        """Files are read by dfdcal.io.images.read_linear, the path of `dfdcal measure`, and
+        decoded video frames by its ``linear_frame``: the response is undone per channel
+        before channels are combined, and the white level defaults to the data's bit depth."""
+        from dfdcal.io.images import linear_frame, read_linear
 
-        arrays = [np.asarray(p, dtype=np.float64) for p in (pair.image1, pair.image2)
-                  if not isinstance(p, str)]
-        wl = self.white if self.white is not None or not arrays else white_level(*arrays)
-        frames = [read_linear(p, self.response, self.black_level, wl, self.channel).linear
-                  if isinstance(p, str) else
-                  linearize(np.asarray(p, dtype=np.float64), self.response, self.black_level, wl)
+        levels = (self.response, self.black_level, self.white, self.channel)
+        frames = [read_linear(p, *levels).linear if isinstance(p, str) else
+                  linear_frame(np.asarray(p), *levels, source=f"{pair.name}").linear
                   for p in (pair.image1, pair.image2)]
         if frames[0].shape != frames[1].shape:
             (h1, w1), (h2, w2) = frames[0].shape, frames[1].shape

@@ -4,8 +4,8 @@
 (a multi-page TIFF only at a named page), RAW through :mod:`dfdcal.io.raw`. The camera
 response is undone per colour channel *before* channels are combined, so luminance is the
 Rec. 709 weighted sum of linear values (ITU-R BT.709 / IEC 61966-2-1: luminance is defined on
-linear RGB; luma of encoded values makes a saturated red 5.7x too dark). ``to_grey`` turns
-an already decoded frame (a video frame) into one channel of DN.
+linear RGB; luma of encoded values makes a saturated red 5.7x too dark). ``linear_frame``
+is that path for a frame already decoded (a video frame): files and videos share it.
 """
 
 from __future__ import annotations
@@ -29,18 +29,6 @@ CHANNELS = ("luma", "r", "g", "b", "g1")
 _TIFF = (".tif", ".tiff")
 #: TIFF NewSubfileType bit 0: "reduced-resolution version of another image" (a preview).
 _REDUCED_RESOLUTION = 1
-
-
-def to_grey(img: np.ndarray, channel: str = "luma", source="image") -> np.ndarray:
-    """An OpenCV image (grey or BGR(A)) as float64 DN, 2-D: colour -> luma or one channel."""
-    img = img.astype(np.float64)
-    if img.ndim == 3:
-        if channel not in CHANNELS or channel == "g1":
-            raise InputError(f"{source}: channel {channel!r} is not one of "
-                             f"{', '.join(CHANNELS[:-1])} (g1 needs a RAW file)")
-        b, g, r = img[..., 0], img[..., 1], img[..., 2]  # OpenCV stores BGR(A)
-        img = {"luma": LUMA[0] * r + LUMA[1] * g + LUMA[2] * b, "r": r, "g": g, "b": b}[channel]
-    return img
 
 
 @dataclass(frozen=True)
@@ -145,12 +133,23 @@ def read_linear(path, response: str = "linear", black_level: float | None = None
     if raw_io.is_raw(path):
         return _read_raw(path, response, black_level, white_level, channel)
     img, bits, order = _read_pixels(path, page)
+    return linear_frame(img, response, black_level, white_level, channel, path, order, bits)
+
+
+def linear_frame(img: np.ndarray, response: str = "linear", black_level: float | None = None,
+                 white_level: float | None = None, channel: str = "luma", source="frame",
+                 order: str = "bgr", bits: int | None = None) -> Frame:
+    """A decoded frame (grey, or colour channels in ``order``: OpenCV's "bgr" or "rgb") as
+    linear exposure, the response undone per channel before they are combined; the levels
+    as in :func:`read_linear` (``white_level`` None: the largest code of the data type, or
+    of ``bits``). ``source`` names the frame in errors."""
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
     full = _reachable_white(img, bits)
     white = float(white_level) if white_level is not None else full
     black = float(black_level or 0.0)
-    lin, clipped = _combine(img.astype(np.float64), channel, order, path, response, black, white)
+    lin, clipped = _combine(img.astype(np.float64), channel, order, source, response, black,
+                            white)
     return Frame(lin, clipped, black, white, channel, full)
 
 

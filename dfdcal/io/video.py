@@ -7,7 +7,6 @@ from pathlib import Path
 import cv2
 
 from dfdcal.errors import InputError
-from dfdcal.io.images import to_grey
 
 #: Digits of the frame number in the per-frame output names (frame_000123).
 FRAME_DIGITS = 6
@@ -43,9 +42,11 @@ def paired_frame_count(path1, path2) -> int | None:
     return n1 if n1 is not None else n2
 
 
-def frame_pairs(path1, path2, channel: str = "luma"):
-    """Yield (frame number, image 1 DN, image 2 DN) as 2-D float64 frames (colour -> luma,
-    dfdcal.io.images.to_grey), until either video ends."""
+def frame_pairs(path1, path2):
+    """Yield (frame number, image 1, image 2) as decoded (OpenCV BGR or grey, in DN), until
+    either video ends; they are linearized like image files by
+    :func:`dfdcal.io.images.linear_frame` (the response undone per channel before the
+    channels are combined)."""
     caps = _open(path1), _open(path2)
     try:
         number = 0
@@ -53,7 +54,7 @@ def frame_pairs(path1, path2, channel: str = "luma"):
             frames = [cap.read() for cap in caps]
             if not all(ok for ok, _ in frames):
                 return
-            yield number, *(to_grey(f, channel, p) for (_, f), p in zip(frames, (path1, path2)))
+            yield number, *(f for _, f in frames)
             number += 1
     finally:
         for cap in caps:

@@ -79,3 +79,25 @@ def test_frame_reader_undoes_the_response_per_channel_before_luminance(tmp_path)
     i1, i2 = FrameReader(response="srgb")(batch.Pair("red", path, path))
     np.testing.assert_allclose(i1, 0.2126, rtol=1e-9)
     np.testing.assert_array_equal(i1, i2)
+
+
+def test_video_frames_are_linearized_like_files(tmp_path):
+    """A decoded video frame (BGR DN, as dfdcal.io.video yields it) goes through the file
+    path's linearization: per channel, then luminance -- the same values as the frame
+    written to a PNG and read back, for every response and channel."""
+    from dfdcal.depth.run import FrameReader
+
+    rng = np.random.default_rng(3)
+    frame = rng.integers(0, 256, (6, 7, 3), dtype=np.uint8)
+    path = str(tmp_path / "f.png")
+    cv2.imwrite(path, frame)
+    for response in ("srgb", "gamma:2.2", "linear"):
+        for channel in ("luma", "r", "g", "b"):
+            reader = FrameReader(response=response, black_level=4.0, channel=channel)
+            from_file = reader(batch.Pair("file", path, path))
+            from_video = reader(batch.Pair("frame_000000", frame, frame))
+            np.testing.assert_array_equal(from_video[0], from_file[0])
+    red = np.zeros((2, 2, 3), np.uint8)
+    red[..., 2] = 255
+    np.testing.assert_allclose(FrameReader(response="srgb")(batch.Pair("v", red, red))[0],
+                               0.2126, rtol=1e-9)

@@ -11,7 +11,7 @@ from _dng import mosaic, write_dng
 
 from dfdcal.errors import InputError
 from dfdcal.io.exif import F_NUMBER_TOLERANCE, exif_warnings, read_exif
-from dfdcal.io.images import LUMA, read_linear, to_grey
+from dfdcal.io.images import LUMA, read_linear
 from dfdcal.io.response import linearize
 
 
@@ -31,7 +31,8 @@ def test_a_pure_primary_has_its_rec709_luminance(tmp_path, colour, weight):
     path = _png(tmp_path / "p.png", np.full((4, 5, 3), colour, np.uint8))
     fr = read_linear(path, "srgb")
     np.testing.assert_allclose(fr.linear, weight, rtol=1e-12)
-    old = linearize(to_grey(cv2.imread(str(path))), "srgb", 0, 255)
+    bgr = cv2.imread(str(path)).astype(float)
+    old = linearize(bgr @ np.array(LUMA[::-1]), "srgb", 0, 255)   # luma of encoded values
     if colour == (255, 0, 0):
         assert fr.linear.mean() / old.mean() == pytest.approx(5.7, abs=0.1)
 
