@@ -30,6 +30,7 @@ from dfdcal.io.chartspec import load_spec
 from dfdcal.measure.capture import CaptureImage, measure_chart_edges
 from dfdcal.measure.chart import ChartDesign, write_chart
 from dfdcal.measure.detect import ChartNotFound, detect_chart
+from dfdcal.measure.sharpness import mtf50
 from dfdcal.optics.camera import Camera
 from dfdcal.optics.lens import AberratedLens, RimLens
 from dfdcal.simulate.chart import load_chart
@@ -73,11 +74,6 @@ def corpus():
     return out
 
 
-def _mtf50(freq, mtf):
-    i = int(np.argmax(mtf < 0.5))
-    return freq[i - 1] + (mtf[i - 1] - 0.5) / (mtf[i - 1] - mtf[i]) * (freq[i] - freq[i - 1])
-
-
 def run_case(case, lens, spec, raster, seed):
     img, H = stress_capture(case, raster, spec, lens, SHAPE, np.random.default_rng(seed),
                             n_frames=2, supersample=3)
@@ -111,7 +107,7 @@ def run_case(case, lens, spec, raster, seed):
         mtf_err.append(float(np.max(np.abs(m.mtf[k] - true_mtf(case, lens, depth,
                                                                 m.freq_cy_per_px[k], ang)))))
         f = np.linspace(0, 1, 4001)
-        m50_err.append(100 * (a.mtf50 / _mtf50(f, true_mtf(case, lens, depth, f, ang)) - 1))
+        m50_err.append(100 * (a.mtf50 / mtf50(f, true_mtf(case, lens, depth, f, ang)) - 1))
     rec.update(in_view=len(in_view), used=sum(a.measurement.used for a in in_view),
                mtf_err=max(mtf_err) if mtf_err else np.nan,
                mtf50_err=float(np.median(np.abs(m50_err))) if m50_err else np.nan)

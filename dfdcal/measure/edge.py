@@ -203,7 +203,7 @@ def _lsf(e, ev):
 def _geometry(strip: Strip, fit: EdgeFit, pol):
     """Normal angle (dark -> light, degrees from the image x axis), a centre point on the
     edge (image px), the slant from the nearest pixel axis and the fitted edge's ends at
-    the first and last row used (image px, 2 x 2)."""
+    the first and last row used (image px, 2 x 2: x, y per row)."""
     mid = strip.rows[len(strip.rows) // 2]
     sl = float(fit.slope(mid))
     nx, ny = pol / np.hypot(1, sl), -pol * sl / np.hypot(1, sl)
@@ -270,7 +270,7 @@ def analyse_strip(strip: Strip, line0, half_width_px) -> EdgeAnalysis:
              "light_level": hi, "contrast_to_noise": float(cnr), "n_rows": fit.n_rows,
              "edge_poly_degree": len(fit.coef) - 1, "straightness_rms_px": fit.residual_rms_px,
              "lsf_filter": "forward difference of 1/4-px bins, then [-1/12, 7/6, -1/12]",
-             "warnings": json.dumps(warnings), "edge_ends_xy_px": ends}
+             "warnings": json.dumps(warnings), "edge_ends_xy_px": ends.ravel()}
     m = EdgeMeasurement(x_px=xm, lsf=lsf, lsf_sigma=lsf_sigma, esf=0.5 * (e[1:] + e[:-1]),
                         freq_cy_per_px=freq, mtf=mtf, angle_deg=angle, center_xy_px=centre,
                         orientation="horizontal" if strip.transposed else "vertical",
@@ -297,7 +297,7 @@ def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None,
         clipped = np.zeros(img.shape, bool)
     strip = extract_strip(img, var, clipped, p0, p1, half_width_px, box, blocked)
     a, b = np.asarray(p0, float), np.asarray(p1, float)
-    roi = roi_corners(a, b, half_width_px)
+    roi = roi_corners(a, b, half_width_px, box).ravel()     # HDF5 attributes are 1-D
     cut = describe_cut(strip)
     if len(strip.rows) < MIN_ROWS:
         centre = tuple(float(v) for v in 0.5 * (a + b))
@@ -319,9 +319,13 @@ def measure_edge(img, var, clipped, p0, p1, half_width_px, box=None,
     return res
 
 
-def roi_corners(p0, p1, half_width_px) -> np.ndarray:
-    """The analysed region of an edge predicted along p0-p1: the rectangle within
-    ``half_width_px`` of the segment (4 x 2 image px, in drawing order)."""
+def roi_corners(p0, p1, half_width_px, box=None) -> np.ndarray:
+    """The analysed region of an edge predicted along p0-p1 (4 x 2 image px, in drawing
+    order): the pixel box (x, y, w, h) it was measured in (ROI mode), else the rectangle
+    within ``half_width_px`` of the segment."""
+    if box is not None:
+        x, y, w, h = (float(v) for v in box)
+        return np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]]) - 0.5  # pixel edges
     u = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-12)
     n = half_width_px * np.array([-u[1], u[0]])
     return np.array([p0 - n, p1 - n, p1 + n, p0 + n], float)

@@ -86,12 +86,13 @@ def plot_overlay(path, img, cm, pixel_pitch_m=None, scale: float = 1.0) -> None:
     size = max(5.0, TEXT_PT_PER_ROW * h)
     for k, e in enumerate(cm.edges):
         colour = USED_COLOUR if e.used else REJECTED_COLOUR
-        roi = e.extra.get("roi_corners_px")
+        roi = e.extra.get("roi_corners_px")           # x0, y0, ..., x3, y3
         if roi is not None:
-            ring = np.vstack([roi, roi[:1]])
+            ring = np.reshape(roi, (-1, 2))[[0, 1, 2, 3, 0]]
             ax.plot(ring[:, 0], ring[:, 1], color=colour, lw=1.0)
-        ends = e.extra.get("edge_ends_xy_px")
+        ends = e.extra.get("edge_ends_xy_px")         # x0, y0, x1, y1
         if ends is not None:
+            ends = np.reshape(ends, (-1, 2))
             ax.plot(ends[:, 0], ends[:, 1], color=LINE_COLOUR if e.used else colour, lw=1.2)
         if e.used:
             g = edge_figures(e, pixel_pitch_m)

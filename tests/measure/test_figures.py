@@ -23,6 +23,7 @@ SHAPE = (240, 320)
 SIGMA_PX = 2.0
 NORMAL_DEG = 95.0                      # a near-horizontal edge, 5 deg slant
 ROI = (60, 60, 200, 120)
+CENTRE_XY = (160.3, 120.6)
 #: one f-number, a camera other than the reference (35 mm, 4.3 um pixels)
 CAM = Camera(0.035, 2.0, 4.3e-6, (4.0,))
 
@@ -39,7 +40,7 @@ def one_aperture(tmp_path_factory):
     """Two captures of a Gaussian-blurred knife edge at one f-number, measured by the CLI
     with --csv and --overlays."""
     out = tmp_path_factory.mktemp("one_f")
-    irr = np.clip(edge_image(SHAPE, Gaussian(SIGMA_PX), NORMAL_DEG, (160.3, 120.6), 0.05, 0.85),
+    irr = np.clip(edge_image(SHAPE, Gaussian(SIGMA_PX), NORMAL_DEG, CENTRE_XY, 0.05, 0.85),
                   0, None)
     caps = []
     for i, d in enumerate((1.5, 2.5)):
@@ -94,6 +95,22 @@ def test_mtf50_of_a_gaussian_edge_is_the_analytic_value_in_both_units(one_apertu
         true = (math.exp(-2 * math.pi**2 * SIGMA_PX**2 * f**2)
                 * np.sinc(f * math.cos(a)) * np.sinc(f * math.sin(a)))
         assert x["mtf_half_nyquist"] == pytest.approx(true, abs=0.01)
+
+
+def test_region_and_fitted_edge_are_stored_where_the_edge_is(one_aperture, capsys):
+    """roi_corners_px and edge_ends_xy_px (format 1.2) read back from the file: the fitted
+    ends lie on the true edge line (within 0.05 px, the edge-fit precision at this noise)
+    and inside the ROI box they were measured in."""
+    assert _measure(one_aperture, capsys)[0] == 0
+    n = np.array([math.cos(math.radians(NORMAL_DEG)), math.sin(math.radians(NORMAL_DEG))])
+    for cap in read_measurements(one_aperture / "m.h5").captures:
+        (e,) = cap.edges
+        ends = np.reshape(e.extra["edge_ends_xy_px"], (2, 2))
+        roi = np.reshape(e.extra["roi_corners_px"], (4, 2))
+        np.testing.assert_allclose((ends - CENTRE_XY) @ n, 0, atol=0.05)
+        x, y, w, h = ROI
+        assert np.all((roi >= (x - 1, y - 1)) & (roi <= (x + w, y + h)))
+        assert np.all((ends >= (x, y)) & (ends <= (x + w, y + h)))
 
 
 def test_mtf50p_of_a_sharpened_curve_is_half_its_peak():
