@@ -26,7 +26,11 @@ from dfdcal.cli.options import output_options
 @click.option("--channel", type=click.Choice(["luma", "r", "g", "b", "g1"]), default="luma",
               show_default=True, help="Colour frames: luminance (of linear RGB) or one channel; g1: RAW only, one Bayer green site (half resolution).")
 def measure(manifest, output, plots_dir, csv_dir, overlays_dir, skip_bad, channel):
-    """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5."""
+    """Slanted-edge ESF -> LSF -> MTF of every edge of every capture -> measurements.h5.
+
+    The summary gives per capture the medians of MTF50, MTF50P and MTF at Nyquist/2 (cycles
+    per pixel and lp/mm, ISO 12233). One f-number is enough to measure; `dfdcal fit` needs
+    two."""
     from dfdcal.io.measurements import write_measurements
     from dfdcal.measure.capture import measure_manifest
 
