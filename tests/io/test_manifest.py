@@ -77,3 +77,11 @@ def test_levels_default_to_the_files_and_pages_are_per_capture_or_camera_wide(tm
     m = load_manifest(_write(tmp_path, doc))
     assert m.black_level is None and m.white_level is None
     assert [c.page for c in m.captures] == [0, 1]
+
+
+def test_one_f_number_is_a_camera_of_one_aperture(tmp_path):
+    """An MTF-only calibration: both captures at f/2 give a camera with f_numbers (2.0,)."""
+    doc = _doc()
+    doc["captures"][1]["f_number"] = 2.0
+    m = load_manifest(_write(tmp_path, doc))
+    assert m.camera.f_numbers == (2.0,) and m.f_numbers == (2.0,)
