@@ -23,6 +23,7 @@ import numpy as np
 
 from dfdcal import __version__
 from dfdcal.errors import InputError
+from dfdcal.io import raw as raw_io
 from dfdcal.io.atomic import atomic_path
 from dfdcal.io.depthmaps import read_map
 from dfdcal.io.measurements import MeasurementSet, read_measurements
@@ -105,6 +106,23 @@ def _median_figures(cap, pitch) -> dict:
     return {k: float(np.median([g[k] for g in used])) if used else float("nan") for k in FIGURES}
 
 
+def _overlay(ms: MeasurementSet, cap, directory: Path):
+    """(embedded overlay thumbnail of ``cap``, None), or (None, why not): its frames found as
+    recorded or relative to ``directory``, read again with the file's settings (RAW files
+    with their own levels, as `dfdcal measure` read them)."""
+    if not cap.images:
+        return None, "no frame files recorded"
+    files = [Path(p) if Path(p).exists() else directory / p for p in cap.images]
+    raw = any(raw_io.is_raw(f) for f in files)
+    levels = (None, None) if raw else (ms.black_level, ms.white_level)
+    try:
+        img = load_capture(files, ms.response, *levels, ms.channel or "luma").mean
+    except InputError as e:
+        return None, str(e)
+    return _png(lambda p: measure_plots.plot_overlay(p, img, cap, ms.camera.pixel_pitch_m,
+                                                     scale=THUMBNAIL_SCALE)), None
+
+
 def _captures(ms: MeasurementSet, directory: Path, progress) -> Section:
     """Per capture its figures (medians over used edges) and an overlay thumbnail drawn
     from its frames (read again with the file's settings), when they can still be read."""
@@ -129,19 +147,10 @@ def _captures(ms: MeasurementSet, directory: Path, progress) -> Section:
     thumbs, missing = [], []
     report(progress, 0, len(ms.captures))
     for i, cap in enumerate(ms.captures, 1):
-        files = [p if Path(p).exists() else directory / p for p in cap.images]
-        if not files:
-            missing.append(f"{cap.name}: no frame files recorded")
-            report(progress, i, len(ms.captures), cap.name)
-            continue
-        try:
-            img = load_capture(files, ms.response, ms.black_level, ms.white_level,
-                               ms.channel or "luma").mean
-        except InputError as e:
-            missing.append(f"{cap.name}: {e}")
+        fig, why = _overlay(ms, cap, directory)
+        if fig is None:
+            missing.append(f"{cap.name}: {why}")
         else:
-            fig = _png(lambda p, c=cap, im=img: measure_plots.plot_overlay(
-                p, im, c, pitch, scale=THUMBNAIL_SCALE))
             thumbs.append(f"<figure>{fig}<figcaption>{html.escape(cap.name)}</figcaption></figure>")
         report(progress, i, len(ms.captures), cap.name)
     if thumbs:
