@@ -204,12 +204,15 @@ def _depth(directory: Path, maps: dict, tables: dict) -> Section:
     sec = Section("Depth check")
     rows, figs = [], []
     for path, (depth, meta, truth) in maps.items():
+        title = str(path.relative_to(directory))
+        if depth.ndim == 3:              # a stack (`dfdcal depth --video`): its first frame
+            title += f" (frame 0 of {len(depth)})"
+            depth = depth[0]
         err = ("", "", "")
         if truth is not None and truth.shape == depth.shape:
             near, far = tables.get(meta.get("table_id"), (np.nanmin(truth), np.nanmax(truth)))
             e = depth_error(depth, truth, near, far)
             err = (f"{e.rms_range_pct:.2f}", f"{e.rms_distance_pct:.2f}", f"{e.coverage:.1%}")
-        title = str(path.relative_to(directory))
         rows.append([title, *err])
         figs.append(f"<figure>{_png(lambda p, d=depth, t=title: depth_plots.write_preview(p, d, t))}"
                     f"<figcaption>{html.escape(title)}</figcaption></figure>")

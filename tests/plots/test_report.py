@@ -54,6 +54,7 @@ def calibration(tmp_path_factory):
     write_map(d / "scene" / "depth_true.tiff", truth, map_metadata("depth", "m"))
     write_map(d / "scene" / "depth.tiff", truth + OFFSET_M,
               map_metadata("depth", "m", table.table_id))
+    write_map(d / "depth_stack.tiff", np.stack([truth, truth]), map_metadata("depth", "m"))
     return d, table
 
 
@@ -72,6 +73,7 @@ def test_page_has_a_section_per_input_with_embedded_figures(calibration, capsys)
     depth_sec = text.split("<h2")[4]
     span = table.depth_m[-1] - table.depth_m[0]
     assert f"<td>{100 * OFFSET_M / span:.2f}</td>" in depth_sec
+    assert "depth_stack.tiff (frame 0 of 2)" in depth_sec      # a video's stack: frame 0
     # no frames on disk: said in the captures section, not failed
     assert "no overlay" in text.split("<h2")[1]
     for png in _images(text):
