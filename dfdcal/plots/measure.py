@@ -22,6 +22,9 @@ REASON_WRAP = 48
 #: Overlay text size relative to the image height (points per pixel row at OVERLAY_DPI).
 OVERLAY_DPI = 100
 TEXT_PT_PER_ROW = 0.018
+#: A used edge's label sits this many text heights from its fitted line, on the dark side.
+LABEL_OFFSET_LINES = 0.9
+LABEL_BOX = {"facecolor": "black", "alpha": 0.55, "lw": 0, "pad": 1.0}
 
 
 def plot_captures(plots_dir, result: MeasureResult) -> None:
@@ -70,6 +73,14 @@ def edge_figures(e, pixel_pitch_m) -> dict:
     return sharpness_figures(e.freq_cy_per_px, e.mtf, pixel_pitch_m)
 
 
+def _along(normal_deg: float) -> float:
+    """Text rotation (degrees counter-clockwise on screen, within +-90 so it reads upright)
+    along an edge whose normal is at ``normal_deg`` in image coordinates (y down)."""
+    if not np.isfinite(normal_deg):
+        return 0.0
+    return float((-(normal_deg + 90.0) + 90.0) % 180.0 - 90.0)
+
+
 def plot_overlay(path, img, cm, pixel_pitch_m=None, scale: float = 1.0) -> None:
     """``path`` (PNG, atomic, the frame's size times ``scale``): the capture ``img``
     (linear, 1 = white level, shown with DISPLAY_GAMMA) with, per edge of ``cm`` (a
@@ -96,13 +107,21 @@ def plot_overlay(path, img, cm, pixel_pitch_m=None, scale: float = 1.0) -> None:
             ax.plot(ends[:, 0], ends[:, 1], color=LINE_COLOUR if e.used else colour, lw=1.2)
         if e.used:
             g = edge_figures(e, pixel_pitch_m)
-            text = f"{k}: MTF50 {g['mtf50_cy_per_px']:.3f} cy/px"
+            text = f"{k}: {g['mtf50_cy_per_px']:.3f} cy/px"
             if np.isfinite(g["mtf50_lp_per_mm"]):
-                text += f"\n{g['mtf50_lp_per_mm']:.1f} lp/mm"
+                text += f", {g['mtf50_lp_per_mm']:.1f} lp/mm"
         else:
             text = f"{k}: rejected\n" + textwrap.fill(e.reject_reason, REASON_WRAP)
-        ax.text(*e.center_xy_px, text, color=colour, fontsize=size, ha="center", va="center",
-                bbox={"facecolor": "black", "alpha": 0.55, "lw": 0, "pad": 1.0})
+        at = np.asarray(e.center_xy_px, float)
+        if e.used:     # beside the fitted line, on the dark side, so the line stays visible
+            normal = np.radians(e.angle_deg)
+            at = at - LABEL_OFFSET_LINES * size * OVERLAY_DPI / 72 * np.array(
+                [np.cos(normal), np.sin(normal)])
+        ax.text(*at, text, color=colour, fontsize=size, ha="center", va="center",
+                rotation=_along(e.angle_deg) if e.used else 0.0, rotation_mode="anchor",
+                bbox=LABEL_BOX)
+    ax.text(0.01, 0.99, "MTF50 per edge", transform=ax.transAxes, color=USED_COLOUR,
+            fontsize=size, ha="left", va="top", bbox=LABEL_BOX)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=OVERLAY_DPI * scale)
 
