@@ -152,8 +152,9 @@ def test_overlay_png_per_capture_has_the_frame_size(one_aperture, capsys):
     for name in ("c0", "c1"):
         img = cv2.imread(str(ov / f"{name}_overlay.png"), cv2.IMREAD_COLOR)
         assert img.shape == SHAPE + (3,)
-        # the used edge's region is drawn in the used colour (cyan: high G and B, low R)
+        # the used edge's region (the ROI box) is outlined in the used colour (cyan: high G
+        # and B, low R): along most of its bottom side, and nowhere just outside it
         cyan = (img[..., 0] > 200) & (img[..., 1] > 200) & (img[..., 2] < 80)
-        xs = np.nonzero(cyan)[1]
-        assert cyan.sum() > 100
-        assert ROI[0] - 3 <= xs.min() and xs.max() <= ROI[0] + ROI[2] + 3
+        x, y, w, h = ROI
+        assert cyan[y + h - 2:y + h + 1, x:x + w].any(axis=0).mean() > 0.8
+        assert not cyan[y + h + 3:y + h + 8, x:x + w].any()
