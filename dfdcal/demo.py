@@ -227,7 +227,8 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     report.artifacts = {"tables": tables, "psf": fits, "results": out / "results.txt",
                         "plot": out / "plots" / "depth_vs_expected.png", "report": page.path}
     log(report.table())
-    log(f"total {sum(report.timings.values()):.1f} s; artifacts in {out}")
+    log(f"total {sum(report.timings.values()):.1f} s; artifacts in {out}, the calibration's "
+        f"page in {page.path}")
     return report
 
 

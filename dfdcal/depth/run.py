@@ -59,7 +59,7 @@ class FrameReader:
 
         levels = (self.response, self.black_level, self.white, self.channel)
         frames = [read_linear(p, *levels).linear if isinstance(p, str) else
-                  linear_frame(np.asarray(p), *levels, source=f"{pair.name}").linear
+                  linear_frame(np.asarray(p), *levels, source=pair.name).linear
                   for p in (pair.image1, pair.image2)]
         if frames[0].shape != frames[1].shape:
             (h1, w1), (h2, w2) = frames[0].shape, frames[1].shape
