@@ -115,3 +115,20 @@ def test_missing_or_broken_inputs_are_one_line_and_write_nothing(calibration, tm
     assert code == 2 and len(lines) == 1 and "Traceback" not in err
     assert lines[0].startswith("dfdcal: error: ") and str(target) in lines[0]
     assert not (target / REPORT_NAME).exists()
+
+
+def test_a_format_1_0_file_gets_its_figures_from_its_mtf(tmp_path):
+    """Files older than 1.2 carry no MTF50 attributes: the page computes them from each
+    edge's stored MTF (dfdcal.measure.sharpness), the median over the used edges."""
+    from _paths import ROOT
+
+    from dfdcal.io.measurements import read_measurements
+    from dfdcal.measure.sharpness import mtf50
+
+    src = ROOT / "tests" / "io" / "data" / "measurements-1.0.h5"
+    (tmp_path / "measurements.h5").write_bytes(src.read_bytes())
+    cap = read_measurements(src).captures[0]
+    assert "mtf50_cy_per_px" not in cap.edges[0].extra
+    expected = np.median([mtf50(e.freq_cy_per_px, e.mtf) for e in cap.edges if e.used])
+    text = build_report(tmp_path).html()
+    assert f"<td>{cap.name}</td>" in text and f"<td>{expected:.4g}</td>" in text
