@@ -75,9 +75,10 @@ def test_only_the_edges_draw():
 def test_runtime_is_a_stand_alone_leaf():
     tree = ast.parse((PACKAGE / "depth" / "runtime.py").read_text())
     external = {t.split(".")[0] for t in _imports(tree)} - set(sys.stdlib_module_names)
-    # numpy + h5py; scipy.fft is used when present, numpy.fft otherwise
-    # (tests/depth/test_runtime.py runs it without scipy)
-    assert external <= {"numpy", "h5py", "scipy"}, external
+    # numpy + h5py; scipy.fft is used when present, numpy.fft otherwise, and threadpoolctl
+    # (one BLAS thread in the fast mode) when present (tests/depth/test_runtime.py runs it
+    # without either)
+    assert external <= {"numpy", "h5py", "scipy", "threadpoolctl"}, external
 
 
 def test_modules_are_short():

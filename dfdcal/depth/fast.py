@@ -28,11 +28,19 @@ blur-equalization form), each measured in docs/runtime-speed.md:
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
 #: Keys' cubic convolution parameter (-0.5: third-order accurate, interpolating).
 KEYS_A = -0.5
+#: Coarse entry spacing of the search over entries (module docstring, 4.): the cost is
+#: smooth in the entry index (about quadratic over +-8 entries of the minimum), so every
+#: 4th entry finds the minimum's basin and the 9 entries around it the minimum itself.
+COARSE_STEP = 4
+#: Cells per chunk of the per-cell products: the temporaries (s^2 x features x chunk
+#: float32, ~4 MB) stay in cache; not a power of two (cache-set aliasing of the rows).
+CHUNK_CELLS = 9000
 
 
 def _weight2(shape_fft, other: np.ndarray | None, rfft2) -> np.ndarray:
@@ -71,47 +79,53 @@ def weighted_basis(kernels: np.ndarray, other: np.ndarray | None, tol: float, rf
     return vec[:, :r] * np.sqrt(lam[:r]), basis.reshape(r, k, k)
 
 
-def _blocks(x: np.ndarray, s: int, r: int) -> dict:
-    """The pixels of each s x s cell of x [n, rows, cols] (rows, cols multiples of s), as
-    [ncy, ncx, pixels, n] arrays: the whole cell, its first r rows, its first r columns and
-    its first r x r corner (the last three only when r > 0)."""
-    n, hy, wx = x.shape
-    t = np.ascontiguousarray(x.reshape(n, hy // s, s, wx // s, s).transpose(1, 3, 2, 4, 0))
-    ncy, ncx = t.shape[:2]
-    out = {"full": t.reshape(ncy, ncx, s * s, n)}
-    if r:
-        out["rows"] = t[:, :, :r].reshape(ncy, ncx, r * s, n)
-        out["cols"] = t[:, :, :, :r].reshape(ncy, ncx, s * r, n)
-        out["corner"] = t[:, :, :r, :r].reshape(ncy, ncx, r * r, n)
-    return out
+def _sliding(a: np.ndarray, q: int, n: int, out: np.ndarray) -> None:
+    """out = the sums of q consecutive columns of a [channels, cols] for the first n starting
+    columns, by doubling (sums of 2, 4, 8, ... columns, then the binary digits of q): about
+    log2(q) contiguous additions, no long prefix sums to cancel."""
+    spans, top = {1: a}, 1
+    while 2 * top <= q:
+        prev = spans[top]
+        spans[2 * top] = prev[:, :-top] + prev[:, top:]
+        top *= 2
+    off, started = 0, False
+    for size in sorted(spans, reverse=True):
+        if q & size:
+            part = spans[size][:, off:off + n]
+            if started:
+                out += part
+            else:
+                np.copyto(out, part)
+                started = True
+            off += size
 
 
-def _window(a: np.ndarray, q: int, n: int, axis: int) -> np.ndarray:
-    """Sums of q consecutive cells along ``axis`` for the first n starting cells, by float64
-    prefix sums (the windows are differences of sums up to n / q times larger). The prefix
-    sums are a loop of whole-slice additions: numpy's cumsum along an axis is ~5x slower."""
-    a = np.moveaxis(a, axis, 0)
-    c = np.empty((a.shape[0] + 1,) + a.shape[1:])
-    c[0] = 0.0
-    for i in range(a.shape[0]):
-        np.add(c[i], a[i], out=c[i + 1])
-    return np.moveaxis(c[q:q + n] - c[:n], 0, axis)
+def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
+                 ng: tuple[int, int]) -> np.ndarray:
+    """Sums over the compared regions of the grid nodes, [gy, gx, channels] float64, from
+    per-cell sums [cell rows, channels, cell cols] (float64).
 
-
-def _region_sums(cells: dict, q: int, r: int, ng: tuple[int, int]) -> np.ndarray:
-    """Sums over the compared regions of the grid nodes [gy, gx, n], from the per-cell sums
-    of the parts of ``_blocks`` (each [ncy, ncx, n]). The region of node (j, i) is the q x q
-    cells from cell (j, i) on plus the first r rows and columns of the next cells; summed
-    down the rows first (whole cells and first-r-column strips together), then along the
-    columns."""
+    The region of node (j, i) is the q x q cells from cell (j, i) on, plus, when the region
+    is not a whole number of cells (``partial`` not None), the first r rows and columns of
+    the next cells: then ``cells`` holds [whole cells | their first r columns] and
+    ``partial`` [their first r rows | first r x r corner] along the channel axis. Down the
+    rows a running sum (two additions per node row, float64: the windows are differences
+    of sums only q cells apart), along a row ``_sliding``, one node row at a time so the
+    temporaries stay in cache."""
     gy, gx = ng
-    if not r:
-        return _window(_window(cells["full"], q, gy, 0), q, gx, 1)
-    n = cells["full"].shape[-1]
-    down = _window(np.concatenate([cells["full"], cells["cols"]], axis=-1), q, gy, 0)
-    down += np.concatenate([cells["rows"], cells["corner"]], axis=-1)[q:q + gy]
-    out = _window(down[..., :n], q, gx, 1)
-    out += down[:, q:q + gx, n:]                            # + first r columns of the next
+    n = cells.shape[1] // (2 if partial is not None else 1)
+    out = np.empty((gy, gx, n))
+    run = cells[:q].sum(axis=0)
+    row = np.empty((n, gx))
+    for j in range(gy):
+        if j:
+            run += cells[j + q - 1]
+            run -= cells[j - 1]
+        down = run if partial is None else run + partial[j + q]
+        _sliding(down[:n], q, gx, row)
+        if partial is not None:
+            row += down[n:, q:q + gx]                  # first r columns of the next cell
+        out[j] = row.T
     return out
 
 
@@ -138,6 +152,72 @@ def upsample(g: np.ndarray, s: int, n: tuple[int, int]) -> np.ndarray:
     return g
 
 
+def _cell_products(x: np.ndarray, s: int, r: int, ranks: tuple[int, int], out,
+                   chunk: int) -> None:
+    """Per-cell sums of the products of the features x [s*s, F, cell rows, cell cols] (the
+    s x s pixels of each cell along axis 0, row-major; float32), written as float64 into
+    ``out`` [cell rows, channels, cell cols] in the packed pair order of
+    ``FastCost._forms`` (A-A upper triangle, B-B upper triangle, all A-B). When r > 0,
+    ``out`` is (cells, partial) of ``_region_sums``: the sums over the whole cell and (from
+    the middle channel on) over its first r columns; over its first r rows and its first
+    r x r corner.
+
+    Feature i times features i.. at once over a chunk of cell rows (contiguous, SIMD),
+    summed over the cell's pixels: (R1 + R2)(R1 + R2 + 1) / 2 products a pixel, without
+    the per-cell matrix products' overhead (3x faster); ``chunk`` cell rows at a time keep
+    the temporaries in cache.
+    """
+    r1, r2 = ranks
+    nf, ncy, ncx = x.shape[1:]
+    na, nb = r1 * (r1 + 1) // 2, r2 * (r2 + 1) // 2
+    dest = []       # (first product, last, packed column) of feature i times features i..
+    for i in range(nf):
+        if i < r1:
+            dest.append(((0, r1 - i, i * r1 - i * (i - 1) // 2),
+                         (r1 - i, nf - i, na + nb + i * r2)))
+        else:
+            b = i - r1
+            dest.append(((0, nf - i, na + b * r2 - b * (b - 1) // 2),))
+    grid = lambda t: t.reshape((s, s) + t.shape[1:])  # noqa: E731
+    if r:
+        cells, partial = out
+        half = cells.shape[1] // 2
+        parts = ((lambda t: t, cells, 0), (lambda t: grid(t)[:, :r], cells, half),
+                 (lambda t: t[:r * s], partial, 0), (lambda t: grid(t)[:r, :r], partial, half))
+    else:
+        parts = ((lambda t: t, out, 0),)
+    tmp = np.empty((s * s, nf, min(chunk, ncy) * ncx), np.float32)
+    red = np.empty((nf,) + tmp.shape[2:], np.float32)
+    for y0 in range(0, ncy, chunk):
+        h = min(chunk, ncy - y0)
+        xc = x[:, :, y0:y0 + h].reshape(s * s, nf, h * ncx)
+        for i in range(nf):
+            t = tmp[:, :nf - i, :h * ncx]
+            np.multiply(xc[:, i:i + 1], xc[:, i:], out=t)
+            for select, o, base in parts:
+                sub = select(t)
+                rd = red[:nf - i, :h * ncx]
+                np.add.reduce(sub.reshape((-1,) + t.shape[1:]), axis=0, out=rd)
+                rd = rd.reshape(nf - i, h, ncx).transpose(1, 0, 2)
+                for lo, hi, col in dest[i]:
+                    o[y0:y0 + h, base + col:base + col + hi - lo] = rd[:, lo:hi]
+
+
+@dataclass(frozen=True)
+class NodeCosts:
+    """The fast cost at the grid nodes [gy, gx]: the entries first .. first + L - 1 around
+    the coarse minimum (``cost``, ``gain`` [L, gy, gx]), and of the rest of the table the
+    lowest coarse local minimum (``other``, inf if none) and the largest coarse cost
+    (``peak``), for the uniqueness of runtime's confidence; ``contrast2`` of image 2."""
+
+    cost: np.ndarray
+    gain: np.ndarray
+    first: np.ndarray
+    other: np.ndarray
+    peak: np.ndarray
+    contrast2: np.ndarray
+
+
 class FastCost:
     """The cost volume of runtime.py's ``ratio`` / ``equalize`` on a grid of stride ``s``.
 
@@ -150,7 +230,9 @@ class FastCost:
         image each is applied to: h1 for image 1, h2 for image 2).
     shape : (H, W)
         Image size; window : N; stride : s; tol : basis error (``weighted_basis``).
-    rfft2, irfft2 : callables (numpy.fft or scipy.fft signatures, axes=(-2, -1))
+    rfft2, irfft2 : callables (x, shape, threads=None): the 2-D real FFTs over the last two
+        axes (numpy.fft or scipy.fft), with up to ``threads`` threads (None: the caller's
+        default)
     """
 
     def __init__(self, kern1, kern2, other1, other2, shape, window, stride, tol,
@@ -177,6 +259,10 @@ class FastCost:
             self.spec2 = rfft2(basis2, self.fft_shape).astype(np.complex64)
         self.rank = (self.coef1.shape[1], self.coef2.shape[1])
         self._forms()
+        # Coarse-to-fine over entries (module docstring, 4.): every COARSE_STEP-th entry and
+        # the last, then the window of 2 COARSE_STEP + 1 entries around the coarse minimum.
+        self.coarse = np.unique(np.append(np.arange(0, self.K, COARSE_STEP), self.K - 1))
+        self.L = min(self.K, 2 * COARSE_STEP + 1)
 
     def _forms(self):
         """Index pairs of the packed Gram (the upper triangles of the A-A and B-B blocks, then
@@ -187,28 +273,39 @@ class FastCost:
         pa, pb = np.meshgrid(np.arange(r1), np.arange(r2), indexing="ij")
         self.pairs = (np.concatenate([ia, r1 + ib, pa.ravel()]),
                       np.concatenate([ja, r1 + jb, r1 + pb.ravel()]))
-        self.flat_pairs = self.pairs[0] * (r1 + r2) + self.pairs[1]
         c1, c2 = self.coef1, self.coef2
         sym = lambda c, i, j: c[:, i] * c[:, j] * np.where(i == j, 1.0, 2.0)  # noqa: E731
         na, nb = len(ia), len(ib)
         # S_aa, S_bb, S_ab: (coefficient products [K, pairs], their slice of the packed Gram)
         self.forms = ((sym(c1, ia, ja), slice(0, na)), (sym(c2, ib, jb), slice(na, na + nb)),
                       ((c1[:, :, None] * c2[:, None, :]).reshape(self.K, -1),
-                       slice(na + nb, None)))
+                       slice(na + nb, na + nb + r1 * r2)))
+        self.npairs = len(self.pairs[0])
 
-    def _features(self, i1, i2) -> np.ndarray:
-        """[R1 + R2, rows, cols] float32: the basis responses of image 1 (and 2), valid
-        region, padded to whole cells (reflected past the last row: the last grid node)."""
+    def _features(self, i1, i2, threads: int | None = None):
+        """(x [s*s, R1 + R2, cell rows, cell cols] float32, t [rows, cols] float64): the
+        basis responses of image 1 (and 2) on the valid region, padded to whole cells
+        (``_pad``), pixel-of-cell first; and image 2's centre region (the contrast)."""
         H, W = self.shape
-        k = self.k
-        f1 = self.rfft2(i1.astype(np.float32), self.fft_shape)
-        a = self.irfft2(self.spec1 * f1, self.fft_shape)[:, k - 1:H, k - 1:W]
+        k, s = self.k, self.s
+        f = self.rfft2(np.stack([i1, i2]).astype(np.float32), self.fft_shape, threads)
+        valid = np.s_[:, k - 1:H, k - 1:W]
+        centre = np.s_[:, k // 2:H - k // 2, k // 2:W - k // 2]
+        parts = [self.irfft2(self.spec1 * f[0], self.fft_shape, threads)[valid]]
         if self.spec2 is None:
-            b = i2[None, k // 2:H - k // 2, k // 2:W - k // 2].astype(np.float32)
+            parts.append(i2[None][centre])
         else:
-            f2 = self.rfft2(i2.astype(np.float32), self.fft_shape)
-            b = self.irfft2(self.spec2 * f2, self.fft_shape)[:, k - 1:H, k - 1:W]
-        return self._pad(np.concatenate([a, b]))
+            parts.append(self.irfft2(self.spec2 * f[1], self.fft_shape, threads)[valid])
+        nf = sum(len(p) for p in parts)
+        cy, cx = ((g + self.q) for g in self.ng)
+        x = np.empty((s, s, nf, cy, cx), np.float32)
+        view = x.transpose(2, 3, 0, 4, 1)                   # [nf, cy, s, cx, s] = pixels
+        f0 = 0
+        for p in parts:
+            view[f0:f0 + len(p)] = self._pad(p).reshape(len(p), cy, s, cx, s)
+            f0 += len(p)
+        t = self._pad(i2[None][centre])[0].astype(np.float64)
+        return x.reshape(s * s, nf, cy, cx), t
 
     def _pad(self, x: np.ndarray) -> np.ndarray:
         """Pad the last two axes to (ng + q) cells: rows past the data are reflected (the
@@ -217,54 +314,110 @@ class FastCost:
         need = [(g - 1) * s + self.m for g in self.ng]
         cells = [(g + q) * s for g in self.ng]
         h, w = x.shape[-2:]
-        x = np.pad(x, ((0, 0), (0, max(0, need[0] - h)), (0, max(0, need[1] - w))), "reflect")
-        x = x[:, :min(need[0], x.shape[1]), :min(need[1], x.shape[2])]
         out = np.zeros(x.shape[:1] + tuple(cells), np.float32)
-        out[:, :x.shape[1], :x.shape[2]] = x
+        hy, wx = min(need[0], h), min(need[1], w)
+        out[:, :hy, :wx] = x[:, :hy, :wx]
+        if need[0] > h:                                   # mirror about the last row
+            out[:, h:need[0], :wx] = out[:, 2 * h - need[0] - 1:h - 1][:, ::-1, :wx]
+        if need[1] > w:
+            out[:, :need[0], w:need[1]] = out[:, :need[0], 2 * w - need[1] - 1:w - 1][..., ::-1]
         return out
 
-    def gram(self, feats: np.ndarray, ng: tuple[int, int] | None = None) -> np.ndarray:
-        """Packed local Gram matrices [gy, gx, pairs] (float64) over the compared regions of
-        the first ng nodes of ``feats`` (default all): per cell one batched matrix product
-        (pixels x features), then ``_region_sums``."""
-        cells = {}
-        for key, x in _blocks(feats, self.s, self.r).items():
-            g = np.matmul(np.swapaxes(x, -1, -2), x)
-            cells[key] = g.reshape(g.shape[:2] + (-1,))[..., self.flat_pairs]
-        return _region_sums(cells, self.q, self.r, ng or self.ng)
+    def gram(self, x: np.ndarray, t: np.ndarray, ng: tuple[int, int]) -> np.ndarray:
+        """Packed local Gram matrices, then the sums of image 2's centre t and t^2,
+        [gy, gx, pairs + 2] float64, over the compared regions of the first ng nodes of the
+        cells x (``_features``): per-cell products (``_cell_products``), then
+        ``_region_sums``."""
+        s, r, p = self.s, self.r, self.npairs
+        ncy, ncx = x.shape[2:]
+        width = p + 2
+        shape = (ncy, 2 * width if r else width, ncx)
+        cells = np.empty(shape)
+        partial = np.empty(shape) if r else None
+        _cell_products(x, s, r, self.rank, (cells, partial) if r else cells,
+                       max(1, CHUNK_CELLS // ncx))
+        tt = t.reshape(ncy, s, ncx, s)
+        for power in (1, 2):
+            v = tt ** power
+            c = p + power - 1
+            cells[:, c] = v.sum(axis=(1, 3))
+            if r:
+                cells[:, width + c] = v[..., :r].sum(axis=(1, 3))
+                partial[:, c] = v[:, :r].sum(axis=(1, 3))
+                partial[:, width + c] = v[:, :r, :, :r].sum(axis=(1, 3))
+        return _region_sums(cells, partial, self.q, ng)
 
-    def contrast2(self, i2: np.ndarray) -> np.ndarray:
-        """Squared contrast var / mean^2 of image 2 over each grid node's compared region
-        (the texture factor of the confidence)."""
-        k, (H, W) = self.k, self.shape
-        c = self._pad(i2[None, k // 2:H - k // 2, k // 2:W - k // 2])
-        c = np.concatenate([c, c * c]).astype(np.float64)
-        cells = {key: v.sum(axis=2) for key, v in _blocks(c, self.s, self.r).items()}
-        s = _region_sums(cells, self.q, self.r, self.ng) / self.m**2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            c2 = np.maximum(s[..., 1] - s[..., 0] ** 2, 0.0) / s[..., 0] ** 2
-        return np.where(np.isfinite(c2), c2, 0.0)
+    def _quad(self, g: np.ndarray, rows: np.ndarray | slice):
+        """(cost, gain) [nodes, len(rows)] of the entries ``rows`` from the packed Gram
+        g [nodes, pairs]: S = coefficients @ Gram per form, then runtime's normalized cost
+        1 - S_ab^2 / (S_aa S_bb); a black window (S_aa S_bb = 0): cost 1, gain NaN."""
+        s_aa, s_bb, s_ab = (g[:, sl] @ c[rows].T for c, sl in self.forms)
+        return _cost(s_aa, s_bb, s_ab)
 
-    def _cost_rows(self, feats, j0: int, j1: int):
-        """(cost, gain) [K, j1 - j0, gx] of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q - 1)."""
-        s, gx = self.s, self.ng[1]
-        g = self.gram(feats[:, j0 * s:(j1 + self.q) * s], (j1 - j0, gx)).reshape((j1 - j0) * gx, -1)
-        s_aa, s_bb, s_ab = ((c @ g[:, sl].T).reshape(self.K, j1 - j0, gx) for c, sl in self.forms)
+    def _band(self, x, t, j0: int, j1: int):
+        """NodeCosts fields of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q)."""
+        gx = self.ng[1]
+        c1 = min(j1 + self.q + 1, x.shape[2])
+        G = self.gram(x[:, :, j0:c1], t[j0 * self.s:c1 * self.s], (j1 - j0, gx))
+        g = G.reshape(-1, G.shape[-1])
+        K, L, coarse = self.K, self.L, self.coarse
+        cc, _ = self._quad(g, coarse)
+        centre = coarse[np.argmin(cc, axis=1)]
+        first = np.clip(centre - COARSE_STEP, 0, K - L)
+        local = np.ones(cc.shape, bool)
+        np.less_equal(cc[:, 1:], cc[:, :-1], out=local[:, 1:])
+        local[:, :-1] &= cc[:, :-1] <= cc[:, 1:]
+        local &= (coarse < first[:, None]) | (coarse >= first[:, None] + L)
+        other = np.where(local, cc, np.inf).min(axis=1)
+        peak = cc.max(axis=1)
+        cost, gain = self._windows(g, first)
         with np.errstate(divide="ignore", invalid="ignore"):
-            gain = s_ab / s_aa
-            den = s_aa * s_bb
-            cost = np.clip(1.0 - s_ab * s_ab / den, 0.0, 1.0)
-        black = ~(den > 0)
-        cost[black] = 1.0
-        gain[black] = np.nan
+            mean = g[:, -2] / self.m**2
+            c2 = np.maximum(g[:, -1] / self.m**2 - mean**2, 0.0) / mean**2
+        c2 = np.where(np.isfinite(c2), c2, 0.0)
+        shape = (j1 - j0, gx)
+        return (cost.T.reshape((L,) + shape), gain.T.reshape((L,) + shape),
+                first.reshape(shape), other.reshape(shape), peak.reshape(shape),
+                c2.reshape(shape))
+
+    def _windows(self, g: np.ndarray, first: np.ndarray):
+        """(cost, gain) [nodes, L] of the entries first .. first + L - 1 of every node: the
+        nodes grouped by their first entry, one matrix product per group and form."""
+        if self.L == self.K:
+            return self._quad(g, slice(None))
+        order = np.argsort(first, kind="stable")
+        gs = g[order]
+        bounds = np.searchsorted(first[order], np.arange(self.K - self.L + 2))
+        cost = np.empty((len(first), self.L))
+        gain = np.empty((len(first), self.L))
+        for e in np.flatnonzero(np.diff(bounds)):
+            a, b = bounds[e], bounds[e + 1]
+            cost[order[a:b]], gain[order[a:b]] = self._quad(gs[a:b], slice(e, e + self.L))
         return cost, gain
 
-    def cost(self, i1, i2, threads: int = 1):
-        """(cost [K, gy, gx] float64, gain [K, gy, gx]) at the grid nodes; the node rows
-        are split between ``threads`` threads (numpy releases the GIL in the array work)."""
-        feats = self._features(i1, i2)
+    def cost(self, i1, i2, threads: int = 1) -> NodeCosts:
+        """The NodeCosts of one pair; the node rows are split between ``threads`` threads
+        (numpy releases the GIL in the array work)."""
+        x, t = self._features(i1, i2, threads)
         edges = np.linspace(0, self.ng[0], min(threads, self.ng[0]) + 1).astype(int)
-        with ThreadPoolExecutor(len(edges) - 1) as pool:
-            parts = list(pool.map(lambda j: self._cost_rows(feats, edges[j], edges[j + 1]),
-                                  range(len(edges) - 1)))
-        return tuple(np.concatenate(p, axis=1) for p in zip(*parts))
+        run = lambda j: self._band(x, t, edges[j], edges[j + 1])  # noqa: E731
+        if len(edges) == 2:
+            parts = [run(0)]
+        else:
+            with ThreadPoolExecutor(len(edges) - 1) as pool:
+                parts = list(pool.map(run, range(len(edges) - 1)))
+        axes = (1, 1, 0, 0, 0, 0)
+        return NodeCosts(*(np.concatenate(p, axis=a) for p, a in zip(zip(*parts), axes)))
+
+
+def _cost(s_aa, s_bb, s_ab):
+    """runtime.py's normalized cost 1 - S_ab^2 / (S_aa S_bb) in [0, 1] and gain S_ab / S_aa;
+    a black window (S_aa S_bb = 0): cost 1, gain NaN."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = s_ab / s_aa
+        den = s_aa * s_bb
+        cost = np.clip(1.0 - s_ab * s_ab / den, 0.0, 1.0)
+    black = ~(den > 0)
+    cost[black] = 1.0
+    gain[black] = np.nan
+    return cost, gain

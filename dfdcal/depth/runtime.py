@@ -61,6 +61,7 @@ import os
 import re
 import stat
 import struct
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -81,6 +82,11 @@ except ImportError:  # pragma: no cover - exercised only without scipy
         return n
 
     _FFT_KW = {}
+
+try:  # BLAS on one thread in the fast mode (_OneBlasThread); without it the BLAS default
+    import threadpoolctl as _threadpoolctl
+except ImportError:  # pragma: no cover - exercised only without threadpoolctl
+    _threadpoolctl = None
 
 FORMAT = "dfdcal-h3-table"
 #: The format version this module writes and reads (docs/table-format.md); files of any
@@ -1028,8 +1034,11 @@ def parabola_offset(c_left, c_min, c_right):
         return np.where(den > 0, 0.5 * (c_left - c_right) / den, 0.0)
 
 
-def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
-    """Argmin over entries, refined by a parabola through the minimum and its neighbours."""
+def _minimum(cost: np.ndarray, gain: np.ndarray, outside=None) -> _Minimum:
+    """Argmin over entries, refined by a parabola through the minimum and its neighbours.
+
+    ``outside`` (fast mode: ``cost`` holds a window of the entries): (lowest local minimum,
+    largest cost) of the entries outside the window, for the runner-up."""
     K = cost.shape[0]
     j = np.argmin(cost, axis=0)
     take = lambda v, i: np.take_along_axis(v, i[None], axis=0)[0]  # noqa: E731
@@ -1048,8 +1057,10 @@ def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
     others = np.where(local, cost, np.inf)
     for d in range(-UNIQUENESS_GAP, UNIQUENESS_GAP + 1):
         np.put_along_axis(others, np.clip(j + d, 0, K - 1)[None], np.inf, axis=0)
-    other = others.min(axis=0)
-    runner = np.where(np.isfinite(other), other, cost.max(axis=0))
+    other, peak = others.min(axis=0), cost.max(axis=0)
+    if outside is not None:
+        other, peak = np.minimum(other, outside[0]), np.maximum(peak, outside[1])
+    runner = np.where(np.isfinite(other), other, peak)
     return _Minimum(j, j + np.clip(delta, -0.5, 0.5), c0, take(gain, j), curv, runner,
                     ~interior)
 
@@ -1159,6 +1170,47 @@ FAST_BASIS_TOL = 3e-4
 MODES = ("exact", "fast")
 
 
+class _OneBlasThread:
+    """Context: BLAS on one thread while the fast mode runs (threadpoolctl, when installed).
+
+    The fast mode makes many small matrix products from its own threads; a multi-threaded
+    BLAS spins up its threads for each of them and, on a loaded machine, spends 4x the CPU
+    time of one thread (docs/runtime-speed.md). The limit is process-wide, so concurrent
+    callers share one: it is set by the first to enter and restored by the last to leave.
+    """
+
+    _lock = threading.Lock()
+    _users = 0
+    _limit = None
+    _controller = None
+
+    def __enter__(self):
+        cls = type(self)
+        with cls._lock:
+            if cls._users == 0 and _threadpoolctl is not None:
+                if cls._controller is None:
+                    cls._controller = _threadpoolctl.ThreadpoolController()
+                cls._limit = cls._controller.limit(limits=1, user_api="blas")
+            cls._users += 1
+        return self
+
+    def __exit__(self, *exc):
+        cls = type(self)
+        with cls._lock:
+            cls._users -= 1
+            if cls._users == 0 and cls._limit is not None:
+                cls._limit.restore_original_limits()
+                cls._limit = None
+
+
+def _fft_kw(threads: int | None, overwrite: bool = False) -> dict:
+    """scipy.fft keywords of the fast mode: ``threads`` workers (None: all CPUs), and
+    ``overwrite_x`` for the inverse transforms of temporary spectra (saves a copy)."""
+    if not _FFT_KW:
+        return {}
+    return {"workers": threads or -1, **({"overwrite_x": True} if overwrite else {})}
+
+
 def _fast_module():
     """dfdcal/depth/fast.py, or fast.py beside a vendored copy of this file."""
     name = f"{__package__}.fast" if __package__ else "fast"   # vendored: fast.py beside it
@@ -1206,8 +1258,10 @@ class DepthEstimator:
             self._fast = _fast_module().FastCost(
                 kern1, kern2, table.h1, None if kern2 is None else table.h2, self.shape, n,
                 stride, FAST_BASIS_TOL if basis_tol is None else basis_tol,
-                lambda x, s: _fft.rfft2(x, s, axes=(-2, -1), **_FFT_KW),
-                lambda x, s: _fft.irfft2(x, s, axes=(-2, -1), **_FFT_KW), _fast_len)
+                lambda x, s, threads=None: _fft.rfft2(x, s, axes=(-2, -1), **_fft_kw(threads)),
+                lambda x, s, threads=None: _fft.irfft2(x, s, axes=(-2, -1),
+                                                       **_fft_kw(threads, overwrite=True)),
+                _fast_len)
             self._threads = max(1, threads or os.cpu_count() or 1)
             return
         ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
@@ -1272,11 +1326,13 @@ class DepthEstimator:
 
     def _estimate_fast(self, i1, i2, out):
         f, K, h0 = self._fast, self.table.entries, self.window // 2
-        m = _minimum(*f.cost(i1, i2, self._threads))
-        conf = _confidence(m, f.contrast2(i2), K, self.contrast, self.sharpness)
+        with _OneBlasThread():
+            nodes = f.cost(i1, i2, self._threads)
+        m = _minimum(nodes.cost, nodes.gain, outside=(nodes.other, nodes.peak))
+        conf = _confidence(m, nodes.contrast2, K, self.contrast, self.sharpness)
         dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
         up = lambda g: _fast_module().upsample(g, f.s, f.nout)  # noqa: E731
-        out["index"][dst] = np.clip(up(m.index), 0.0, K - 1.0)
+        out["index"][dst] = np.clip(up(m.index + nodes.first), 0.0, K - 1.0)
         out["cost"][dst], out["gain"][dst] = up(m.cost), up(m.gain)
         out["confidence"][dst] = np.clip(up(conf), 0.0, 1.0)
         entry = np.full(self.shape, -1, np.intp)

@@ -51,11 +51,13 @@ def reference_table():
     return runtime.load_table(REFERENCE_TABLE)
 
 
-@pytest.mark.parametrize("kind,seed", [("slanted", 3), ("step", 4)])
-def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed):
+@pytest.mark.parametrize("kind,seed,window", [("slanted", 3, None), ("step", 4, None),
+                                              ("slanted", 6, 121)])
+def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed, window):
     """64 entries, blur equalization, the default window, a scene through the lens the
     reference table describes (not the one the fast mode's defaults were chosen on: other
-    seeds, and the step scene's occlusion edge)."""
+    seeds, and the step scene's occlusion edge); window 121, whose 67-px compared region
+    is not a whole number of 3-px cells (the partial cells of fast._region_sums)."""
     shape = (300, 420)
     i1, i2 = _pair(kind, shape, seed, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
     # The step's edge band: pixels whose compared region (N - k + 1 = 57 px) holds both
@@ -65,7 +67,8 @@ def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed):
         half = (runtime.default_window(reference_table, "equalize") - reference_table.h2.shape[-1]
                 + 1) // 2
         band = np.broadcast_to(np.abs(np.arange(shape[1]) - shape[1] // 2) <= half, shape)
-    same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, exclude=band)
+    same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, window=window,
+                                             exclude=band)
     assert same >= SAME_ENTRY, same
     assert rms <= DEPTH_RMS, rms
     assert kept >= 0.98, kept                   # the confidence keeps the same pixels

@@ -43,7 +43,7 @@ def inverse_step(table):
 
 # --------------------------------------------------------------------------- vendorable
 
-def test_runtime_imports_only_numpy_h5py_scipy_and_stdlib():
+def test_runtime_imports_only_numpy_h5py_optional_helpers_and_stdlib():
     tree = ast.parse(RUNTIME_PY.read_text())
     roots = set()
     for node in ast.walk(tree):
@@ -53,7 +53,7 @@ def test_runtime_imports_only_numpy_h5py_scipy_and_stdlib():
             assert node.level == 0, "relative import in runtime.py"
             roots.add(node.module.split(".")[0])
     third_party = roots - set(sys.stdlib_module_names)
-    assert third_party <= {"numpy", "h5py", "scipy"}, third_party
+    assert third_party <= {"numpy", "h5py", "scipy", "threadpoolctl"}, third_party
 
 
 def test_runtime_works_vendored_alone(tmp_path, table_path):
@@ -70,16 +70,22 @@ def test_runtime_works_vendored_alone(tmp_path, table_path):
 
 
 def test_runtime_without_scipy_gives_the_same_depth(tmp_path, table_path, slanted):
-    """scipy is optional: with numpy's FFT the result is the same to rounding."""
+    """scipy and threadpoolctl are optional: with numpy's FFT the result is the same to
+    rounding, in both modes."""
     i1, i2, _ = slanted
     np.save(tmp_path / "i1.npy", i1[:60, :80])
     np.save(tmp_path / "i2.npy", i2[:60, :80])
     shutil.copy(RUNTIME_PY, tmp_path / "dfd_runtime.py")
-    code = ("import sys; sys.modules['scipy'] = None; sys.path.insert(0, sys.argv[1]); "
+    shutil.copy(RUNTIME_PY.parent / "fast.py", tmp_path / "fast.py")
+    code = ("import sys; sys.modules['scipy'] = sys.modules['threadpoolctl'] = None; "
+            "sys.path.insert(0, sys.argv[1]); "
             "import numpy as np, dfd_runtime as r; assert r._fft is np.fft; "
             "t = r.load_table(sys.argv[2]); d = sys.argv[1]; "
-            "res = r.estimate_depth(t, np.load(d + '/i1.npy'), np.load(d + '/i2.npy'), window=41); "
-            "np.save(d + '/index.npy', res.index)")
+            "i1, i2 = np.load(d + '/i1.npy'), np.load(d + '/i2.npy'); "
+            "res = r.estimate_depth(t, i1, i2, window=41); "
+            "np.save(d + '/index.npy', res.index); "
+            "res = r.DepthEstimator(t, i1.shape, window=41).estimate(i1, i2); "
+            "np.save(d + '/fast.npy', res.index)")
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path), str(table_path)],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
@@ -87,6 +93,12 @@ def test_runtime_without_scipy_gives_the_same_depth(tmp_path, table_path, slante
                                  window=41)
     np.testing.assert_allclose(np.load(tmp_path / "index.npy"), ref.index, atol=1e-6,
                                equal_nan=True)
+    # The fast mode's basis images are float32: the two FFTs round differently (~1e-7),
+    # which the cost's cancellation at its minimum (~1e-5) amplifies to ~1e-5 entries;
+    # 1e-3 entries is still 200x below the 0.2 entries (0.05 % of the distance) it promises.
+    fast = runtime.DepthEstimator(runtime.load_table(table_path), (60, 80), window=41)
+    np.testing.assert_allclose(np.load(tmp_path / "fast.npy"), fast.estimate(
+        i1[:60, :80], i2[:60, :80]).index, atol=1e-3, equal_nan=True)
 
 
 # --------------------------------------------------------------------------- loading
