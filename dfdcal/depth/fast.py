@@ -152,23 +152,32 @@ def upsample(g: np.ndarray, s: int, n: tuple[int, int]) -> np.ndarray:
     return g
 
 
-def _cell_products(x: np.ndarray, s: int, r: int, ranks: tuple[int, int], out,
-                   chunk: int) -> None:
-    """Per-cell sums of the products of the features x [s*s, F, cell rows, cell cols] (the
-    s x s pixels of each cell along axis 0, row-major; float32), written as float64 into
-    ``out`` [cell rows, channels, cell cols] in the packed pair order of
-    ``FastCost._forms`` (A-A upper triangle, B-B upper triangle, all A-B). When r > 0,
-    ``out`` is (cells, partial) of ``_region_sums``: the sums over the whole cell and (from
-    the middle channel on) over its first r columns; over its first r rows and its first
-    r x r corner.
+def _cell_parts(r: int, out) -> tuple:
+    """(pixels of the cell [dy, dx], destination array, channel offset) of each per-cell
+    sum ``_region_sums`` needs: the whole cell; when r > 0 (``out`` = (cells, partial))
+    also its first r columns (the second half of ``cells``), its first r rows and its
+    first r x r corner (``partial``)."""
+    if not r:
+        return ((np.s_[:, :], out, 0),)
+    cells, partial = out
+    half = cells.shape[1] // 2
+    return ((np.s_[:, :], cells, 0), (np.s_[:, :r], cells, half),
+            (np.s_[:r, :], partial, 0), (np.s_[:r, :r], partial, half))
 
-    Feature i times features i.. at once over a chunk of cell rows (contiguous, SIMD),
-    summed over the cell's pixels: (R1 + R2)(R1 + R2 + 1) / 2 products a pixel, without
-    the per-cell matrix products' overhead (3x faster); ``chunk`` cell rows at a time keep
-    the temporaries in cache.
+
+def _cell_products(x: np.ndarray, parts, ranks: tuple[int, int], chunk: int) -> None:
+    """Per-cell sums of the products of the features x [s, s, F, cell rows, cell cols] (the
+    s x s pixels of each cell first; float32), written as float64 into the ``parts`` of
+    ``_cell_parts`` ([cell rows, channels, cell cols]) in the packed pair order of
+    ``FastCost._forms`` (A-A upper triangle, B-B upper triangle, all A-B).
+
+    Feature i times features i.. summed over the cell's pixels by one einsum over a chunk
+    of cell rows (cells contiguous, no temporaries): (R1 + R2)(R1 + R2 + 1) / 2 products a
+    pixel, without the per-cell matrix products' overhead (4x faster); ``chunk`` cell rows
+    at a time keep the inputs in cache.
     """
     r1, r2 = ranks
-    nf, ncy, ncx = x.shape[1:]
+    nf, ncy, ncx = x.shape[2:]
     na, nb = r1 * (r1 + 1) // 2, r2 * (r2 + 1) // 2
     dest = []       # (first product, last, packed column) of feature i times features i..
     for i in range(nf):
@@ -178,26 +187,14 @@ def _cell_products(x: np.ndarray, s: int, r: int, ranks: tuple[int, int], out,
         else:
             b = i - r1
             dest.append(((0, nf - i, na + b * r2 - b * (b - 1) // 2),))
-    grid = lambda t: t.reshape((s, s) + t.shape[1:])  # noqa: E731
-    if r:
-        cells, partial = out
-        half = cells.shape[1] // 2
-        parts = ((lambda t: t, cells, 0), (lambda t: grid(t)[:, :r], cells, half),
-                 (lambda t: t[:r * s], partial, 0), (lambda t: grid(t)[:r, :r], partial, half))
-    else:
-        parts = ((lambda t: t, out, 0),)
-    tmp = np.empty((s * s, nf, min(chunk, ncy) * ncx), np.float32)
-    red = np.empty((nf,) + tmp.shape[2:], np.float32)
+    red = np.empty((nf, min(chunk, ncy) * ncx), np.float32)
     for y0 in range(0, ncy, chunk):
         h = min(chunk, ncy - y0)
-        xc = x[:, :, y0:y0 + h].reshape(s * s, nf, h * ncx)
-        for i in range(nf):
-            t = tmp[:, :nf - i, :h * ncx]
-            np.multiply(xc[:, i:i + 1], xc[:, i:], out=t)
-            for select, o, base in parts:
-                sub = select(t)
+        for pixels, o, base in parts:
+            xp = x[pixels][..., y0:y0 + h, :].reshape(-1, nf, h * ncx)
+            for i in range(nf):
                 rd = red[:nf - i, :h * ncx]
-                np.add.reduce(sub.reshape((-1,) + t.shape[1:]), axis=0, out=rd)
+                np.einsum("pic,pc->ic", xp[:, i:], xp[:, i], out=rd)
                 rd = rd.reshape(nf - i, h, ncx).transpose(1, 0, 2)
                 for lo, hi, col in dest[i]:
                     o[y0:y0 + h, base + col:base + col + hi - lo] = rd[:, lo:hi]
@@ -282,20 +279,18 @@ class FastCost:
                        slice(na + nb, na + nb + r1 * r2)))
         self.npairs = len(self.pairs[0])
 
-    def _features(self, i1, i2, threads: int | None = None):
-        """(x [s*s, R1 + R2, cell rows, cell cols] float32, t [rows, cols] float64): the
-        basis responses of image 1 (and 2) on the valid region, padded to whole cells
-        (``_pad``), pixel-of-cell first; and image 2's centre region (the contrast)."""
+    def _features(self, i1, i2, threads: int | None = None) -> np.ndarray:
+        """[s, s, R1 + R2 + 1, cell rows, cell cols] float32: the basis responses of image 1
+        (and 2) on the valid region, then image 2's centre region (for the contrast), padded
+        to whole cells (``_pad``), the pixels of each cell first."""
         H, W = self.shape
         k, s = self.k, self.s
         f = self.rfft2(np.stack([i1, i2]).astype(np.float32), self.fft_shape, threads)
         valid = np.s_[:, k - 1:H, k - 1:W]
-        centre = np.s_[:, k // 2:H - k // 2, k // 2:W - k // 2]
-        parts = [self.irfft2(self.spec1 * f[0], self.fft_shape, threads)[valid]]
-        if self.spec2 is None:
-            parts.append(i2[None][centre])
-        else:
-            parts.append(self.irfft2(self.spec2 * f[1], self.fft_shape, threads)[valid])
+        centre = i2[None, k // 2:H - k // 2, k // 2:W - k // 2]
+        parts = [self.irfft2(self.spec1 * f[0], self.fft_shape, threads)[valid],
+                 centre if self.spec2 is None else
+                 self.irfft2(self.spec2 * f[1], self.fft_shape, threads)[valid], centre]
         nf = sum(len(p) for p in parts)
         cy, cx = ((g + self.q) for g in self.ng)
         x = np.empty((s, s, nf, cy, cx), np.float32)
@@ -304,8 +299,7 @@ class FastCost:
         for p in parts:
             view[f0:f0 + len(p)] = self._pad(p).reshape(len(p), cy, s, cx, s)
             f0 += len(p)
-        t = self._pad(i2[None][centre])[0].astype(np.float64)
-        return x.reshape(s * s, nf, cy, cx), t
+        return x
 
     def _pad(self, x: np.ndarray) -> np.ndarray:
         """Pad the last two axes to (ng + q) cells: rows past the data are reflected (the
@@ -323,28 +317,23 @@ class FastCost:
             out[:, :need[0], w:need[1]] = out[:, :need[0], 2 * w - need[1] - 1:w - 1][..., ::-1]
         return out
 
-    def gram(self, x: np.ndarray, t: np.ndarray, ng: tuple[int, int]) -> np.ndarray:
+    def gram(self, x: np.ndarray, ng: tuple[int, int]) -> np.ndarray:
         """Packed local Gram matrices, then the sums of image 2's centre t and t^2,
         [gy, gx, pairs + 2] float64, over the compared regions of the first ng nodes of the
         cells x (``_features``): per-cell products (``_cell_products``), then
         ``_region_sums``."""
-        s, r, p = self.s, self.r, self.npairs
-        ncy, ncx = x.shape[2:]
+        p, nf = self.npairs, sum(self.rank)
+        ncy, ncx = x.shape[3:]
         width = p + 2
-        shape = (ncy, 2 * width if r else width, ncx)
+        shape = (ncy, 2 * width if self.r else width, ncx)
         cells = np.empty(shape)
-        partial = np.empty(shape) if r else None
-        _cell_products(x, s, r, self.rank, (cells, partial) if r else cells,
-                       max(1, CHUNK_CELLS // ncx))
-        tt = t.reshape(ncy, s, ncx, s)
-        for power in (1, 2):
-            v = tt ** power
-            c = p + power - 1
-            cells[:, c] = v.sum(axis=(1, 3))
-            if r:
-                cells[:, width + c] = v[..., :r].sum(axis=(1, 3))
-                partial[:, c] = v[:, :r].sum(axis=(1, 3))
-                partial[:, width + c] = v[:, :r, :, :r].sum(axis=(1, 3))
+        partial = np.empty(shape) if self.r else None
+        parts = _cell_parts(self.r, (cells, partial) if self.r else cells)
+        _cell_products(x[:, :, :nf], parts, self.rank, max(1, CHUNK_CELLS // ncx))
+        for pixels, o, base in parts:                    # contrast: sums of t and t^2
+            t = x[pixels][:, :, nf].reshape(-1, ncy, ncx)
+            o[:, base + p] = t.sum(axis=0)
+            o[:, base + p + 1] = np.einsum("pyx,pyx->yx", t, t)
         return _region_sums(cells, partial, self.q, ng)
 
     def _quad(self, g: np.ndarray, rows: np.ndarray | slice):
@@ -354,11 +343,10 @@ class FastCost:
         s_aa, s_bb, s_ab = (g[:, sl] @ c[rows].T for c, sl in self.forms)
         return _cost(s_aa, s_bb, s_ab)
 
-    def _band(self, x, t, j0: int, j1: int):
+    def _band(self, x, j0: int, j1: int):
         """NodeCosts fields of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q)."""
         gx = self.ng[1]
-        c1 = min(j1 + self.q + 1, x.shape[2])
-        G = self.gram(x[:, :, j0:c1], t[j0 * self.s:c1 * self.s], (j1 - j0, gx))
+        G = self.gram(x[..., j0:min(j1 + self.q + 1, x.shape[3]), :], (j1 - j0, gx))
         g = G.reshape(-1, G.shape[-1])
         K, L, coarse = self.K, self.L, self.coarse
         cc, _ = self._quad(g, coarse)
@@ -398,9 +386,9 @@ class FastCost:
     def cost(self, i1, i2, threads: int = 1) -> NodeCosts:
         """The NodeCosts of one pair; the node rows are split between ``threads`` threads
         (numpy releases the GIL in the array work)."""
-        x, t = self._features(i1, i2, threads)
+        x = self._features(i1, i2, threads)
         edges = np.linspace(0, self.ng[0], min(threads, self.ng[0]) + 1).astype(int)
-        run = lambda j: self._band(x, t, edges[j], edges[j + 1])  # noqa: E731
+        run = lambda j: self._band(x, edges[j], edges[j + 1])  # noqa: E731
         if len(edges) == 2:
             parts = [run(0)]
         else:

@@ -55,6 +55,7 @@ interpolated to every pixel (docs/runtime.md).
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import importlib
 import os
@@ -1278,6 +1279,36 @@ class DepthEstimator:
     def estimate(self, image1, image2, progress=None) -> DepthResult:
         """The DepthResult of one pair (``estimate_depth``); progress(done, total, "tiles")
         after each tile (exact mode)."""
+        return self._estimate(image1, image2, progress, self._threads)
+
+    def estimate_many(self, pairs, progress=None, total: int | None = None):
+        """Yield the DepthResult of every (image1, image2) of ``pairs`` (any iterable, read
+        lazily: a video), in order; progress(done, total, "pairs") after each.
+
+        Fast mode: ``threads`` pairs at a time, each on one thread (its FFTs, bands and
+        matrix products), so the cores stay busy through the steps of one map that do not
+        divide (copies, interpolation, outputs); at most threads + 1 pairs are held.
+        Exact mode: one pair after another, each on all threads (its tiles)."""
+        for done, result in enumerate(self._results(pairs), start=1):
+            if progress is not None:
+                progress(done, total or done, "pairs")
+            yield result
+
+    def _results(self, pairs):
+        if self.mode != "fast" or self._threads == 1:
+            yield from (self.estimate(i1, i2) for i1, i2 in pairs)
+            return
+        # One BLAS limit over the whole batch: toggling it between maps wakes BLAS's threads.
+        with _OneBlasThread(), ThreadPoolExecutor(self._threads) as pool:
+            pending = collections.deque()
+            for i1, i2 in pairs:
+                pending.append(pool.submit(self._estimate, i1, i2, None, 1))
+                if len(pending) > self._threads:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+
+    def _estimate(self, image1, image2, progress, threads: int) -> DepthResult:
         i1, i2 = _check_images(image1, image2)
         if i1.shape != self.shape:
             raise ValueError(f"images are {i1.shape[1]}x{i1.shape[0]} pixels but this "
@@ -1285,7 +1316,7 @@ class DepthEstimator:
         out = {name: np.full(self.shape, np.nan) for name in ("cost", "index", "gain",
                                                               "confidence")}
         if self.mode == "fast":
-            at_end, entry = self._estimate_fast(i1, i2, out)
+            at_end, entry = self._estimate_fast(i1, i2, out, threads)
         else:
             at_end, entry = self._estimate_exact(i1, i2, out, progress)
         conf = np.nan_to_num(out["confidence"], nan=0.0)
@@ -1324,10 +1355,10 @@ class DepthEstimator:
                     progress(t + 1, len(self._tiles), "tiles")
         return at_end, entry
 
-    def _estimate_fast(self, i1, i2, out):
+    def _estimate_fast(self, i1, i2, out, threads: int):
         f, K, h0 = self._fast, self.table.entries, self.window // 2
         with _OneBlasThread():
-            nodes = f.cost(i1, i2, self._threads)
+            nodes = f.cost(i1, i2, threads)
         m = _minimum(nodes.cost, nodes.gain, outside=(nodes.other, nodes.peak))
         conf = _confidence(m, nodes.contrast2, K, self.contrast, self.sharpness)
         dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
