@@ -41,6 +41,9 @@ COARSE_STEP = 4
 #: Cells per chunk of the per-cell products: the temporaries (s^2 x features x chunk
 #: float32, ~4 MB) stay in cache; not a power of two (cache-set aliasing of the rows).
 CHUNK_CELLS = 9000
+#: Node rows between restarts of the running sums down the rows (``_region_sums``): bounds
+#: their float32 rounding to that of ~2 x 32 additions.
+RESTART_ROWS = 32
 
 
 def _weight2(shape_fft, other: np.ndarray | None, rfft2) -> np.ndarray:
@@ -103,22 +106,26 @@ def _sliding(a: np.ndarray, q: int, n: int, out: np.ndarray) -> None:
 def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
                  ng: tuple[int, int]) -> np.ndarray:
     """Sums over the compared regions of the grid nodes, [gy, gx, channels] float64, from
-    per-cell sums [cell rows, channels, cell cols] (float64).
+    per-cell sums [cell rows, channels, cell cols] (float32).
 
     The region of node (j, i) is the q x q cells from cell (j, i) on, plus, when the region
     is not a whole number of cells (``partial`` not None), the first r rows and columns of
     the next cells: then ``cells`` holds [whole cells | their first r columns] and
     ``partial`` [their first r rows | first r x r corner] along the channel axis. Down the
-    rows a running sum (two additions per node row, float64: the windows are differences
-    of sums only q cells apart), along a row ``_sliding``, one node row at a time so the
-    temporaries stay in cache."""
+    rows a running sum (two additions per node row, restarted every RESTART_ROWS rows),
+    along a row ``_sliding``, one node row at a time so the temporaries stay in cache.
+
+    float32 throughout: every sum is of at most q + 2 RESTART_ROWS terms of one sign or
+    magnitude (no prefix sums to cancel), ~1e-6 of the region; a Gram matrix that close
+    gives the same costs (the quadratic forms are float64; docs/runtime-speed.md)."""
     gy, gx = ng
     n = cells.shape[1] // (2 if partial is not None else 1)
     out = np.empty((gy, gx, n))
-    run = cells[:q].sum(axis=0)
-    row = np.empty((n, gx))
+    row = np.empty((n, gx), np.float32)
     for j in range(gy):
-        if j:
+        if j % RESTART_ROWS == 0:
+            run = cells[j:j + q].sum(axis=0)
+        else:
             run += cells[j + q - 1]
             run -= cells[j - 1]
         down = run if partial is None else run + partial[j + q]
@@ -167,7 +174,7 @@ def _cell_parts(r: int, out) -> tuple:
 
 def _cell_products(x: np.ndarray, parts, ranks: tuple[int, int], chunk: int) -> None:
     """Per-cell sums of the products of the features x [s, s, F, cell rows, cell cols] (the
-    s x s pixels of each cell first; float32), written as float64 into the ``parts`` of
+    s x s pixels of each cell first; float32), written (float32) into the ``parts`` of
     ``_cell_parts`` ([cell rows, channels, cell cols]) in the packed pair order of
     ``FastCost._forms`` (A-A upper triangle, B-B upper triangle, all A-B).
 
@@ -326,8 +333,8 @@ class FastCost:
         ncy, ncx = x.shape[3:]
         width = p + 2
         shape = (ncy, 2 * width if self.r else width, ncx)
-        cells = np.empty(shape)
-        partial = np.empty(shape) if self.r else None
+        cells = np.empty(shape, np.float32)
+        partial = np.empty(shape, np.float32) if self.r else None
         parts = _cell_parts(self.r, (cells, partial) if self.r else cells)
         _cell_products(x[:, :, :nf], parts, self.rank, max(1, CHUNK_CELLS // ncx))
         for pixels, o, base in parts:                    # contrast: sums of t and t^2
