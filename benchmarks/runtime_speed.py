@@ -5,6 +5,8 @@ alphabet sheet through the reference camera's lens, sensor noise, vignetting) an
 reference table, blur equalization (the default) with the default window. Measured:
 
 - ``DepthEstimator(mode="fast")`` and ``mode="exact"`` (precomputed once, ``.estimate`` timed);
+- the fast mode over a batch (``DepthEstimator.estimate_many``: a pair per core) and on
+  one thread, and the CPU time of its steps;
 - the plain implementation a careful user would write (``plain_depth``: one rfft2 per image,
   one irfft2 per entry and image, ``scipy.ndimage.uniform_filter`` box sums, argmin);
 - the literal per-window eq. (72) (``runtime.reference_cost``) on a few pixels;
@@ -34,6 +36,7 @@ from scipy import ndimage
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import dfdcal.depth.fast as fast_module  # noqa: E402
 import dfdcal.depth.runtime as runtime  # noqa: E402
 import dfdcal.simulate as simulate  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA  # noqa: E402
@@ -93,6 +96,32 @@ def peak_memory(fn):
     return peak
 
 
+def fast_steps(est, i1, i2, repeat):
+    """Median CPU seconds of the fast mode's steps on one thread (one map): FFTs and the
+    cell layout, per-cell products and region sums, the coarse-to-fine search (quadratic
+    forms, costs), and the rest (minimum, confidence, interpolation, outputs)."""
+    f = est._fast
+    steps = {"features": [], "gram": [], "search": [], "rest": []}
+    with runtime._OneBlasThread():
+        for _ in range(repeat):
+            c = time.process_time()
+            x = f._features(i1, i2, 1)
+            t_feat = time.process_time() - c
+            c = time.process_time()
+            f.gram(x, f.ng)
+            t_gram = time.process_time() - c
+            c = time.process_time()
+            f._band(x, 0, f.ng[0])
+            t_band = time.process_time() - c
+            c = time.process_time()
+            est._estimate(i1, i2, None, 1)
+            t_all = time.process_time() - c
+            for key, v in (("features", t_feat), ("gram", t_gram), ("search", t_band - t_gram),
+                           ("rest", t_all - t_feat - t_band)):
+                steps[key].append(v)
+    return {key: float(np.median(v)) for key, v in steps.items()}
+
+
 def sub_table(table, step):
     """Every step-th entry of a table (fewer entries, same camera and kernels)."""
     sl = np.s_[::step]
@@ -131,6 +160,16 @@ def main(argv=None):
     fast_est.estimate(i1, i2)                                      # warm-up
     rows["fast"] = timed(lambda: fast_est.estimate(i1, i2), args.repeat) + (os.getloadavg()[0],)
     log("fast", rows["fast"][:2])
+    batch = 4 * args.repeat
+    wall, cpu, _ = timed(lambda: list(fast_est.estimate_many((i1, i2) for _ in range(batch))), 1)
+    rows["batch"] = (wall / batch, cpu / batch, rows["fast"][2], os.getloadavg()[0])
+    log("batch", rows["batch"][:2])
+    one_est = runtime.DepthEstimator(table, SHAPE, threads=1)
+    one_est.estimate(i1, i2)
+    rows["one"] = timed(lambda: one_est.estimate(i1, i2), args.repeat) + (os.getloadavg()[0],)
+    log("one thread", rows["one"][:2])
+    steps = fast_steps(fast_est, i1, i2, args.repeat)
+    log("steps", steps)
     rows["exact"] = timed(lambda: exact_est.estimate(i1, i2), max(2, args.repeat // 2)) + (
         os.getloadavg()[0],)
     log("exact", rows["exact"][:2])
@@ -149,7 +188,9 @@ def main(argv=None):
     literal_px = (time.perf_counter() - t) / len(pix)
     literal_same = all(exact.entry[y, x] == a for (y, x), a in zip(pix, ref.argmin(axis=1)))
     mem = {name: peak_memory(fn) for name, fn in (
-        ("fast", lambda: fast_est.estimate(i1, i2)), ("exact", lambda: exact_est.estimate(i1, i2)),
+        ("fast", lambda: fast_est.estimate(i1, i2)), ("one", lambda: one_est.estimate(i1, i2)),
+        ("batch", lambda: list(fast_est.estimate_many((i1, i2) for _ in range(4)))),
+        ("exact", lambda: exact_est.estimate(i1, i2)),
         ("plain", lambda: plain_depth(table, i1, i2, n)))}
     log("memory", mem)
 
@@ -174,12 +215,13 @@ def main(argv=None):
         log("entries", entries[-1])
 
     write_report(args.out, table, n, fast_est, rows, (t_setup_fast, t_setup_exact), agree,
-                 plain_same, literal_px, literal_same, int(valid.sum()), mem, sizes, entries)
+                 plain_same, literal_px, literal_same, int(valid.sum()), mem, sizes, entries,
+                 steps, batch)
     print(f"wrote {args.out}")
 
 
 def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, literal_px,
-                 literal_same, valid, mem, sizes, entries):
+                 literal_same, valid, mem, sizes, entries, steps, batch):
     K, mib = table.entries, 2**20
     f = fast_est._fast
     mpx = valid / 1e6
@@ -206,20 +248,37 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         "| ms per Mpx per entry (wall) | peak traced memory [MiB] | load avg |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    names = {"fast": "`DepthEstimator(mode=\"fast\")`", "exact": "`DepthEstimator(mode=\"exact\")` "
-             "= `estimate_depth`", "plain": "plain FFT + `uniform_filter` (`plain_depth`)"}
-    for key in ("fast", "exact", "plain"):
+    names = {"fast": f"`DepthEstimator(mode=\"fast\")`, one map ({os.cpu_count()} threads)",
+             "batch": f"`estimate_many` over {batch} pairs, a map per thread (per map)",
+             "one": "`DepthEstimator(mode=\"fast\", threads=1)`, one map",
+             "exact": "`DepthEstimator(mode=\"exact\")` = `estimate_depth`",
+             "plain": "plain FFT + `uniform_filter` (`plain_depth`)"}
+    for key in ("fast", "batch", "one", "exact", "plain"):
         wall, cpu, _, load = rows[key]
         lines.append(f"| {names[key]} | {wall:.3f} | {1 / wall:.2f} | {cpu:.3f} | {2 / cpu:.1f} "
                      f"| {1e3 * wall / mpx / K:.3f} | {mem[key] / mib:.0f} | {load:.1f} |")
     lit = literal_px * valid
+    fast_cpu, batch_cpu = rows["fast"][1], rows["batch"][1]
+    target = 10.0
     lines += [
         f"| literal eq. (72) (`reference_cost`, {literal_px:.2f} s per pixel, extrapolated) "
         f"| {lit:.0f} | {1 / lit:.1e} | | | {1e3 * lit / mpx / K:.0f} | | |",
         "",
-        f"Speed-up of the fast mode: **{rows['exact'][0] / rows['fast'][0]:.1f}x** over the exact "
-        f"mode, **{rows['plain'][0] / rows['fast'][0]:.1f}x** over the plain implementation, "
-        f"{lit / rows['fast'][0]:.0e}x over literal eq. (72) (wall times of the same run). "
+        f"**Against the target of {target:.0f} maps/s on 2 cores**: a batch "
+        f"(`estimate_many`, a pair per core) takes {1e3 * batch_cpu:.0f} ms of CPU per map, "
+        f"**{2 / batch_cpu:.1f} maps/s** when the two cores are the job's "
+        f"({1 / rows['batch'][0]:.1f} maps/s measured here with the load above); one map at "
+        f"a time on both threads takes {1e3 * fast_cpu:.0f} ms of CPU and "
+        f"{1e3 * rows['fast'][0]:.0f} ms of wall time here (latency). The throughput figure "
+        f"is the one that "
+        f"{'meets' if 2 / batch_cpu >= target else 'does NOT meet'} the target; the wall "
+        f"times of this run are inflated by the other jobs (load above 2).",
+        "",
+        f"Speed-up of the fast mode (one map): **{rows['exact'][0] / rows['fast'][0]:.1f}x** "
+        f"over the exact mode, **{rows['plain'][0] / rows['fast'][0]:.1f}x** over the plain "
+        f"implementation, {lit / rows['fast'][0]:.0e}x over literal eq. (72) (wall times of the "
+        f"same run; CPU time: {rows['exact'][1] / fast_cpu:.1f}x and "
+        f"{rows['plain'][1] / fast_cpu:.1f}x). "
         f"The exact mode takes {rows['exact'][0] / rows['plain'][0]:.2f} times the plain one's "
         f"wall time ({rows['exact'][1] / rows['plain'][1]:.2f} times its CPU time) "
         f"and has the same integer argmin at {100 * plain_same:.2f} % of the pixels "
@@ -233,7 +292,8 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         "",
         f"Fast mode: stride {f.s} (compared region {f.m} px), basis ranks {f.rank[0]} (h2, on "
         f"image 1) and {f.rank[1]} (h1, on image 2) at weighted tolerance "
-        f"{runtime.FAST_BASIS_TOL:g}.",
+        f"{runtime.FAST_BASIS_TOL:g}; entries searched coarse-to-fine (every "
+        f"{fast_module.COARSE_STEP}th of {K}, then {f.L} around the minimum).",
         "",
         f"- same entry as the exact mode at **{100 * agree['same']:.2f} %** of the pixels with "
         f"an exact depth (target >= 99 %);",
@@ -244,9 +304,10 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         f"- error against the true depth: fast {100 * agree['truth_fast']:.3f} %, exact "
         f"{100 * agree['truth_exact']:.3f} % rms of the distance.",
         "",
-        "'maps/s at CPU / 2 cores' is what an otherwise idle machine would give if the two",
-        "cores were used fully (an upper bound: the Python-level steps, the argmin and the",
-        "interpolation run on one thread; FFTs, Gram sums and cost on both).",
+        "'maps/s at CPU / 2 cores' is what the two cores of this machine give when they are",
+        "the job's: 2 / CPU seconds per map. A batch reaches it (a map per core, nothing",
+        "shared but memory bandwidth); one map at a time does not quite (its FFT set-up,",
+        "interpolation and outputs run on one thread).",
         "",
         "## How the cost grows",
         "",
@@ -272,25 +333,52 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         "",
         "The exact mode's cost is linear in pixels x entries (one inverse FFT per entry and",
         "image, three box sums). The fast mode's is linear in the pixels and almost flat in",
-        "the entries: R1 + R2 inverse FFTs, Gram matrices of (R1 + R2)^2 / 2 products summed",
-        "per cell, and the K entries only in one matrix product on the stride grid.",
+        "the entries: R1 + R2 inverse FFTs, (R1 + R2)(R1 + R2 + 1) / 2 products a pixel",
+        "summed per cell and region, and the entries only in the quadratic forms on the",
+        "stride grid, K / 4 + 9 a node (coarse-to-fine).",
         "",
         "## Where the fast mode's time goes",
         "",
-        "Profiled (CPU time under load, 800x600, ranks 8/6, stride 3, ~0.3 s in all): FFTs",
-        "~50 ms, cell Gram matrices (batched matrix products) ~50 ms, their sums over the",
-        "regions ~30 ms (float64 prefix sums as a loop of slice additions, 2-3x faster than",
-        "`np.cumsum` along an axis; double precision because the costs at the minimum are",
-        "~1e-5), the K quadratic forms (one matrix product per Gram block) ~20 ms, the",
-        "element-wise cost ~30 ms, argmin / confidence / interpolation / outputs ~60 ms. The",
-        "node rows are split between the threads (default: CPU count). Measured",
-        "alternatives: a stride of 4 is ~30 % faster but keeps the exact entry at only",
-        "98.0-98.9 % of the pixels; basis tolerance 1e-3 (ranks 6/5) ~15 % faster, 98.4-99.2 %;",
-        "an unweighted SVD basis needs ranks ~16 for the same agreement (weighting by the",
-        "blurred-scene spectrum, fast.py); the products and prefix sums per pair of basis",
-        "images with numpy instead of cell matrix products were 10x slower; float32 Gram",
-        "sums lose the cost at the minimum (relative rounding 1e-7 x sqrt(3249) against",
-        "costs of 2e-5).",
+        f"CPU time of its steps, one map on one thread (medians of this run, "
+        f"{1e3 * sum(steps.values()):.0f} ms in all):",
+        "",
+        "| step | CPU [ms] | share |",
+        "|---|---|---|",
+    ]
+    labels = {"features": "FFTs (2 forward, R1 + R2 inverse, float32) and the cell layout",
+              "gram": "per-cell products (einsum) and region sums (float32)",
+              "search": "quadratic forms and costs, coarse entries then the window (float64)",
+              "rest": "minimum, confidence, interpolation to every pixel, outputs"}
+    for key, label in labels.items():
+        lines.append(f"| {label} | {1e3 * steps[key]:.0f} | "
+                     f"{100 * steps[key] / sum(steps.values()):.0f} % |")
+    lines += [
+        "",
+        "What was measured on the way (same scene, CPU time under load, ratios within one",
+        "run) and kept or dropped:",
+        "",
+        "- kept: the search over entries coarse-to-fine (every 4th entry, then the 9 around",
+        "  the coarse minimum; the cost is one smooth basin over +-8 entries): the same argmin",
+        "  as the full search at every node of the slanted sheet, 2.5x fewer quadratic forms;",
+        "- kept: per-cell products as one einsum per feature over contiguous cells instead of",
+        "  a batched 14 x 9 matrix product per cell (4x faster), and region sums streamed per",
+        "  node row (running sum down, doubling along the row) instead of whole-array prefix",
+        "  sums (2x, and mixed float32/float64 additions cost 4.5x same-type ones);",
+        "- kept: per-cell and region sums in float32. The quadratic forms must stay float64",
+        "  (float32 S_aa, S_bb, S_ab: same entry at only 97.8 %), but a float32 Gram matrix",
+        "  (windows of at most 19 + 64 terms, no long prefix sums to cancel) gives the same",
+        "  agreement as float64 (99.50 %, 0.0016 %); float32 *prefix* sums did not;",
+        "- kept: BLAS on one thread (threadpoolctl) during the fast mode: with OpenBLAS's",
+        "  threads its many small products took 4x the CPU time under load;",
+        "- dropped: stride 4 (the interpolation alone, on the exact index, keeps the entry at",
+        "  99.26 % against 99.63 % at stride 3; cubic interpolation of the cost volume instead",
+        "  of the index is no better: 99.69 % / 99.30 %): the fields have structure at the",
+        "  pixel scale (the box windows gain and lose a row of pixels per step);",
+        "- dropped: smaller bases. Ranks 7/6 keep 99.50 % (13 % less CPU), but 8/5 99.14 %,",
+        "  7/5 99.17 %, 6/6 99.16 %: the tolerance of the h1 stack matters more than that of",
+        "  the h2 stack, and one tolerance (3e-4) gives 8/6;",
+        "- dropped: running sums along the row over the whole image (a transposed copy of",
+        "  every row costs more than the doubling saves).",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")

@@ -4,7 +4,7 @@ Stand-alone (numpy only; the FFT functions are passed in), used by
 ``runtime.DepthEstimator(mode="fast")``; vendor it beside runtime.py for that mode.
 
 Three approximations of the exact cost of runtime.py (Ens & Lawrence 1993, eq. 72 and its
-blur-equalization form), each measured in docs/runtime-speed.md:
+blur-equalization form) and one exact shortcut, each measured in docs/runtime-speed.md:
 
 1. **Low-rank kernels.** The kernels of a table vary smoothly with depth, so
    h[e] ~ sum_r C[e, r] u_r with a few basis kernels u_r. The basis is the truncated
@@ -16,13 +16,19 @@ blur-equalization form), each measured in docs/runtime-speed.md:
    the R basis kernels only (R inverse FFTs instead of K), a[e] = sum_r C[e, r] A_r.
 2. **Quadratic forms.** The window sums of the cost are then quadratic forms in the basis
    coefficients: S_ab[e] = C1[e]^T G_AB C2[e] with the local Gram matrix
-   G_AB[r, s] = sum over the region of A_r B_s, the same for S_aa and S_bb. The Gram matrices
-   are summed over cells of stride x stride pixels by one batched matrix product and over
-   the regions by prefix sums of the cells, so the cost is linear in the pixels and in R^2,
-   and the K entries cost one matrix product per window position.
+   G_AB[r, s] = sum over the region of A_r B_s, the same for S_aa and S_bb. The products
+   are summed over cells of stride x stride pixels and the cells over the regions (float32:
+   windowed sums, no long prefix sums to cancel), so the cost is linear in the pixels and
+   in R^2; the quadratic forms are float64 (the costs at the minimum are ~1e-5).
 3. **Stride.** Windows are evaluated every ``stride`` pixels (their regions are unions of
    cells); the compared regions of neighbours overlap by all but ``stride`` rows, so the
    fields are smooth and are interpolated (Keys cubic convolution) to every pixel.
+4. **Coarse-to-fine over entries** (exact where the cost has one basin over
+   +-COARSE_STEP entries, which textured windows have: the same argmin as the full search
+   at every node measured): the quadratic forms are evaluated at every COARSE_STEP-th entry
+   (and the last), then at the 2 COARSE_STEP + 1 entries around the coarse minimum. The
+   runner-up of runtime's uniqueness is the lowest of the window's other local minima and
+   the coarse local minima outside it (``NodeCosts``).
 """
 
 from __future__ import annotations
@@ -105,7 +111,7 @@ def _sliding(a: np.ndarray, q: int, n: int, out: np.ndarray) -> None:
 
 def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
                  ng: tuple[int, int]) -> np.ndarray:
-    """Sums over the compared regions of the grid nodes, [gy, gx, channels] float64, from
+    """Sums over the compared regions of the grid nodes, [gy, gx, channels] float32, from
     per-cell sums [cell rows, channels, cell cols] (float32).
 
     The region of node (j, i) is the q x q cells from cell (j, i) on, plus, when the region
@@ -120,7 +126,7 @@ def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
     gives the same costs (the quadratic forms are float64; docs/runtime-speed.md)."""
     gy, gx = ng
     n = cells.shape[1] // (2 if partial is not None else 1)
-    out = np.empty((gy, gx, n))
+    out = np.empty((gy, gx, n), np.float32)
     row = np.empty((n, gx), np.float32)
     for j in range(gy):
         if j % RESTART_ROWS == 0:
@@ -326,7 +332,7 @@ class FastCost:
 
     def gram(self, x: np.ndarray, ng: tuple[int, int]) -> np.ndarray:
         """Packed local Gram matrices, then the sums of image 2's centre t and t^2,
-        [gy, gx, pairs + 2] float64, over the compared regions of the first ng nodes of the
+        [gy, gx, pairs + 2] float32, over the compared regions of the first ng nodes of the
         cells x (``_features``): per-cell products (``_cell_products``), then
         ``_region_sums``."""
         p, nf = self.npairs, sum(self.rank)
@@ -347,7 +353,7 @@ class FastCost:
         """(cost, gain) [nodes, len(rows)] of the entries ``rows`` from the packed Gram
         g [nodes, pairs]: S = coefficients @ Gram per form, then runtime's normalized cost
         1 - S_ab^2 / (S_aa S_bb); a black window (S_aa S_bb = 0): cost 1, gain NaN."""
-        s_aa, s_bb, s_ab = (g[:, sl] @ c[rows].T for c, sl in self.forms)
+        s_aa, s_bb, s_ab = (g[:, sl].astype(np.float64) @ c[rows].T for c, sl in self.forms)
         return _cost(s_aa, s_bb, s_ab)
 
     def _band(self, x, j0: int, j1: int):
@@ -367,8 +373,8 @@ class FastCost:
         peak = cc.max(axis=1)
         cost, gain = self._windows(g, first)
         with np.errstate(divide="ignore", invalid="ignore"):
-            mean = g[:, -2] / self.m**2
-            c2 = np.maximum(g[:, -1] / self.m**2 - mean**2, 0.0) / mean**2
+            mean, mean2 = (g[:, -2:].astype(np.float64) / self.m**2).T
+            c2 = np.maximum(mean2 - mean**2, 0.0) / mean**2
         c2 = np.where(np.isfinite(c2), c2, 0.0)
         shape = (j1 - j0, gx)
         return (cost.T.reshape((L,) + shape), gain.T.reshape((L,) + shape),

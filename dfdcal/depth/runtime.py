@@ -1229,8 +1229,10 @@ class DepthEstimator:
     ``mode="exact"`` computes the cost of eq. (72) at every pixel (module docstring; what
     ``estimate_depth`` returns). ``mode="fast"`` (dfdcal/depth/fast.py) approximates it
     with a low-rank kernel basis and windows every ``stride`` pixels, interpolated: the
-    same entry at >= 99 % of the confident pixels (tests/depth/test_fast.py), ~10x faster
-    (docs/runtime-speed.md). Parameters are those of ``estimate_depth``, plus
+    same entry at >= 99 % of the confident pixels (tests/depth/test_fast.py), an order of
+    magnitude faster (docs/runtime-speed.md). ``estimate_many`` runs a stream of pairs, a
+    pair per thread (the throughput of a batch). Parameters are those of
+    ``estimate_depth``, plus
 
     shape : (H, W)
         The image size every pair must have.
@@ -1295,7 +1297,7 @@ class DepthEstimator:
             yield result
 
     def _results(self, pairs):
-        if self.mode != "fast" or self._threads == 1:
+        if self.mode != "fast":
             yield from (self.estimate(i1, i2) for i1, i2 in pairs)
             return
         # One BLAS limit over the whole batch: toggling it between maps wakes BLAS's threads.

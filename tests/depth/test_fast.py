@@ -146,3 +146,49 @@ def test_weighted_basis_reaches_its_tolerance(reference_table):
         errs.append(err / np.linalg.norm(h))
     assert ranks[0] < ranks[1] < h.shape[0]
     assert errs[1] < errs[0] < 0.5
+
+
+def test_coarse_to_fine_search_finds_the_full_search_minimum(reference_table):
+    """The cost is smooth in the entry index, one basin over many entries where the scene
+    has texture: every COARSE_STEP-th entry finds the basin and the window around it the
+    minimum, so the argmin over all K entries is the same at every confident node. Only
+    the runner-up of the uniqueness is coarser (a second basin's minimum from the coarse
+    entries), so the pixels kept agree up to threshold ties."""
+    i1, i2 = _pair("slanted", (300, 420), 7, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    est = runtime.DepthEstimator(reference_table, i1.shape, threads=1)
+    f = est._fast
+    assert f.L < f.K                                 # the window is a real subset here
+
+    def search(nodes, outside):
+        m = runtime._minimum(nodes.cost, nodes.gain, outside=outside)
+        conf = runtime._confidence(m, nodes.contrast2, f.K, est.contrast, est.sharpness)
+        return m.entry + nodes.first, m.index + nodes.first, conf >= est.threshold
+
+    nodes = f.cost(i1, i2)
+    entry, index, kept = search(nodes, (nodes.other, nodes.peak))
+    f.L, f.coarse = f.K, np.arange(f.K)              # every entry: the full search
+    full = f.cost(i1, i2)
+    assert np.all(full.first == 0)
+    entry_full, index_full, kept_full = search(full, None)
+    assert kept_full.mean() > 0.5
+    assert np.array_equal(entry[kept_full], entry_full[kept_full])
+    assert np.allclose(index[kept_full], index_full[kept_full], atol=1e-6)
+    assert np.mean(kept == kept_full) >= 0.999
+
+
+def test_estimate_many_gives_each_pair_its_estimate_in_order():
+    """Pairs run concurrently (one thread each) give the maps of one estimate per pair, in
+    the order given, from a generator; the thread count changes only the float32 rounding
+    of the window sums (~1e-5 entries; 1e-3 is 200x below the 0.2 entries promised)."""
+    table = _small_table()
+    pairs = [T.slanted_pair(shape=(90, 150), seed=s)[:2] for s in (1, 2, 3)]
+    est = runtime.DepthEstimator(table, (90, 150), "ratio", T.WINDOW, threads=2)
+    calls = []
+    results = list(est.estimate_many((p for p in pairs), progress=lambda *a: calls.append(a),
+                                     total=len(pairs)))
+    assert calls == [(1, 3, "pairs"), (2, 3, "pairs"), (3, 3, "pairs")]
+    for (i1, i2), got in zip(pairs, results):
+        want = est.estimate(i1, i2)
+        assert np.allclose(got.index, want.index, atol=1e-3, equal_nan=True)
+        assert np.mean(got.entry == want.entry) > 0.999
+    assert not np.allclose(results[0].index, results[1].index, equal_nan=True)
