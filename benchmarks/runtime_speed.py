@@ -98,25 +98,25 @@ def peak_memory(fn):
 
 def fast_steps(est, i1, i2, repeat):
     """Median CPU seconds of the fast mode's steps on one thread (one map): FFTs and the
-    cell layout, per-cell products and region sums, the coarse-to-fine search (quadratic
-    forms, costs), and the rest (minimum, confidence, interpolation, outputs)."""
+    cell layout, per-cell products, region sums and the coarse-to-fine search, and the
+    rest (minimum, confidence, interpolation, outputs)."""
     f = est._fast
-    steps = {"features": [], "gram": [], "search": [], "rest": []}
+    steps = {"features": [], "cells": [], "search": [], "rest": []}
     with runtime._OneBlasThread():
         for _ in range(repeat):
             c = time.process_time()
             x = f._features(i1, i2, 1)
             t_feat = time.process_time() - c
             c = time.process_time()
-            f.gram(x, f.ng)
-            t_gram = time.process_time() - c
+            f.cells(x)
+            t_cells = time.process_time() - c
             c = time.process_time()
             f._band(x, 0, f.ng[0])
             t_band = time.process_time() - c
             c = time.process_time()
             est._estimate(i1, i2, None, 1)
             t_all = time.process_time() - c
-            for key, v in (("features", t_feat), ("gram", t_gram), ("search", t_band - t_gram),
+            for key, v in (("features", t_feat), ("cells", t_cells), ("search", t_band - t_cells),
                            ("rest", t_all - t_feat - t_band)):
                 steps[key].append(v)
     return {key: float(np.median(v)) for key, v in steps.items()}
@@ -346,8 +346,9 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         "|---|---|---|",
     ]
     labels = {"features": "FFTs (2 forward, R1 + R2 inverse, float32) and the cell layout",
-              "gram": "per-cell products (einsum) and region sums (float32)",
-              "search": "quadratic forms and costs, coarse entries then the window (float64)",
+              "cells": "per-cell products (einsum, float32)",
+              "search": "region sums (float32), quadratic forms and costs of the coarse "
+                        "entries then the window (float64)",
               "rest": "minimum, confidence, interpolation to every pixel, outputs"}
     for key, label in labels.items():
         lines.append(f"| {label} | {1e3 * steps[key]:.0f} | "

@@ -47,9 +47,10 @@ COARSE_STEP = 4
 #: Cells per chunk of the per-cell products: the temporaries (s^2 x features x chunk
 #: float32, ~4 MB) stay in cache; not a power of two (cache-set aliasing of the rows).
 CHUNK_CELLS = 9000
-#: Node rows between restarts of the running sums down the rows (``_region_sums``): bounds
-#: their float32 rounding to that of ~2 x 32 additions.
-RESTART_ROWS = 32
+#: Node rows per chunk of the region sums and the search (``FastCost._band``): the chunk's
+#: Gram matrices (~3 MB) stay in cache, and the running sums down the rows restart at
+#: each chunk, which bounds their float32 rounding to that of ~2 x 32 additions.
+CHUNK_ROWS = 32
 
 
 def _weight2(shape_fft, other: np.ndarray | None, rfft2) -> np.ndarray:
@@ -118,20 +119,20 @@ def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
     is not a whole number of cells (``partial`` not None), the first r rows and columns of
     the next cells: then ``cells`` holds [whole cells | their first r columns] and
     ``partial`` [their first r rows | first r x r corner] along the channel axis. Down the
-    rows a running sum (two additions per node row, restarted every RESTART_ROWS rows),
-    along a row ``_sliding``, one node row at a time so the temporaries stay in cache.
+    rows a running sum (two additions per node row), along a row ``_sliding``, one node
+    row at a time so the temporaries stay in cache.
 
-    float32 throughout: every sum is of at most q + 2 RESTART_ROWS terms of one sign or
-    magnitude (no prefix sums to cancel), ~1e-6 of the region; a Gram matrix that close
-    gives the same costs (the quadratic forms are float64; docs/runtime-speed.md)."""
+    float32 throughout: with gy <= CHUNK_ROWS every sum is of at most q + 2 CHUNK_ROWS
+    terms of one sign or magnitude (no prefix sums to cancel), ~1e-6 of the region; a Gram
+    matrix that close gives the same costs (the quadratic forms are float64;
+    docs/runtime-speed.md)."""
     gy, gx = ng
     n = cells.shape[1] // (2 if partial is not None else 1)
     out = np.empty((gy, gx, n), np.float32)
     row = np.empty((n, gx), np.float32)
+    run = cells[:q].sum(axis=0)
     for j in range(gy):
-        if j % RESTART_ROWS == 0:
-            run = cells[j:j + q].sum(axis=0)
-        else:
+        if j:
             run += cells[j + q - 1]
             run -= cells[j - 1]
         down = run if partial is None else run + partial[j + q]
@@ -330,11 +331,10 @@ class FastCost:
             out[:, :need[0], w:need[1]] = out[:, :need[0], 2 * w - need[1] - 1:w - 1][..., ::-1]
         return out
 
-    def gram(self, x: np.ndarray, ng: tuple[int, int]) -> np.ndarray:
-        """Packed local Gram matrices, then the sums of image 2's centre t and t^2,
-        [gy, gx, pairs + 2] float32, over the compared regions of the first ng nodes of the
-        cells x (``_features``): per-cell products (``_cell_products``), then
-        ``_region_sums``."""
+    def cells(self, x: np.ndarray):
+        """Per-cell sums of the cells x (``_features``) for ``_region_sums``: (cells,
+        partial) [cell rows, channels, cell cols] float32 (partial None when r = 0), the
+        channels the packed Gram pairs then the sums of image 2's centre t and t^2."""
         p, nf = self.npairs, sum(self.rank)
         ncy, ncx = x.shape[3:]
         width = p + 2
@@ -347,7 +347,7 @@ class FastCost:
             t = x[pixels][:, :, nf].reshape(-1, ncy, ncx)
             o[:, base + p] = t.sum(axis=0)
             o[:, base + p + 1] = np.einsum("pyx,pyx->yx", t, t)
-        return _region_sums(cells, partial, self.q, ng)
+        return cells, partial
 
     def _quad(self, g: np.ndarray, rows: np.ndarray | slice):
         """(cost, gain) [nodes, len(rows)] of the entries ``rows`` from the packed Gram
@@ -357,9 +357,23 @@ class FastCost:
         return _cost(s_aa, s_bb, s_ab)
 
     def _band(self, x, j0: int, j1: int):
-        """NodeCosts fields of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q)."""
-        gx = self.ng[1]
-        G = self.gram(x[..., j0:min(j1 + self.q + 1, x.shape[3]), :], (j1 - j0, gx))
+        """NodeCosts fields of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q): per-cell
+        sums once, then region sums and search CHUNK_ROWS node rows at a time (in cache)."""
+        cells, partial = self.cells(x[..., j0:min(j1 + self.q + 1, x.shape[3]), :])
+        parts = []
+        for c0 in range(0, j1 - j0, CHUNK_ROWS):
+            c1 = min(c0 + CHUNK_ROWS, j1 - j0)
+            sel = np.s_[c0:c1 + self.q + 1]
+            G = _region_sums(cells[sel], None if partial is None else partial[sel], self.q,
+                             (c1 - c0, self.ng[1]))
+            parts.append(self._search(G))
+        axes = (1, 1, 0, 0, 0, 0)
+        return tuple(np.concatenate(p, axis=a) for p, a in zip(zip(*parts), axes))
+
+    def _search(self, G: np.ndarray) -> tuple:
+        """NodeCosts fields of the nodes [rows, gx] of the region sums G: the coarse entries,
+        their runner-up and peak, the window around the coarse minimum, the contrast."""
+        shape = G.shape[:2]
         g = G.reshape(-1, G.shape[-1])
         K, L, coarse = self.K, self.L, self.coarse
         cc, _ = self._quad(g, coarse)
@@ -376,7 +390,6 @@ class FastCost:
             mean, mean2 = (g[:, -2:].astype(np.float64) / self.m**2).T
             c2 = np.maximum(mean2 - mean**2, 0.0) / mean**2
         c2 = np.where(np.isfinite(c2), c2, 0.0)
-        shape = (j1 - j0, gx)
         return (cost.T.reshape((L,) + shape), gain.T.reshape((L,) + shape),
                 first.reshape(shape), other.reshape(shape), peak.reshape(shape),
                 c2.reshape(shape))
