@@ -353,7 +353,7 @@ class FastCost:
         """(cost, gain) [nodes, len(rows)] of the entries ``rows`` from the packed Gram
         g [nodes, pairs]: S = coefficients @ Gram per form, then runtime's normalized cost
         1 - S_ab^2 / (S_aa S_bb); a black window (S_aa S_bb = 0): cost 1, gain NaN."""
-        s_aa, s_bb, s_ab = (g[:, sl].astype(np.float64) @ c[rows].T for c, sl in self.forms)
+        s_aa, s_bb, s_ab = (g[:, sl] @ c[rows].T for c, sl in self.forms)
         return _cost(s_aa, s_bb, s_ab)
 
     def _band(self, x, j0: int, j1: int):
@@ -374,7 +374,7 @@ class FastCost:
         """NodeCosts fields of the nodes [rows, gx] of the region sums G: the coarse entries,
         their runner-up and peak, the window around the coarse minimum, the contrast."""
         shape = G.shape[:2]
-        g = G.reshape(-1, G.shape[-1])
+        g = G.reshape(-1, G.shape[-1]).astype(np.float64)   # quadratic forms in float64
         K, L, coarse = self.K, self.L, self.coarse
         cc, _ = self._quad(g, coarse)
         centre = coarse[np.argmin(cc, axis=1)]
@@ -387,7 +387,7 @@ class FastCost:
         peak = cc.max(axis=1)
         cost, gain = self._windows(g, first)
         with np.errstate(divide="ignore", invalid="ignore"):
-            mean, mean2 = (g[:, -2:].astype(np.float64) / self.m**2).T
+            mean, mean2 = (g[:, -2:] / self.m**2).T
             c2 = np.maximum(mean2 - mean**2, 0.0) / mean**2
         c2 = np.where(np.isfinite(c2), c2, 0.0)
         return (cost.T.reshape((L,) + shape), gain.T.reshape((L,) + shape),

@@ -192,3 +192,30 @@ def test_estimate_many_gives_each_pair_its_estimate_in_order():
         assert np.allclose(got.index, want.index, atol=1e-2, equal_nan=True)
         assert np.mean(got.entry == want.entry) > 0.999
     assert not np.allclose(results[0].index, results[1].index, equal_nan=True)
+
+
+@pytest.mark.parametrize("r", [0, 1])
+def test_cell_products_are_the_packed_pairs_of_the_quadratic_forms(r):
+    """Per-cell sums of the feature products, in the packed order of FastCost.pairs (the
+    order the quadratic forms read), over whole cells and, for a compared region that is
+    not a whole number of cells (r > 0), over the first r columns, rows and corner."""
+    s, ranks, shape = 3, (3, 2), (4, 5)
+    x = np.random.default_rng(0).random((s, s, sum(ranks)) + shape).astype(np.float32)
+    f = fast.FastCost.__new__(fast.FastCost)
+    f.K, f.rank = 6, ranks
+    f.coef1, f.coef2 = np.ones((f.K, ranks[0])), np.ones((f.K, ranks[1]))
+    f._forms()
+    n = f.npairs
+    cells = np.zeros((shape[0], 2 * n if r else n, shape[1]), np.float32)
+    partial = np.zeros_like(cells) if r else None
+    parts = fast._cell_parts(r, (cells, partial) if r else cells)
+    fast._cell_products(x, parts, ranks, chunk=3)           # two chunks of cell rows
+    pixels = {"whole": np.s_[:, :], "cols": np.s_[:, :r], "rows": np.s_[:r, :],
+              "corner": np.s_[:r, :r]}
+    where = {"whole": (cells, 0), "cols": (cells, n), "rows": (partial, 0),
+             "corner": (partial, n)}
+    for part in (("whole", "cols", "rows", "corner") if r else ("whole",)):
+        out, base = where[part]
+        for c, (a, b) in enumerate(zip(*f.pairs)):
+            want = (x[:, :, a] * x[:, :, b])[pixels[part]].sum(axis=(0, 1))
+            np.testing.assert_allclose(out[:, base + c], want, rtol=1e-5)
