@@ -371,6 +371,8 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         "  agreement as float64 (99.50 %, 0.0016 %); float32 *prefix* sums did not;",
         "- kept: BLAS on one thread (threadpoolctl) during the fast mode: with OpenBLAS's",
         "  threads its many small products took 4x the CPU time under load;",
+        "- kept: region sums and search 32 node rows at a time (the Gram matrices of a chunk",
+        "  stay in cache; less memory, about the same CPU time);",
         "- dropped: stride 4 (the interpolation alone, on the exact index, keeps the entry at",
         "  99.26 % against 99.63 % at stride 3; cubic interpolation of the cost volume instead",
         "  of the index is no better: 99.69 % / 99.30 %): the fields have structure at the",

@@ -98,16 +98,17 @@ def _sliding(a: np.ndarray, q: int, n: int, out: np.ndarray) -> None:
         prev = spans[top]
         spans[2 * top] = prev[:, :-top] + prev[:, top:]
         top *= 2
-    off, started = 0, False
+    terms, off = [], 0
     for size in sorted(spans, reverse=True):
         if q & size:
-            part = spans[size][:, off:off + n]
-            if started:
-                out += part
-            else:
-                np.copyto(out, part)
-                started = True
+            terms.append(spans[size][:, off:off + n])
             off += size
+    if len(terms) == 1:
+        np.copyto(out, terms[0])
+        return
+    np.add(terms[0], terms[1], out=out)
+    for part in terms[2:]:
+        out += part
 
 
 def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
