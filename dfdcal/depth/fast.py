@@ -294,26 +294,32 @@ class FastCost:
                        slice(na + nb, na + nb + r1 * r2)))
         self.npairs = len(self.pairs[0])
 
-    def _features(self, i1, i2, threads: int | None = None) -> np.ndarray:
+    def _features(self, i1, i2, threads: int = 1) -> np.ndarray:
         """[s, s, R1 + R2 + 1, cell rows, cell cols] float32: the basis responses of image 1
         (and 2) on the valid region, then image 2's centre region (for the contrast), padded
-        to whole cells (``_pad``), the pixels of each cell first."""
+        to whole cells (``_pad``), the pixels of each cell first. The inverse FFTs and the
+        copies of the two stacks run in ``threads`` threads."""
         H, W = self.shape
         k, s = self.k, self.s
         f = self.rfft2(np.stack([i1, i2]).astype(np.float32), self.fft_shape, threads)
-        valid = np.s_[:, k - 1:H, k - 1:W]
         centre = i2[None, k // 2:H - k // 2, k // 2:W - k // 2]
-        parts = [self.irfft2(self.spec1 * f[0], self.fft_shape, threads)[valid],
-                 centre if self.spec2 is None else
-                 self.irfft2(self.spec2 * f[1], self.fft_shape, threads)[valid], centre]
-        nf = sum(len(p) for p in parts)
+        stacks = [(self.spec1, 0), (self.spec2, 1)]
+        sizes = [self.rank[0], self.rank[1], 1]
         cy, cx = ((g + self.q) for g in self.ng)
-        x = np.empty((s, s, nf, cy, cx), np.float32)
+        x = np.empty((s, s, sum(sizes), cy, cx), np.float32)
         view = x.transpose(2, 3, 0, 4, 1)                   # [nf, cy, s, cx, s] = pixels
-        f0 = 0
-        for p in parts:
-            view[f0:f0 + len(p)] = self._pad(p).reshape(len(p), cy, s, cx, s)
-            f0 += len(p)
+        starts = np.cumsum([0] + sizes)
+
+        def fill(part):
+            if part < 2 and stacks[part][0] is not None:
+                spec, image = stacks[part]
+                out = self.irfft2(spec * f[image], self.fft_shape, 1)[:, k - 1:H, k - 1:W]
+            else:
+                out = centre              # ratio: image 2 itself is the B side; the contrast
+            view[starts[part]:starts[part + 1]] = self._pad(out).reshape(len(out), cy, s, cx, s)
+
+        with ThreadPoolExecutor(max(1, min(threads, 3))) as pool:
+            list(pool.map(fill, range(3)))
         return x
 
     def _pad(self, x: np.ndarray) -> np.ndarray:

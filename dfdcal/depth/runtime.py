@@ -1361,13 +1361,22 @@ class DepthEstimator:
         f, K, h0 = self._fast, self.table.entries, self.window // 2
         with _OneBlasThread():
             nodes = f.cost(i1, i2, threads)
-        m = _minimum(nodes.cost, nodes.gain, outside=(nodes.other, nodes.peak))
-        conf = _confidence(m, nodes.contrast2, K, self.contrast, self.sharpness)
+
+        def fields(rows):           # minimum and confidence of a block of node rows
+            m = _minimum(nodes.cost[:, rows], nodes.gain[:, rows],
+                         outside=(nodes.other[rows], nodes.peak[rows]))
+            conf = _confidence(m, nodes.contrast2[rows], K, self.contrast, self.sharpness)
+            return m.index + nodes.first[rows], m.cost, m.gain, conf
+
+        blocks = np.array_split(np.arange(f.ng[0]), threads)
+        with ThreadPoolExecutor(threads) as pool:
+            parts = list(pool.map(lambda b: fields(slice(b[0], b[-1] + 1)), blocks))
+            grids = [np.concatenate(p) for p in zip(*parts)]
+            up = list(pool.map(lambda g: _fast_module().upsample(g, f.s, f.nout), grids))
         dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
-        up = lambda g: _fast_module().upsample(g, f.s, f.nout)  # noqa: E731
-        out["index"][dst] = np.clip(up(m.index + nodes.first), 0.0, K - 1.0)
-        out["cost"][dst], out["gain"][dst] = up(m.cost), up(m.gain)
-        out["confidence"][dst] = np.clip(up(conf), 0.0, 1.0)
+        out["index"][dst] = np.clip(up[0], 0.0, K - 1.0)
+        out["cost"][dst], out["gain"][dst] = up[1], up[2]
+        out["confidence"][dst] = np.clip(up[3], 0.0, 1.0)
         entry = np.full(self.shape, -1, np.intp)
         entry[dst] = np.rint(out["index"][dst]).astype(np.intp)
         return (entry == 0) | (entry == K - 1), entry
