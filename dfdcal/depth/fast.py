@@ -374,8 +374,7 @@ class FastCost:
             G = _region_sums(cells[sel], None if partial is None else partial[sel], self.q,
                              (c1 - c0, self.ng[1]))
             parts.append(self._search(G))
-        axes = (1, 1, 0, 0, 0, 0)
-        return tuple(np.concatenate(p, axis=a) for p, a in zip(zip(*parts), axes))
+        return _join_rows(parts)
 
     def _search(self, G: np.ndarray) -> tuple:
         """NodeCosts fields of the nodes [rows, gx] of the region sums G: the coarse entries,
@@ -427,8 +426,14 @@ class FastCost:
         else:
             with ThreadPoolExecutor(len(edges) - 1) as pool:
                 parts = list(pool.map(run, range(len(edges) - 1)))
-        axes = (1, 1, 0, 0, 0, 0)
-        return NodeCosts(*(np.concatenate(p, axis=a) for p, a in zip(zip(*parts), axes)))
+        return NodeCosts(*_join_rows(parts))
+
+
+def _join_rows(parts) -> tuple:
+    """The NodeCosts fields of consecutive blocks of node rows, joined (``cost`` and
+    ``gain`` have the window's entries first)."""
+    axes = (1, 1, 0, 0, 0, 0)
+    return tuple(np.concatenate(p, axis=a) for p, a in zip(zip(*parts), axes))
 
 
 def _cost(s_aa, s_bb, s_ab):
