@@ -357,10 +357,11 @@ class FastCost:
         return cells, partial
 
     def _quad(self, g: np.ndarray, rows: np.ndarray | slice):
-        """(cost, gain) [nodes, len(rows)] of the entries ``rows`` from the packed Gram
+        """(cost, gain) [len(rows), nodes] of the entries ``rows`` from the packed Gram
         g [nodes, pairs]: S = coefficients @ Gram per form, then runtime's normalized cost
-        1 - S_ab^2 / (S_aa S_bb); a black window (S_aa S_bb = 0): cost 1, gain NaN."""
-        s_aa, s_bb, s_ab = (g[:, sl] @ c[rows].T for c, sl in self.forms)
+        1 - S_ab^2 / (S_aa S_bb); a black window (S_aa S_bb = 0): cost 1, gain NaN. Entries
+        first, so that the reductions over them are along whole rows of nodes."""
+        s_aa, s_bb, s_ab = (c[rows] @ g[:, sl].T for c, sl in self.forms)
         return _cost(s_aa, s_bb, s_ab)
 
     def _band(self, x, j0: int, j1: int):
@@ -383,37 +384,39 @@ class FastCost:
         g = G.reshape(-1, G.shape[-1]).astype(np.float64)   # quadratic forms in float64
         K, L, coarse = self.K, self.L, self.coarse
         cc, _ = self._quad(g, coarse)
-        centre = coarse[np.argmin(cc, axis=1)]
+        centre = coarse[np.argmin(cc, axis=0)]
         first = np.clip(centre - COARSE_STEP, 0, K - L)
         local = np.ones(cc.shape, bool)
-        np.less_equal(cc[:, 1:], cc[:, :-1], out=local[:, 1:])
-        local[:, :-1] &= cc[:, :-1] <= cc[:, 1:]
-        local &= (coarse < first[:, None]) | (coarse >= first[:, None] + L)
-        other = np.where(local, cc, np.inf).min(axis=1)
-        peak = cc.max(axis=1)
+        np.less_equal(cc[1:], cc[:-1], out=local[1:])
+        local[:-1] &= cc[:-1] <= cc[1:]
+        local &= (coarse[:, None] < first) | (coarse[:, None] >= first + L)
+        other = np.where(local, cc, np.inf).min(axis=0)
+        peak = cc.max(axis=0)
         cost, gain = self._windows(g, first)
         with np.errstate(divide="ignore", invalid="ignore"):
             mean, mean2 = (g[:, -2:] / self.m**2).T
             c2 = np.maximum(mean2 - mean**2, 0.0) / mean**2
         c2 = np.where(np.isfinite(c2), c2, 0.0)
-        return (cost.T.reshape((L,) + shape), gain.T.reshape((L,) + shape),
+        return (cost.reshape((L,) + shape), gain.reshape((L,) + shape),
                 first.reshape(shape), other.reshape(shape), peak.reshape(shape),
                 c2.reshape(shape))
 
     def _windows(self, g: np.ndarray, first: np.ndarray):
-        """(cost, gain) [nodes, L] of the entries first .. first + L - 1 of every node: the
+        """(cost, gain) [L, nodes] of the entries first .. first + L - 1 of every node: the
         nodes grouped by their first entry, one matrix product per group and form."""
         if self.L == self.K:
             return self._quad(g, slice(None))
         order = np.argsort(first, kind="stable")
         gs = g[order]
         bounds = np.searchsorted(first[order], np.arange(self.K - self.L + 2))
-        cost = np.empty((len(first), self.L))
-        gain = np.empty((len(first), self.L))
+        cost = np.empty((self.L, len(first)))
+        gain = np.empty((self.L, len(first)))
         for e in np.flatnonzero(np.diff(bounds)):
             a, b = bounds[e], bounds[e + 1]
-            cost[order[a:b]], gain[order[a:b]] = self._quad(gs[a:b], slice(e, e + self.L))
-        return cost, gain
+            cost[:, a:b], gain[:, a:b] = self._quad(gs[a:b], slice(e, e + self.L))
+        unsorted = np.empty_like(order)
+        unsorted[order] = np.arange(len(order))
+        return cost[:, unsorted], gain[:, unsorted]
 
     def cost(self, i1, i2, threads: int = 1) -> NodeCosts:
         """The NodeCosts of one pair; the node rows are split between ``threads`` threads
