@@ -1368,7 +1368,7 @@ class DepthEstimator:
             conf = _confidence(m, nodes.contrast2[rows], K, self.contrast, self.sharpness)
             return m.index + nodes.first[rows], m.cost, m.gain, conf
 
-        blocks = np.array_split(np.arange(f.ng[0]), threads)
+        blocks = np.array_split(np.arange(f.ng[0]), min(threads, f.ng[0]))
         with ThreadPoolExecutor(threads) as pool:
             parts = list(pool.map(lambda b: fields(slice(b[0], b[-1] + 1)), blocks))
             grids = [np.concatenate(p) for p in zip(*parts)]

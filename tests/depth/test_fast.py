@@ -231,3 +231,15 @@ def test_sliding_sums_are_window_sums(q):
     fast._sliding(a, q, n, out)
     want = np.stack([a[:, i:i + q].sum(axis=1, dtype=np.float64) for i in range(n)], axis=1)
     np.testing.assert_allclose(out, want, rtol=1e-6)
+
+
+def test_more_threads_than_node_rows(reference_table):
+    """An image only a few windows tall, split between more threads than it has node rows,
+    gives the one-thread result (to the float32 rounding of the window sums)."""
+    i1, i2 = _pair("slanted", (115, 140), 2, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    one = runtime.DepthEstimator(reference_table, i1.shape, threads=1)
+    many = runtime.DepthEstimator(reference_table, i1.shape, threads=8)
+    assert many._fast.ng[0] < 8
+    a, b = one.estimate(i1, i2), many.estimate(i1, i2)
+    assert np.isfinite(a.index).any()
+    np.testing.assert_allclose(b.index, a.index, atol=1e-2, equal_nan=True)
