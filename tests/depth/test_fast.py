@@ -51,11 +51,13 @@ def reference_table():
     return runtime.load_table(REFERENCE_TABLE)
 
 
-@pytest.mark.parametrize("kind,seed", [("slanted", 3), ("step", 4)])
-def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed):
+@pytest.mark.parametrize("kind,seed,window", [("slanted", 3, None), ("step", 4, None),
+                                              ("slanted", 6, 121)])
+def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed, window):
     """64 entries, blur equalization, the default window, a scene through the lens the
     reference table describes (not the one the fast mode's defaults were chosen on: other
-    seeds, and the step scene's occlusion edge)."""
+    seeds, and the step scene's occlusion edge); window 121, whose 67-px compared region
+    is not a whole number of 3-px cells (the partial cells of fast._region_sums)."""
     shape = (300, 420)
     i1, i2 = _pair(kind, shape, seed, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
     # The step's edge band: pixels whose compared region (N - k + 1 = 57 px) holds both
@@ -65,7 +67,8 @@ def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed):
         half = (runtime.default_window(reference_table, "equalize") - reference_table.h2.shape[-1]
                 + 1) // 2
         band = np.broadcast_to(np.abs(np.arange(shape[1]) - shape[1] // 2) <= half, shape)
-    same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, exclude=band)
+    same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, window=window,
+                                             exclude=band)
     assert same >= SAME_ENTRY, same
     assert rms <= DEPTH_RMS, rms
     assert kept >= 0.98, kept                   # the confidence keeps the same pixels
@@ -143,3 +146,100 @@ def test_weighted_basis_reaches_its_tolerance(reference_table):
         errs.append(err / np.linalg.norm(h))
     assert ranks[0] < ranks[1] < h.shape[0]
     assert errs[1] < errs[0] < 0.5
+
+
+def test_coarse_to_fine_search_finds_the_full_search_minimum(reference_table):
+    """The cost is smooth in the entry index, one basin over many entries where the scene
+    has texture: every COARSE_STEP-th entry finds the basin and the window around it the
+    minimum, so the argmin over all K entries is the same at every confident node. Only
+    the runner-up of the uniqueness is coarser (a second basin's minimum from the coarse
+    entries), so the pixels kept agree up to threshold ties."""
+    i1, i2 = _pair("slanted", (300, 420), 7, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    est = runtime.DepthEstimator(reference_table, i1.shape, threads=1)
+    f = est._fast
+    assert f.L < f.K                                 # the window is a real subset here
+
+    def search(nodes, outside):
+        m = runtime._minimum(nodes.cost, nodes.gain, outside=outside)
+        conf = runtime._confidence(m, nodes.contrast2, f.K, est.contrast, est.sharpness)
+        return m.entry + nodes.first, m.index + nodes.first, conf >= est.threshold
+
+    nodes = f.cost(i1, i2)
+    entry, index, kept = search(nodes, (nodes.other, nodes.peak))
+    f.L, f.coarse = f.K, np.arange(f.K)              # every entry: the full search
+    full = f.cost(i1, i2)
+    assert np.all(full.first == 0)
+    entry_full, index_full, kept_full = search(full, None)
+    assert kept_full.mean() > 0.5
+    assert np.array_equal(entry[kept_full], entry_full[kept_full])
+    assert np.allclose(index[kept_full], index_full[kept_full], atol=1e-6)
+    assert np.mean(kept == kept_full) >= 0.999
+
+
+def test_estimate_many_gives_each_pair_its_estimate_in_order():
+    """Pairs run concurrently (one thread each) give the maps of one estimate per pair, in
+    the order given, from a generator; the thread count changes only the float32 rounding
+    of the window sums (~1e-5 entries; 1e-2 is 20x below the 0.2 entries promised)."""
+    table = _small_table()
+    pairs = [T.slanted_pair(shape=(90, 150), seed=s)[:2] for s in (1, 2, 3)]
+    est = runtime.DepthEstimator(table, (90, 150), "ratio", T.WINDOW, threads=2)
+    calls = []
+    results = list(est.estimate_many((p for p in pairs), progress=lambda *a: calls.append(a),
+                                     total=len(pairs)))
+    assert calls == [(1, 3, "pairs"), (2, 3, "pairs"), (3, 3, "pairs")]
+    for (i1, i2), got in zip(pairs, results):
+        want = est.estimate(i1, i2)
+        assert np.allclose(got.index, want.index, atol=1e-2, equal_nan=True)
+        assert np.mean(got.entry == want.entry) > 0.999
+    assert not np.allclose(results[0].index, results[1].index, equal_nan=True)
+
+
+@pytest.mark.parametrize("r", [0, 1])
+def test_cell_products_are_the_packed_pairs_of_the_quadratic_forms(r):
+    """Per-cell sums of the feature products, in the packed order of FastCost.pairs (the
+    order the quadratic forms read), over whole cells and, for a compared region that is
+    not a whole number of cells (r > 0), over the first r columns, rows and corner."""
+    s, ranks, shape = 3, (3, 2), (4, 5)
+    x = np.random.default_rng(0).random((s, s, sum(ranks)) + shape).astype(np.float32)
+    f = fast.FastCost.__new__(fast.FastCost)
+    f.K, f.rank = 6, ranks
+    f.coef1, f.coef2 = np.ones((f.K, ranks[0])), np.ones((f.K, ranks[1]))
+    f._forms()
+    n = f.npairs
+    cells = np.zeros((shape[0], 2 * n if r else n, shape[1]), np.float32)
+    partial = np.zeros_like(cells) if r else None
+    parts = fast._cell_parts(r, (cells, partial) if r else cells)
+    fast._cell_products(x, parts, ranks, chunk=3)           # two chunks of cell rows
+    pixels = {"whole": np.s_[:, :], "cols": np.s_[:, :r], "rows": np.s_[:r, :],
+              "corner": np.s_[:r, :r]}
+    where = {"whole": (cells, 0), "cols": (cells, n), "rows": (partial, 0),
+             "corner": (partial, n)}
+    for part in (("whole", "cols", "rows", "corner") if r else ("whole",)):
+        out, base = where[part]
+        for c, (a, b) in enumerate(zip(*f.pairs)):
+            want = (x[:, :, a] * x[:, :, b])[pixels[part]].sum(axis=(0, 1))
+            np.testing.assert_allclose(out[:, base + c], want, rtol=1e-5)
+
+
+@pytest.mark.parametrize("q", [1, 2, 3, 8, 19, 31])
+def test_sliding_sums_are_window_sums(q):
+    """The doubling of fast._sliding gives the sum of every q consecutive columns (float32:
+    to its rounding, a few 1e-7 of the sum)."""
+    a = np.random.default_rng(q).random((5, 60)).astype(np.float32)
+    n = a.shape[1] - q + 1
+    out = np.empty((5, n), np.float32)
+    fast._sliding(a, q, n, out)
+    want = np.stack([a[:, i:i + q].sum(axis=1, dtype=np.float64) for i in range(n)], axis=1)
+    np.testing.assert_allclose(out, want, rtol=1e-6)
+
+
+def test_more_threads_than_node_rows(reference_table):
+    """An image only a few windows tall, split between more threads than it has node rows,
+    gives the one-thread result (to the float32 rounding of the window sums)."""
+    i1, i2 = _pair("slanted", (115, 140), 2, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    one = runtime.DepthEstimator(reference_table, i1.shape, threads=1)
+    many = runtime.DepthEstimator(reference_table, i1.shape, threads=8)
+    assert many._fast.ng[0] < 8
+    a, b = one.estimate(i1, i2), many.estimate(i1, i2)
+    assert np.isfinite(a.index).any()
+    np.testing.assert_allclose(b.index, a.index, atol=1e-2, equal_nan=True)
