@@ -166,5 +166,6 @@ def _to_pixels(table, grid, misfit, cy, cx, s, shape, n) -> DepthResult:
     conf = np.isfinite(depth).astype(float)
     entry = np.where(np.isfinite(index), np.rint(np.nan_to_num(index)), -1).astype(np.intp)
     return DepthResult(depth=depth, confidence=conf, cost=cost, index=index, entry=entry,
-                       gain=np.full(shape, np.nan), at_end=at_end, method="inverse-filter",
-                       window=n, threshold=0.5)
+                       gain=np.full(shape, np.nan), at_end=at_end,
+                       partial=np.zeros(shape, bool),       # whole windows only
+                       method="inverse-filter", window=n, threshold=0.5)

@@ -23,6 +23,11 @@ blur-equalization form), each measured in docs/runtime-speed.md:
 3. **Stride.** Windows are evaluated every ``stride`` pixels (their regions are unions of
    cells); the compared regions of neighbours overlap by all but ``stride`` rows, so the
    fields are smooth and are interpolated (Keys cubic convolution) to every pixel.
+
+The compared region of a node is its whole N x N window intersected with the convolution
+domain (runtime.window_bounds): the features exist on the domain only, and the cells
+outside it -- where a window is cut by the image border -- are zero cells of the Gram sums,
+added per cell (no pixel work), so partial windows cost nothing extra.
 """
 
 from __future__ import annotations
@@ -158,16 +163,19 @@ class FastCost:
         self.k = kern1.shape[-1]
         self.K = kern1.shape[0]
         self.n, self.s = int(window), int(stride)
-        self.m = self.n - self.k + 1                        # compared region side
+        self.m = self.n                                     # compared region side (whole window)
         self.q, self.r = divmod(self.m, self.s)
         self.shape = tuple(shape)
         self.irfft2 = irfft2
         self.rfft2 = rfft2
         H, W = shape
         self.fft_shape = (fast_len(H), fast_len(W))
-        ny, nx = H - self.n + 1, W - self.n + 1             # valid output pixels
-        self.nout = (ny, nx)
-        self.ng = (-(-(ny - 1) // self.s) + 1, -(-(nx - 1) // self.s) + 1)
+        self.nout = (H, W)                                  # every pixel has a node near it
+        self.ng = (-(-(H - 1) // self.s) + 1, -(-(W - 1) // self.s) + 1)
+        # Node j's region starts at domain row j s - lead (window N // 2 above the pixel,
+        # domain k // 2 rows into the image): the features start `lead % s` zero rows
+        # before their first cell, and lead // s zero cells precede them (``_zero_cells``).
+        self.lead = self.n // 2 + self.k // 2
         self.coef1, basis1 = weighted_basis(kern1, other1, tol, rfft2)
         self.spec1 = rfft2(basis1, self.fft_shape).astype(np.complex64)
         if kern2 is None:
@@ -197,58 +205,83 @@ class FastCost:
                        slice(na + nb, None)))
 
     def _features(self, i1, i2) -> np.ndarray:
-        """[R1 + R2, rows, cols] float32: the basis responses of image 1 (and 2), valid
-        region, padded to whole cells (reflected past the last row: the last grid node)."""
+        """[R1 + R2, rows, cols] float32: the basis responses of image 1 (and 2) on the
+        convolution domain (valid region), placed on whole cells (``_pad``)."""
         H, W = self.shape
         k = self.k
         f1 = self.rfft2(i1.astype(np.float32), self.fft_shape)
         a = self.irfft2(self.spec1 * f1, self.fft_shape)[:, k - 1:H, k - 1:W]
         if self.spec2 is None:
-            b = i2[None, k // 2:H - k // 2, k // 2:W - k // 2].astype(np.float32)
+            b = i2[None, k // 2:H - (k - 1 - k // 2), k // 2:W - (k - 1 - k // 2)]
+            b = b.astype(np.float32)
         else:
             f2 = self.rfft2(i2.astype(np.float32), self.fft_shape)
             b = self.irfft2(self.spec2 * f2, self.fft_shape)[:, k - 1:H, k - 1:W]
         return self._pad(np.concatenate([a, b]))
 
     def _pad(self, x: np.ndarray) -> np.ndarray:
-        """Pad the last two axes to (ng + q) cells: rows past the data are reflected (the
-        last node's region extends up to s - 1 pixels past the image), the rest is zero."""
-        s, q = self.s, self.q
-        need = [(g - 1) * s + self.m for g in self.ng]
-        cells = [(g + q) * s for g in self.ng]
-        h, w = x.shape[-2:]
-        x = np.pad(x, ((0, 0), (0, max(0, need[0] - h)), (0, max(0, need[1] - w))), "reflect")
-        x = x[:, :min(need[0], x.shape[1]), :min(need[1], x.shape[2])]
-        out = np.zeros(x.shape[:1] + tuple(cells), np.float32)
-        out[:, :x.shape[1], :x.shape[2]] = x
+        """The domain features x [n, rows, cols] on whole cells of the node grid: lead % s
+        zero rows (columns) before them, zeros after them to a whole cell, at most the
+        (ng + q) - lead // s cells any region reaches (the rest is never compared)."""
+        s, off, z = self.s, self.lead % self.s, self.lead // self.s
+        cells = [max(0, min(-(-(off + v) // s), g + self.q - z))
+                 for v, g in zip(x.shape[-2:], self.ng)]
+        out = np.zeros(x.shape[:1] + tuple(c * s for c in cells), np.float32)
+        h, w = (max(0, min(v, c * s - off)) for v, c in zip(x.shape[-2:], cells))
+        out[:, off:off + h, off:off + w] = x[:, :h, :w]
         return out
 
-    def gram(self, feats: np.ndarray, ng: tuple[int, int] | None = None) -> np.ndarray:
-        """Packed local Gram matrices [gy, gx, pairs] (float64) over the compared regions of
-        the first ng nodes of ``feats`` (default all): per cell one batched matrix product
-        (pixels x features), then ``_region_sums``."""
+    def _zero_cells(self, cells: dict, c0: int, c1: int, data_rows: tuple[int, int]) -> dict:
+        """Per-cell sums of the data cells data_rows (feature cell rows) placed among the
+        node grid's cell rows c0 .. c1 - 1 and columns 0 .. gx + q - 1, zeros elsewhere:
+        the regions outside the convolution domain (module docstring)."""
+        z = self.lead // self.s
+        a, b = data_rows
+        before, after = (a + z - c0, c1 - (b + z)) if b > a else (c1 - c0, 0)
+        cols = self.ng[1] + self.q
+        out = {}
+        for key, v in cells.items():
+            right = cols - z - v.shape[1]
+            out[key] = np.pad(v, ((before, after), (z, right)) + ((0, 0),) * (v.ndim - 2))
+        return out
+
+    def _cell_rows(self, c0: int, c1: int, feats: np.ndarray) -> tuple[int, int]:
+        """The feature cell rows (a, b) that fall among node-grid cell rows c0 .. c1 - 1."""
+        z, n = self.lead // self.s, feats.shape[-2] // self.s
+        a = min(max(c0 - z, 0), n)
+        return a, max(a, min(c1 - z, n))
+
+    def gram(self, feats: np.ndarray, j0: int = 0, j1: int | None = None) -> np.ndarray:
+        """Packed local Gram matrices [j1 - j0, gx, pairs] (float64) over the compared regions
+        of the node rows j0 .. j1 - 1 (default all) of the padded features ``feats``: per
+        cell one batched matrix product (pixels x features), then ``_region_sums``."""
+        j1 = self.ng[0] if j1 is None else j1
+        a, b = self._cell_rows(j0, j1 + self.q, feats)
         cells = {}
-        for key, x in _blocks(feats, self.s, self.r).items():
+        for key, x in _blocks(feats[:, a * self.s:b * self.s], self.s, self.r).items():
             g = np.matmul(np.swapaxes(x, -1, -2), x)
             cells[key] = g.reshape(g.shape[:2] + (-1,))[..., self.flat_pairs]
-        return _region_sums(cells, self.q, self.r, ng or self.ng)
+        cells = self._zero_cells(cells, j0, j1 + self.q, (a, b))
+        return _region_sums(cells, self.q, self.r, (j1 - j0, self.ng[1]))
 
     def contrast2(self, i2: np.ndarray) -> np.ndarray:
         """Squared contrast var / mean^2 of image 2 over each grid node's compared region
         (the texture factor of the confidence)."""
         k, (H, W) = self.k, self.shape
-        c = self._pad(i2[None, k // 2:H - k // 2, k // 2:W - k // 2])
-        c = np.concatenate([c, c * c]).astype(np.float64)
+        c = i2[None, k // 2:H - (k - 1 - k // 2), k // 2:W - (k - 1 - k // 2)]
+        c = self._pad(np.concatenate([c, c * c, np.ones_like(c)])).astype(np.float64)
         cells = {key: v.sum(axis=2) for key, v in _blocks(c, self.s, self.r).items()}
-        s = _region_sums(cells, self.q, self.r, self.ng) / self.m**2
+        cells = self._zero_cells(cells, 0, self.ng[0] + self.q, (0, c.shape[-2] // self.s))
+        s = _region_sums(cells, self.q, self.r, self.ng)
         with np.errstate(divide="ignore", invalid="ignore"):
-            c2 = np.maximum(s[..., 1] - s[..., 0] ** 2, 0.0) / s[..., 0] ** 2
+            mean = s[..., 0] / s[..., 2]
+            c2 = np.maximum(s[..., 1] / s[..., 2] - mean**2, 0.0) / mean**2
         return np.where(np.isfinite(c2), c2, 0.0)
 
     def _cost_rows(self, feats, j0: int, j1: int):
         """(cost, gain) [K, j1 - j0, gx] of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q - 1)."""
-        s, gx = self.s, self.ng[1]
-        g = self.gram(feats[:, j0 * s:(j1 + self.q) * s], (j1 - j0, gx)).reshape((j1 - j0) * gx, -1)
+        gx = self.ng[1]
+        g = self.gram(feats, j0, j1).reshape((j1 - j0) * gx, -1)
         s_aa, s_bb, s_ab = ((c @ g[:, sl].T).reshape(self.K, j1 - j0, gx) for c, sl in self.forms)
         with np.errstate(divide="ignore", invalid="ignore"):
             gain = s_ab / s_aa

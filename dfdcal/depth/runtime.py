@@ -888,19 +888,31 @@ def load_table(path) -> Table:
 
 # --------------------------------------------------------------------------- cost volume
 
-def _box(x: np.ndarray, m: int) -> np.ndarray:
-    """Sums over all m x m windows of the last two axes ('valid'), by integral images
-    (float64 cumulative sums; one subtraction per axis, no temporaries)."""
+def window_bounds(size: int, window: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) [size] of every output pixel's compared rows along one axis, in rows of the
+    *convolution domain* (image row r + k // 2 for domain row r, r < size - k + 1).
+
+    The compared region of pixel p is its window, rows p - N//2 .. p - N//2 + N - 1,
+    intersected with the domain: the rows where a k x k convolution has its whole support
+    inside the image. Near the border the window is cut (a partial window; the data beyond
+    the image are unknown, so none are invented); lo == hi where nothing is left."""
+    p = np.arange(size) - window // 2 - k // 2
+    domain = size - k + 1
+    return np.clip(p, 0, domain), np.clip(p + window, 0, domain)
+
+
+def _box(x: np.ndarray, rows, cols) -> np.ndarray:
+    """Sums of x over the regions rows[0][i] .. rows[1][i] - 1, cols[0][j] .. cols[1][j] - 1
+    of its last two axes, for every (i, j): integral images (float64 cumulative sums) read
+    at the clipped region bounds, so a partial window costs the same as a whole one."""
     out = x
-    for axis in (x.ndim - 2, x.ndim - 1):
-        c = np.cumsum(out, axis=axis, dtype=np.float64)
-        shape = list(c.shape)
-        shape[axis] -= m - 1
-        out = np.empty(shape)
+    for axis, (lo, hi) in ((x.ndim - 2, rows), (x.ndim - 1, cols)):
+        shape = list(out.shape)
+        shape[axis] += 1
+        c = np.zeros(shape)
         lead = (slice(None),) * axis
-        out[lead + (0,)] = c[lead + (m - 1,)]
-        np.subtract(c[lead + (slice(m, None),)], c[lead + (slice(0, -m),)],
-                    out=out[lead + (slice(1, None),)])
+        np.cumsum(out, axis=axis, dtype=np.float64, out=c[lead + (slice(1, None),)])
+        out = np.take(c, hi, axis=axis) - np.take(c, lo, axis=axis)
     return out
 
 
@@ -952,24 +964,26 @@ class _Convolver:
         return lambda sel: (self.coef[sel] @ images).reshape(-1, H - k + 1, W - k + 1)
 
 
-def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
-    """Normalized cost and gain for every window of an image block pair.
+def _cost_block(b1, b2, conv1, conv2, rows, cols, chunk: int = 4):
+    """Normalized cost and gain of the compared regions of an image block pair.
 
-    Returns (cost float64 [K, h, w], gain float32 [K, h, w]) for the h x w windows of size
-    n that fit in the blocks (h = rows - n + 1). conv2 None = ratio (image 2 itself, its
-    centre region). Entries are processed ``chunk`` at a time to bound the temporaries.
-    A black window (S_aa S_bb = 0) carries no information: cost 1, gain NaN.
+    The blocks cover the convolution support of the regions: their valid convolutions
+    (the block less k - 1 rows and columns) are the domain rows and columns the region
+    bounds ``rows``, ``cols`` (``window_bounds``, relative to the block) index. Returns
+    (cost float64 [K, h, w], gain float32 [K, h, w]), h = len(rows[0]). conv2 None = ratio
+    (image 2 itself on the same domain). Entries are processed ``chunk`` at a time to bound
+    the temporaries. A black or empty region (S_aa S_bb = 0) carries no information:
+    cost 1, gain NaN.
     """
     k = conv1.k
-    m = n - k + 1
     K = conv1.entries
-    h, w = b1.shape[0] - n + 1, b1.shape[1] - n + 1
+    h, w = len(rows[0]), len(cols[0])
     cost = np.empty((K, h, w))
     gain = np.empty((K, h, w), np.float32)
     conv_a = conv1.bind(b1)
     if conv2 is None:
-        b = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
-        s_bb = _box(b * b, m)
+        b = b2[k // 2:b2.shape[0] - (k - 1 - k // 2), k // 2:b2.shape[1] - (k - 1 - k // 2)]
+        s_bb = _box(b * b, rows, cols)
     else:
         conv_b = conv2.bind(b2)
     for e in range(0, K, chunk):
@@ -977,9 +991,9 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
         a = conv_a(sel)
         if conv2 is not None:
             b = conv_b(sel)
-            s_bb = _box(b * b, m)
-        s_ab = _box(a * b, m)
-        s_aa = _box(a * a, m)
+            s_bb = _box(b * b, rows, cols)
+        s_ab = _box(a * b, rows, cols)
+        s_aa = _box(a * a, rows, cols)
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(s_ab, s_aa, out=gain[sel], casting="same_kind")
             c = cost[sel]
@@ -988,20 +1002,21 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
             c /= s_aa
         np.subtract(1.0, c, out=c)
         np.clip(c, 0.0, 1.0, out=c)
-        black = s_aa == 0               # S_aa S_bb = 0 (NaN above passed through clip)
+        black = ~(s_aa > 0)             # S_aa S_bb = 0 (NaN above passed through clip)
         c[black] = 1.0
         gain[sel][black] = np.nan
     return cost, gain
 
 
-def _texture(b2: np.ndarray, n: int, k: int) -> np.ndarray:
-    """Squared contrast var / mean^2 of image 2 in the compared region of every window:
-    the centre (n - k + 1)^2 pixels, where the cost of eq. (72) is summed."""
-    m = n - k + 1
-    c = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
-    mean = _box(c, m) / m**2
+def _texture(b2: np.ndarray, k: int, rows, cols) -> np.ndarray:
+    """Squared contrast var / mean^2 of image 2 over every compared region (the domain
+    pixels of the block ``b2`` that the bounds ``rows``, ``cols`` select), where the cost
+    of eq. (72) is summed."""
+    c = b2[k // 2:b2.shape[0] - (k - 1 - k // 2), k // 2:b2.shape[1] - (k - 1 - k // 2)]
+    count = np.outer(rows[1] - rows[0], cols[1] - cols[0])
     with np.errstate(divide="ignore", invalid="ignore"):
-        c2 = np.maximum(_box(c * c, m) / m**2 - mean**2, 0.0) / mean**2
+        mean = _box(c, rows, cols) / count
+        c2 = np.maximum(_box(c * c, rows, cols) / count - mean**2, 0.0) / mean**2
     return np.where(np.isfinite(c2), c2, 0.0)
 
 
@@ -1054,16 +1069,20 @@ def _minimum(cost: np.ndarray, gain: np.ndarray) -> _Minimum:
                     ~interior)
 
 
-def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
-                sharpness: float) -> np.ndarray:
-    """Product of three factors in [0, 1]:
+def _confidence(m: _Minimum, contrast2: np.ndarray, fraction: np.ndarray, K: int,
+                contrast: float, sharpness: float) -> np.ndarray:
+    """Product of four factors in [0, 1]:
 
     texture     c^2 / (c^2 + contrast^2), c the contrast (std / mean) of image 2 in the
                 compared region of the window: flat regions carry no depth;
     curvature   1 / (1 + (w / sharpness)^2), w = sqrt(cost_min / curvature) / (K - 1) the
                 half-width (as a fraction of the table) at which the parabola doubles the
                 minimum cost: a flat minimum is imprecise;
-    uniqueness  1 - cost_min / runner_up: a second, almost as good minimum is ambiguous.
+    uniqueness  1 - cost_min / runner_up: a second, almost as good minimum is ambiguous;
+    window      ``fraction``, the compared region's share of the N x N window: a window cut
+                by the image border compares fewer pixels (the variance of the estimate
+                grows as their number falls) and, on a slanted surface, measures the depth
+                of the part that is left, off-centre.
     """
     tex = contrast2 / (contrast2 + contrast**2)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -1071,7 +1090,7 @@ def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
         sharp = np.where(m.curvature > 0, 1.0 / (1.0 + (w / sharpness) ** 2), 0.0)
         sharp = np.where(m.cost == 0, 1.0, sharp)
         unique = np.where(m.runner_up > 0, 1.0 - m.cost / m.runner_up, 0.0)
-    return np.clip(tex * np.nan_to_num(sharp) * np.clip(unique, 0.0, 1.0), 0.0, 1.0)
+    return np.clip(tex * np.nan_to_num(sharp) * np.clip(unique, 0.0, 1.0) * fraction, 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------- public API
@@ -1080,16 +1099,19 @@ def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
 class DepthResult:
     """Per-pixel outputs, all at the input resolution (H x W).
 
-    depth       metres; NaN outside the valid region (window does not fit) and where
-                confidence < threshold
-    confidence  [0, 1]; 0 outside the valid region
+    depth       metres; NaN where confidence < threshold and where nothing is compared
+    confidence  [0, 1]; 0 where nothing is compared
     cost        minimum normalized cost 1 - S_ab^2 / (S_aa S_bb) (residual of eq. 72 over
-                the energy of the compared image); NaN outside the valid region
-    index       fractional table index of the minimum (NaN outside the valid region)
-    entry       integer argmin of the cost over entries (-1 outside the valid region)
+                the energy of the compared image); NaN where nothing is compared (the
+                window holds no pixel of the convolution domain, ``window_bounds``)
+    index       fractional table index of the minimum (NaN where nothing is compared)
+    entry       integer argmin of the cost over entries (-1 where nothing is compared)
     gain        least-squares brightness gain at the minimum (~ (f_1/f_2)^2 for ratio)
     at_end      the minimum is at the first or last entry: the true depth may lie
                 outside the table's range (depth is then the end entry's)
+    partial     the window is cut by the image border (compared region smaller than
+                N x N, ``window_bounds``): an estimate from part of a window, its
+                confidence scaled by the part's share (``_confidence``)
     """
 
     depth: np.ndarray
@@ -1099,15 +1121,24 @@ class DepthResult:
     entry: np.ndarray
     gain: np.ndarray
     at_end: np.ndarray
+    partial: np.ndarray
     method: str
     window: int
     threshold: float
 
 
+#: Default window side over the side k of the kernels the method convolves with. The
+#: compared region is the whole window (its convolutions take their support from the image
+#: around it); on true-PSF tables of four lens variants x three scenes, 1.5 k was the most
+#: accurate interior window on the slanted sheet and within a few per cent of the best on
+#: the others (benchmarks/runtime_accuracy.py, docs/runtime-accuracy.md).
+WINDOW_PER_KERNEL = 1.5
+
+
 def default_window(table: Table, method: str = "ratio") -> int:
-    """2 k + 1 for the largest kernel the method convolves with: the compared region
-    (N - k + 1)^2 then has k + 2 pixels a side, comparable to the kernel's support."""
-    return 2 * table.kernels(method)[0].shape[-1] + 1
+    """WINDOW_PER_KERNEL k, rounded to an odd side (a window centred on its pixel), for the
+    kernels of size k the method convolves with."""
+    return 2 * int(round(WINDOW_PER_KERNEL * table.kernels(method)[0].shape[-1] / 2)) + 1
 
 
 def _check_images(image1, image2):
@@ -1123,13 +1154,20 @@ def _check_images(image1, image2):
     return i1, i2
 
 
+#: Smallest window side: a window of one pixel has no variance to compare.
+MIN_WINDOW = 2
+
+
 def _check_window(k: int, window, shape, method: str):
-    if not int(window) == window or window <= k:
-        raise ValueError(f"window {window} must be an integer larger than the table's "
-                         f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
-                         f"the default is {2 * k + 1}")
+    if not int(window) == window or window < MIN_WINDOW:
+        raise ValueError(f"window {window} must be an integer >= {MIN_WINDOW}; the default "
+                         f"for the table's {k}x{k} kernels (method {method!r}) is "
+                         f"{2 * int(round(WINDOW_PER_KERNEL * k / 2)) + 1}")
     if window > min(shape):
         raise ValueError(f"window {window} is larger than the images ({shape[1]}x{shape[0]})")
+    if k > min(shape):
+        raise ValueError(f"the table's {k}x{k} kernels (method {method!r}) are larger than "
+                         f"the images ({shape[1]}x{shape[0]}): no pixel has its support")
 
 
 def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> str | None:
@@ -1153,8 +1191,10 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 #: region / FAST_REGION_PER_STRIDE pixels (at least 1), interpolated; basis kernels to a
 #: weighted relative error FAST_BASIS_TOL. Measured (docs/runtime-speed.md): with a 57-px
 #: region, stride 3 keeps the exact entry at 99.0-99.4 % of the pixels, stride 4 at
-#: 98.0-98.9 %; the basis error is then a minor part of the difference.
-FAST_REGION_PER_STRIDE = 19
+#: 98.0-98.9 %; the basis error is then a minor part of the difference. With the compared
+#: region = the window (83 px for the reference table) the same holds (stride 3: 99.2 %,
+#: stride 4: 98.7 % on tests/depth/test_fast.py's slanted sheet), so the ratio keeps stride 3.
+FAST_REGION_PER_STRIDE = 27
 FAST_BASIS_TOL = 3e-4
 MODES = ("exact", "fast")
 
@@ -1182,8 +1222,8 @@ class DepthEstimator:
     shape : (H, W)
         The image size every pair must have.
     mode : "fast" | "exact"
-    stride, basis_tol : fast mode only; default (N - k + 1) // FAST_REGION_PER_STRIDE
-        (at least 1) and FAST_BASIS_TOL.
+    stride, basis_tol : fast mode only; default N // FAST_REGION_PER_STRIDE (the compared
+        region is the window; at least 1) and FAST_BASIS_TOL.
     """
 
     def __init__(self, table: Table, shape, method: str | None = None, window: int | None = None,
@@ -1202,7 +1242,7 @@ class DepthEstimator:
         _check_window(kern1.shape[-1], n, self.shape, self.method)
         self.threshold, self.contrast, self.sharpness = float(threshold), contrast, sharpness
         if mode == "fast":
-            stride = stride or max(1, (n - kern1.shape[-1] + 1) // FAST_REGION_PER_STRIDE)
+            stride = stride or max(1, n // FAST_REGION_PER_STRIDE)   # region = window
             self._fast = _fast_module().FastCost(
                 kern1, kern2, table.h1, None if kern2 is None else table.h2, self.shape, n,
                 stride, FAST_BASIS_TOL if basis_tol is None else basis_tol,
@@ -1210,13 +1250,15 @@ class DepthEstimator:
                 lambda x, s: _fft.irfft2(x, s, axes=(-2, -1), **_FFT_KW), _fast_len)
             self._threads = max(1, threads or os.cpu_count() or 1)
             return
-        ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
+        k = kern1.shape[-1]
+        self._bounds = tuple(window_bounds(v, n, k) for v in self.shape)
         tile = int(tile or max(128, 2 * n))
         # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
-        self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in (ny, nx))
-        self._tiles = [(y, x) for y in range(0, ny, sy) for x in range(0, nx, sx)]
+        self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in self.shape)
+        self._tiles = [(y, x) for y in range(0, H, sy) for x in range(0, W, sx)]
         self._threads = max(1, min(threads or os.cpu_count() or 1, len(self._tiles)))
-        block = (min(sy + n - 1, H), min(sx + n - 1, W))
+        # A tile's regions span (tile + N - 1) domain rows, plus k - 1 rows of support.
+        block = (min(sy + n + k - 2, H), min(sx + n + k - 2, W))
         fft_workers = -1 if self._threads == 1 else 1
         self._conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
         self._conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
@@ -1231,36 +1273,56 @@ class DepthEstimator:
         out = {name: np.full(self.shape, np.nan) for name in ("cost", "index", "gain",
                                                               "confidence")}
         if self.mode == "fast":
-            at_end, entry = self._estimate_fast(i1, i2, out)
+            at_end, entry, fraction = self._estimate_fast(i1, i2, out)
         else:
-            at_end, entry = self._estimate_exact(i1, i2, out, progress)
-        conf = np.nan_to_num(out["confidence"], nan=0.0)
+            at_end, entry, fraction = self._estimate_exact(i1, i2, out, progress)
+        empty = ~(fraction > 0)                 # no pixel of the domain in the window
+        for name in ("cost", "index", "gain"):
+            out[name][empty] = np.nan
+        entry[empty], at_end[empty] = -1, False
+        conf = np.where(empty, 0.0, np.nan_to_num(out["confidence"], nan=0.0))
         K = self.table.entries
         depth = np.full(self.shape, np.nan)
         ok = np.isfinite(out["index"]) & (conf >= self.threshold)
         # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
         depth[ok] = 1.0 / np.interp(out["index"][ok], np.arange(K), 1.0 / self.table.depth_m)
         return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"],
-                           entry=entry, gain=out["gain"], at_end=at_end, method=self.method,
-                           window=self.window, threshold=self.threshold)
+                           entry=entry, gain=out["gain"], at_end=at_end,
+                           partial=fraction < 1.0, method=self.method, window=self.window,
+                           threshold=self.threshold)
+
+    def window_fraction(self) -> np.ndarray:
+        """[H, W] share of each pixel's N x N window that is compared (1 inside, < 1 where
+        the border cuts it; ``window_bounds``)."""
+        n = self.window
+        k = self.table.kernels(self.method)[0].shape[-1]
+        (ly, hy), (lx, hx) = (window_bounds(v, n, k) for v in self.shape)
+        return np.outer(hy - ly, hx - lx) / float(n * n)
 
     def _estimate_exact(self, i1, i2, out, progress):
-        n, K = self.window, self.table.entries
-        h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
+        n, K, k = self.window, self.table.entries, self._conv1.k
         (H, W), (sy, sx) = self.shape, self._step
-        ny, nx = H - n + 1, W - n + 1
         at_end = np.zeros((H, W), bool)
         entry = np.full((H, W), -1, np.intp)
+        fraction = self.window_fraction()
 
         def run(tile_origin):
             y, x = tile_origin
-            ty, tx = min(sy, ny - y), min(sx, nx - x)
-            sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
-            m = _minimum(*_cost_block(i1[sl], i2[sl], self._conv1, self._conv2, n))
-            dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
+            ty, tx = min(sy, H - y), min(sx, W - x)
+            # The tile's regions in domain rows, then the image block holding their support.
+            rows, cols = ((lo[t:t + d], hi[t:t + d]) for (lo, hi), t, d in
+                          zip(self._bounds, (y, x), (ty, tx)))
+            # (at least one domain row: a tile whose regions are all empty still convolves)
+            r0, c0 = (min(int(b[0][0]), v - k) for b, v in zip((rows, cols), (H, W)))
+            r1, c1 = max(int(rows[1][-1]), r0 + 1), max(int(cols[1][-1]), c0 + 1)
+            sl = np.s_[r0:r1 + k - 1, c0:c1 + k - 1]
+            rows, cols = (rows[0] - r0, rows[1] - r0), (cols[0] - c0, cols[1] - c0)
+            m = _minimum(*_cost_block(i1[sl], i2[sl], self._conv1, self._conv2, rows, cols))
+            dst = np.s_[y:y + ty, x:x + tx]
             out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
-            out["confidence"][dst] = _confidence(m, _texture(i2[sl], n, self._conv1.k), K,
-                                                 self.contrast, self.sharpness)
+            out["confidence"][dst] = _confidence(m, _texture(i2[sl], k, rows, cols),
+                                                 fraction[dst], K, self.contrast,
+                                                 self.sharpness)
             at_end[dst], entry[dst] = m.at_end, m.entry
 
         # Tiles are independent and numpy/FFT release the GIL: threads use both cores.
@@ -1268,20 +1330,20 @@ class DepthEstimator:
             for t, _ in enumerate(pool.map(run, self._tiles)):
                 if progress is not None:
                     progress(t + 1, len(self._tiles), "tiles")
-        return at_end, entry
+        return at_end, entry, fraction
 
     def _estimate_fast(self, i1, i2, out):
-        f, K, h0 = self._fast, self.table.entries, self.window // 2
+        f, K = self._fast, self.table.entries
         m = _minimum(*f.cost(i1, i2, self._threads))
-        conf = _confidence(m, f.contrast2(i2), K, self.contrast, self.sharpness)
-        dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
+        conf = _confidence(m, f.contrast2(i2), 1.0, K, self.contrast, self.sharpness)
         up = lambda g: _fast_module().upsample(g, f.s, f.nout)  # noqa: E731
-        out["index"][dst] = np.clip(up(m.index), 0.0, K - 1.0)
-        out["cost"][dst], out["gain"][dst] = up(m.cost), up(m.gain)
-        out["confidence"][dst] = np.clip(up(conf), 0.0, 1.0)
-        entry = np.full(self.shape, -1, np.intp)
-        entry[dst] = np.rint(out["index"][dst]).astype(np.intp)
-        return (entry == 0) | (entry == K - 1), entry
+        out["index"][...] = np.clip(up(m.index), 0.0, K - 1.0)
+        out["cost"][...], out["gain"][...] = up(m.cost), up(m.gain)
+        # The window factor is exact per pixel; the other three are interpolated.
+        fraction = self.window_fraction()
+        out["confidence"][...] = np.clip(up(conf), 0.0, 1.0) * fraction
+        entry = np.rint(out["index"]).astype(np.intp)
+        return (entry == 0) | (entry == K - 1), entry, fraction
 
 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
@@ -1337,31 +1399,33 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
 def reference_cost(table: Table, image1, image2, window: int, pixels, method: str = "ratio"):
     """Literal per-window, per-entry implementation of the normalized eq. (72) cost.
 
-    For each output pixel (y, x) in ``pixels`` and each entry, the n x n window of image 1
-    is convolved with the kernel by a direct sum (valid: the kernel stays inside the window),
-    compared with the centre region of image 2 (or image 2's window convolved with h1 for
-    ``equalize``), with the least-squares gain. Returns cost [len(pixels), K]. Slow on
+    For each output pixel (y, x) in ``pixels`` and each entry, the compared region is the
+    n x n window on (y, x) cut to the convolution domain (``window_bounds``); image 1 is
+    convolved with the kernel by a direct sum over the image around each compared pixel,
+    compared with image 2 there (or image 2 convolved with h1 for ``equalize``), with the
+    least-squares gain. Returns cost [len(pixels), K] (1 where nothing is compared). Slow on
     purpose: it is the obviously correct definition the fast runtime is tested against.
     """
     kern1, kern2 = table.kernels(method)
-    n = int(window)
+    n, k = int(window), kern1.shape[-1]
     i1, i2 = _check_images(image1, image2)
-    _check_window(kern1.shape[-1], n, i1.shape, method)
-    h0 = n // 2
+    _check_window(k, n, i1.shape, method)
+    (ly, hy), (lx, hx) = (window_bounds(v, n, k) for v in i1.shape)
 
-    def valid_conv(w, h):          # convolution, not correlation: flip the kernel
-        k = h.shape[0]
-        patches = np.lib.stride_tricks.sliding_window_view(w, (k, k))
+    def conv(img, h, rows, cols):  # convolution, not correlation: flip the kernel
+        patches = np.lib.stride_tricks.sliding_window_view(img[rows, cols], h.shape)
         return np.einsum("ijuv,uv->ij", patches, h[::-1, ::-1])
 
-    costs = np.zeros((len(pixels), table.entries))
+    costs = np.ones((len(pixels), table.entries))
     for p, (y, x) in enumerate(pixels):
-        w1 = i1[y - h0:y - h0 + n, x - h0:x - h0 + n]
-        w2 = i2[y - h0:y - h0 + n, x - h0:x - h0 + n]
+        # domain rows lo .. hi - 1 = image rows lo + k // 2 ..; their support lo .. hi + k - 2
+        rows, cols = slice(ly[y], hy[y] + k - 1), slice(lx[x], hx[x] + k - 1)
+        c = k // 2
         for e in range(table.entries):
-            k = kern1.shape[-1]
-            a = valid_conv(w1, kern1[e])
-            b = w2[k // 2:n - k // 2, k // 2:n - k // 2] if kern2 is None else valid_conv(w2, kern2[e])
-            g = np.sum(a * b) / np.sum(a * a)                 # least-squares gain
-            costs[p, e] = np.sum((b - g * a) ** 2) / np.sum(b * b)
+            a = conv(i1, kern1[e], rows, cols)
+            b = (i2[ly[y] + c:hy[y] + c, lx[x] + c:hx[x] + c] if kern2 is None
+                 else conv(i2, kern2[e], rows, cols))
+            if a.size and np.sum(a * a) * np.sum(b * b) > 0:
+                g = np.sum(a * b) / np.sum(a * a)                 # least-squares gain
+                costs[p, e] = np.sum((b - g * a) ** 2) / np.sum(b * b)
     return costs

@@ -58,12 +58,13 @@ def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed):
     seeds, and the step scene's occlusion edge)."""
     shape = (300, 420)
     i1, i2 = _pair(kind, shape, seed, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
-    # The step's edge band: pixels whose compared region (N - k + 1 = 57 px) holds both
-    # planes, where the cost mixes two depths and no entry is right (the step is at W / 2).
+    # The step's edge band: pixels whose compared region (the window) or its convolutions'
+    # support holds both planes, where the cost mixes two depths and no entry is right (the
+    # step is at W / 2).
     band = None
     if kind == "step":
-        half = (runtime.default_window(reference_table, "equalize") - reference_table.h2.shape[-1]
-                + 1) // 2
+        half = (runtime.default_window(reference_table, "equalize") // 2
+                + reference_table.h2.shape[-1] // 2)
         band = np.broadcast_to(np.abs(np.arange(shape[1]) - shape[1] // 2) <= half, shape)
     same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, exclude=band)
     assert same >= SAME_ENTRY, same

@@ -247,13 +247,13 @@ def test_writer_refuses_a_table_that_breaks_the_spec(tmp_path):
 
 @pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_fast_cost_equals_literal_eq72(table, slanted, method):
+    """At random pixels anywhere in the image, border (partial windows) included."""
     i1, i2, _ = slanted
     i1, i2 = i1[:64, 60:130], i2[:64, 60:130]
     fast = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method)
     rng = np.random.default_rng(1)
-    h0 = T.WINDOW // 2
-    pixels = [(int(y), int(x)) for y, x in zip(rng.integers(h0, 64 - h0, 10),
-                                                 rng.integers(h0, 70 - h0, 10))]
+    pixels = [(int(y), int(x)) for y, x in zip(rng.integers(0, 64, 10), rng.integers(0, 70, 10))]
+    pixels += [(0, 0), (63, 69)]                  # the corners: the smallest partial windows
     ref = runtime.reference_cost(table, i1, i2, T.WINDOW, pixels, method)
     for (y, x), c in zip(pixels, ref):
         assert fast.entry[y, x] == np.argmin(c)
@@ -263,20 +263,21 @@ def test_fast_cost_equals_literal_eq72(table, slanted, method):
 
 @pytest.mark.parametrize("method", runtime.COST_METHODS)
 def test_fast_argmin_identical_to_literal(table, slanted, method):
-    """The integer argmin of the fast cost volume equals the literal one at every pixel of a crop."""
+    """The integer argmin and the cost of the cost volume equal the literal ones on a grid
+    of pixels of a crop: whole windows in the middle, windows cut by every border."""
     i1, i2, _ = slanted
     i1, i2 = i1[:50, 80:130], i2[:50, 80:130]
-    h0 = T.WINDOW // 2
-    n1 = i1.shape[0] - T.WINDOW + 1
-    n2 = i1.shape[1] - T.WINDOW + 1
-    pixels = [(y + h0, x + h0) for y in range(n1) for x in range(n2)]
-    ref = runtime.reference_cost(table, i1, i2, T.WINDOW, pixels, method)
     k1, k2 = table.kernels(method)
+    grid = [0, 3, 12, 24, 25, 37, 46, 49]
+    pixels = [(y, x) for y in grid for x in grid]
+    ref = runtime.reference_cost(table, i1, i2, T.WINDOW, pixels, method)
     conv1 = runtime._Convolver(k1, i1.shape, 1)
     conv2 = None if k2 is None else runtime._Convolver(k2, i1.shape, 1)
-    cost, _ = runtime._cost_block(i1, i2, conv1, conv2, T.WINDOW)
-    np.testing.assert_array_equal(cost.reshape(table.entries, -1).argmin(axis=0), ref.argmin(axis=1))
-    np.testing.assert_allclose(cost.reshape(table.entries, -1).T, ref, rtol=1e-8, atol=1e-14)
+    rows, cols = (runtime.window_bounds(v, T.WINDOW, k1.shape[-1]) for v in i1.shape)
+    cost, _ = runtime._cost_block(i1, i2, conv1, conv2, rows, cols)
+    cost = cost[:, grid][:, :, grid].reshape(table.entries, -1)
+    np.testing.assert_array_equal(cost.argmin(axis=0), ref.argmin(axis=1))
+    np.testing.assert_allclose(cost.T, ref, rtol=1e-8, atol=1e-14)
 
 
 @pytest.mark.parametrize("method", runtime.COST_METHODS)
@@ -339,9 +340,8 @@ def test_slanted_plane_depth_accuracy(table, slanted, method):
     interpolation works), most of the valid pixels confident."""
     i1, i2, truth = slanted
     r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method=method)
-    valid = np.isfinite(r.index)
     kept = np.isfinite(r.depth)
-    assert kept.sum() > 0.8 * valid.sum()
+    assert kept[~r.partial].mean() > 0.8            # whole windows: most are confident
     rel = (r.depth[kept] - truth[kept]) / truth[kept]
     assert np.sqrt(np.mean(rel**2)) < 0.5 * inverse_step(table)
     # a slanted plane: depth decreases left to right
@@ -383,14 +383,46 @@ def test_flat_region_has_no_confidence(table):
 
 
 def test_outputs_at_input_resolution(table, slanted):
+    """Every pixel gets an estimate; those whose window (or its kernel support, k // 2 px
+    beyond it) passes the image border are flagged partial, and only those."""
     i1, i2, _ = slanted
     r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
-    h0 = T.WINDOW // 2
-    for a in (r.depth, r.confidence, r.cost, r.index, r.gain, r.at_end):
+    for a in (r.depth, r.confidence, r.cost, r.index, r.gain, r.at_end, r.partial):
         assert a.shape == i1.shape
-    assert np.all(np.isnan(r.index[:h0])) and np.all(np.isnan(r.index[:, -(T.WINDOW - h0 - 1):]))
-    assert np.all(np.isfinite(r.index[h0:-h0, h0:-h0]))
+    assert np.all(np.isfinite(r.index)) and np.all(r.entry >= 0)
+    k = table.h2.shape[-1]
+    lead, trail = T.WINDOW // 2 + k // 2, (T.WINDOW - 1 - T.WINDOW // 2) + (k - 1 - k // 2)
+    inside = np.zeros(i1.shape, bool)
+    inside[lead:i1.shape[0] - trail, lead:i1.shape[1] - trail] = True
+    np.testing.assert_array_equal(r.partial, ~inside)
     assert np.all((r.confidence >= 0) & (r.confidence <= 1))
+
+
+def test_partial_windows_lower_the_confidence(table, slanted):
+    """The confidence is scaled by the compared share of the window: at a corner, where the
+    window keeps (N - N // 2 + ... ) / N of each axis, it is at most that share."""
+    i1, i2, _ = slanted
+    est = runtime.DepthEstimator(table, i1.shape, window=T.WINDOW, mode="exact")
+    r = est.estimate(i1, i2)
+    frac = est.window_fraction()
+    k = table.h2.shape[-1]
+    share = (T.WINDOW - T.WINDOW // 2 - k // 2) / T.WINDOW     # rows kept at row 0
+    assert frac[0, 0] == pytest.approx(share**2)
+    assert np.all(r.confidence <= frac + 1e-12)
+    assert np.all(frac[~r.partial] == 1.0) and np.all(frac[r.partial] < 1.0)
+
+
+def test_windows_with_nothing_to_compare_give_no_estimate(table, slanted):
+    """A window smaller than the kernel support: border pixels whose window holds no pixel
+    of the convolution domain have no index, entry -1 and confidence 0."""
+    i1, i2, _ = slanted
+    k = table.h2.shape[-1]
+    r = runtime.estimate_depth(table, i1, i2, window=3)
+    empty = np.zeros(i1.shape, bool)
+    empty[:k // 2 - 1] = empty[:, :k // 2 - 1] = True
+    assert np.all(np.isnan(r.index[empty])) and np.all(r.entry[empty] == -1)
+    assert np.all(r.confidence[empty] == 0) and np.all(np.isnan(r.depth[empty]))
+    assert np.all(np.isfinite(r.index[k // 2 + 1:-(k // 2 + 1), k // 2 + 1:-(k // 2 + 1)]))
 
 
 # --------------------------------------------------------------------------- bad inputs
@@ -399,8 +431,10 @@ def test_bad_inputs(table, slanted):
     i1, i2, _ = slanted
     with pytest.raises(ValueError, match="same size"):
         runtime.estimate_depth(table, i1, i2[:, :-1], window=T.WINDOW)
-    with pytest.raises(ValueError, match="larger than the table"):
-        runtime.estimate_depth(table, i1, i2, window=table.h3.shape[-1])
+    with pytest.raises(ValueError, match=">= 2"):
+        runtime.estimate_depth(table, i1, i2, window=1)
+    with pytest.raises(ValueError, match="larger than the images"):
+        runtime.estimate_depth(table, i1, i2, window=i1.shape[0] + 1)
     with pytest.raises(ValueError, match="method"):
         runtime.estimate_depth(table, i1, i2, window=T.WINDOW, method="magic")
     with pytest.raises(ValueError, match="2-D"):
