@@ -101,7 +101,7 @@ COST_METHODS = ("ratio", "equalize")
 DEFAULT_COST_METHOD = "equalize"
 
 #: Confidence parameters (see ``estimate_depth``).
-DEFAULT_THRESHOLD = 0.1
+DEFAULT_THRESHOLD = 0.2
 DEFAULT_CONTRAST = 0.02
 DEFAULT_SHARPNESS = 0.1
 #: Entries on each side of the minimum that belong to it (excluded from the runner-up).
@@ -895,7 +895,7 @@ def window_bounds(size: int, window: int, k: int) -> tuple[np.ndarray, np.ndarra
     The compared region of pixel p is its window, rows p - N//2 .. p - N//2 + N - 1,
     intersected with the domain: the rows where a k x k convolution has its whole support
     inside the image. Near the border the window is cut (a partial window; the data beyond
-    the image are unknown, so none are invented); lo == hi where nothing is left."""
+    the image are unknown, so none are invented)."""
     p = np.arange(size) - window // 2 - k // 2
     domain = size - k + 1
     return np.clip(p, 0, domain), np.clip(p + window, 0, domain)
@@ -972,8 +972,7 @@ def _cost_block(b1, b2, conv1, conv2, rows, cols, chunk: int = 4):
     bounds ``rows``, ``cols`` (``window_bounds``, relative to the block) index. Returns
     (cost float64 [K, h, w], gain float32 [K, h, w]), h = len(rows[0]). conv2 None = ratio
     (image 2 itself on the same domain). Entries are processed ``chunk`` at a time to bound
-    the temporaries. A black or empty region (S_aa S_bb = 0) carries no information:
-    cost 1, gain NaN.
+    the temporaries. A black region (S_aa S_bb = 0) carries no information: cost 1, gain NaN.
     """
     k = conv1.k
     K = conv1.entries
@@ -1099,13 +1098,12 @@ def _confidence(m: _Minimum, contrast2: np.ndarray, fraction: np.ndarray, K: int
 class DepthResult:
     """Per-pixel outputs, all at the input resolution (H x W).
 
-    depth       metres; NaN where confidence < threshold and where nothing is compared
-    confidence  [0, 1]; 0 where nothing is compared
+    depth       metres; NaN where confidence < threshold
+    confidence  [0, 1]
     cost        minimum normalized cost 1 - S_ab^2 / (S_aa S_bb) (residual of eq. 72 over
-                the energy of the compared image); NaN where nothing is compared (the
-                window holds no pixel of the convolution domain, ``window_bounds``)
-    index       fractional table index of the minimum (NaN where nothing is compared)
-    entry       integer argmin of the cost over entries (-1 where nothing is compared)
+                the energy of the compared image), at every pixel
+    index       fractional table index of the minimum
+    entry       integer argmin of the cost over entries
     gain        least-squares brightness gain at the minimum (~ (f_1/f_2)^2 for ratio)
     at_end      the minimum is at the first or last entry: the true depth may lie
                 outside the table's range (depth is then the end entry's)
@@ -1132,7 +1130,7 @@ class DepthResult:
 #: around it); on true-PSF tables of four lens variants x three scenes, 1.5 k was the most
 #: accurate interior window on the slanted sheet and within a few per cent of the best on
 #: the others (benchmarks/runtime_accuracy.py, docs/runtime-accuracy.md).
-WINDOW_PER_KERNEL = 1.5
+WINDOW_PER_KERNEL = 1.25
 
 
 def default_window(table: Table, method: str = "ratio") -> int:
@@ -1154,20 +1152,15 @@ def _check_images(image1, image2):
     return i1, i2
 
 
-#: Smallest window side: a window of one pixel has no variance to compare.
-MIN_WINDOW = 2
-
-
 def _check_window(k: int, window, shape, method: str):
-    if not int(window) == window or window < MIN_WINDOW:
-        raise ValueError(f"window {window} must be an integer >= {MIN_WINDOW}; the default "
-                         f"for the table's {k}x{k} kernels (method {method!r}) is "
-                         f"{2 * int(round(WINDOW_PER_KERNEL * k / 2)) + 1}")
+    """N > k (docs/table-format.md sec. 6): then every window, even a corner's, keeps part
+    of the convolution domain (N - 1 - N // 2 >= k // 2)."""
+    if not int(window) == window or window <= k:
+        raise ValueError(f"window {window} must be an integer larger than the table's "
+                         f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
+                         f"the default is {2 * int(round(WINDOW_PER_KERNEL * k / 2)) + 1}")
     if window > min(shape):
         raise ValueError(f"window {window} is larger than the images ({shape[1]}x{shape[0]})")
-    if k > min(shape):
-        raise ValueError(f"the table's {k}x{k} kernels (method {method!r}) are larger than "
-                         f"the images ({shape[1]}x{shape[0]}): no pixel has its support")
 
 
 def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> str | None:
@@ -1276,11 +1269,7 @@ class DepthEstimator:
             at_end, entry, fraction = self._estimate_fast(i1, i2, out)
         else:
             at_end, entry, fraction = self._estimate_exact(i1, i2, out, progress)
-        empty = ~(fraction > 0)                 # no pixel of the domain in the window
-        for name in ("cost", "index", "gain"):
-            out[name][empty] = np.nan
-        entry[empty], at_end[empty] = -1, False
-        conf = np.where(empty, 0.0, np.nan_to_num(out["confidence"], nan=0.0))
+        conf = np.nan_to_num(out["confidence"], nan=0.0)
         K = self.table.entries
         depth = np.full(self.shape, np.nan)
         ok = np.isfinite(out["index"]) & (conf >= self.threshold)
@@ -1312,9 +1301,7 @@ class DepthEstimator:
             # The tile's regions in domain rows, then the image block holding their support.
             rows, cols = ((lo[t:t + d], hi[t:t + d]) for (lo, hi), t, d in
                           zip(self._bounds, (y, x), (ty, tx)))
-            # (at least one domain row: a tile whose regions are all empty still convolves)
-            r0, c0 = (min(int(b[0][0]), v - k) for b, v in zip((rows, cols), (H, W)))
-            r1, c1 = max(int(rows[1][-1]), r0 + 1), max(int(cols[1][-1]), c0 + 1)
+            r0, c0, r1, c1 = int(rows[0][0]), int(cols[0][0]), int(rows[1][-1]), int(cols[1][-1])
             sl = np.s_[r0:r1 + k - 1, c0:c1 + k - 1]
             rows, cols = (rows[0] - r0, rows[1] - r0), (cols[0] - c0, cols[1] - c0)
             m = _minimum(*_cost_block(i1[sl], i2[sl], self._conv1, self._conv2, rows, cols))
@@ -1403,7 +1390,7 @@ def reference_cost(table: Table, image1, image2, window: int, pixels, method: st
     n x n window on (y, x) cut to the convolution domain (``window_bounds``); image 1 is
     convolved with the kernel by a direct sum over the image around each compared pixel,
     compared with image 2 there (or image 2 convolved with h1 for ``equalize``), with the
-    least-squares gain. Returns cost [len(pixels), K] (1 where nothing is compared). Slow on
+    least-squares gain. Returns cost [len(pixels), K]. Slow on
     purpose: it is the obviously correct definition the fast runtime is tested against.
     """
     kern1, kern2 = table.kernels(method)
@@ -1416,7 +1403,7 @@ def reference_cost(table: Table, image1, image2, window: int, pixels, method: st
         patches = np.lib.stride_tricks.sliding_window_view(img[rows, cols], h.shape)
         return np.einsum("ijuv,uv->ij", patches, h[::-1, ::-1])
 
-    costs = np.ones((len(pixels), table.entries))
+    costs = np.zeros((len(pixels), table.entries))
     for p, (y, x) in enumerate(pixels):
         # domain rows lo .. hi - 1 = image rows lo + k // 2 ..; their support lo .. hi + k - 2
         rows, cols = slice(ly[y], hy[y] + k - 1), slice(lx[x], hx[x] + k - 1)
@@ -1425,7 +1412,6 @@ def reference_cost(table: Table, image1, image2, window: int, pixels, method: st
             a = conv(i1, kern1[e], rows, cols)
             b = (i2[ly[y] + c:hy[y] + c, lx[x] + c:hx[x] + c] if kern2 is None
                  else conv(i2, kern2[e], rows, cols))
-            if a.size and np.sum(a * a) * np.sum(b * b) > 0:
-                g = np.sum(a * b) / np.sum(a * a)                 # least-squares gain
-                costs[p, e] = np.sum((b - g * a) ** 2) / np.sum(b * b)
+            g = np.sum(a * b) / np.sum(a * a)                     # least-squares gain
+            costs[p, e] = np.sum((b - g * a) ** 2) / np.sum(b * b)
     return costs

@@ -55,7 +55,7 @@ def other_camera(tmp_path_factory):
 
 
 @pytest.mark.parametrize("camera,scheduler,method,window,chunks", [
-    ("reference", "synchronous", "equalize", None, (64, 80)),   # default window 2 m + 1 = 63
+    ("reference", "synchronous", "equalize", None, (64, 80)),   # default window 1.25 m
     ("reference", "threads", "ratio", 44, (70, 96)),   # even window: centred half a pixel up-left
     ("other", "threads", "equalize", None, (40, 57)),  # chunks < the 50 px overlap: merged
 ])
@@ -81,7 +81,7 @@ def test_tiles_agree_with_the_untiled_map(request, camera, scheduler, method, wi
 def test_overlap_is_half_the_window_plus_the_kernel(table):
     k3, m = table.h3.shape[-1], table.h1.shape[-1]
     assert overlap_depth(table, "ratio", 44) == 22 + k3
-    assert overlap_depth(table, "equalize") == (2 * m + 1) // 2 + m
+    assert overlap_depth(table, "equalize") == runtime.default_window(table, "equalize") // 2 + m
 
 
 def test_tasks_run_with_one_thread_each(table, pair, monkeypatch):

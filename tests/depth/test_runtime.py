@@ -362,7 +362,9 @@ def test_fronto_parallel_plane_sub_entry(table, entry):
 
 def test_beyond_the_table_is_flagged(table):
     i1, i2 = T.plane_pair(0.975)            # table ends at 0.95 m
-    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    # threshold 0: the end entry's depth is reported, not masked (the one-sided minimum
+    # has little curvature, hence little confidence)
+    r = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, threshold=0.0)
     valid = np.isfinite(r.index)
     assert r.at_end[valid].mean() > 0.9
     assert np.nanmedian(r.depth) == pytest.approx(table.depth_m[-1], rel=1e-9)
@@ -399,8 +401,9 @@ def test_outputs_at_input_resolution(table, slanted):
 
 
 def test_partial_windows_lower_the_confidence(table, slanted):
-    """The confidence is scaled by the compared share of the window: at a corner, where the
-    window keeps (N - N // 2 + ... ) / N of each axis, it is at most that share."""
+    """The confidence is scaled by the compared share of the window: at a corner the window
+    keeps N - N // 2 - k // 2 of its N rows and columns (the rest lies beyond the border or
+    within the kernel half-width of it), and the confidence is at most that share."""
     i1, i2, _ = slanted
     est = runtime.DepthEstimator(table, i1.shape, window=T.WINDOW, mode="exact")
     r = est.estimate(i1, i2)
@@ -412,27 +415,14 @@ def test_partial_windows_lower_the_confidence(table, slanted):
     assert np.all(frac[~r.partial] == 1.0) and np.all(frac[r.partial] < 1.0)
 
 
-def test_windows_with_nothing_to_compare_give_no_estimate(table, slanted):
-    """A window smaller than the kernel support: border pixels whose window holds no pixel
-    of the convolution domain have no index, entry -1 and confidence 0."""
-    i1, i2, _ = slanted
-    k = table.h2.shape[-1]
-    r = runtime.estimate_depth(table, i1, i2, window=3)
-    empty = np.zeros(i1.shape, bool)
-    empty[:k // 2 - 1] = empty[:, :k // 2 - 1] = True
-    assert np.all(np.isnan(r.index[empty])) and np.all(r.entry[empty] == -1)
-    assert np.all(r.confidence[empty] == 0) and np.all(np.isnan(r.depth[empty]))
-    assert np.all(np.isfinite(r.index[k // 2 + 1:-(k // 2 + 1), k // 2 + 1:-(k // 2 + 1)]))
-
-
 # --------------------------------------------------------------------------- bad inputs
 
 def test_bad_inputs(table, slanted):
     i1, i2, _ = slanted
     with pytest.raises(ValueError, match="same size"):
         runtime.estimate_depth(table, i1, i2[:, :-1], window=T.WINDOW)
-    with pytest.raises(ValueError, match=">= 2"):
-        runtime.estimate_depth(table, i1, i2, window=1)
+    with pytest.raises(ValueError, match="larger than the table"):
+        runtime.estimate_depth(table, i1, i2, window=table.h3.shape[-1])
     with pytest.raises(ValueError, match="larger than the images"):
         runtime.estimate_depth(table, i1, i2, window=i1.shape[0] + 1)
     with pytest.raises(ValueError, match="method"):
