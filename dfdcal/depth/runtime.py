@@ -1185,9 +1185,9 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 #: weighted relative error FAST_BASIS_TOL. Measured (docs/runtime-speed.md): with a 57-px
 #: region, stride 3 keeps the exact entry at 99.0-99.4 % of the pixels, stride 4 at
 #: 98.0-98.9 %; the basis error is then a minor part of the difference. With the compared
-#: region = the window (83 px for the reference table) the same holds (stride 3: 99.2 %,
-#: stride 4: 98.7 % on tests/depth/test_fast.py's slanted sheet), so the ratio keeps stride 3.
-FAST_REGION_PER_STRIDE = 27
+#: region = the window (69 px by default for the reference table) the same holds (stride 3:
+#: 99.2 %, stride 4: 98.6 % on tests/depth/test_fast.py's slanted sheet): stride 3 there.
+FAST_REGION_PER_STRIDE = 23
 FAST_BASIS_TOL = 3e-4
 MODES = ("exact", "fast")
 

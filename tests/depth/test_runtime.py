@@ -415,6 +415,23 @@ def test_partial_windows_lower_the_confidence(table, slanted):
     assert np.all(frac[~r.partial] == 1.0) and np.all(frac[r.partial] < 1.0)
 
 
+@pytest.mark.parametrize("mode", runtime.MODES)
+def test_partial_windows_measure_the_plane_up_to_the_corners(table, mode):
+    """Noise-free fronto-parallel plane halfway between two entries, larger than the
+    window: every pixel, corners included, has a depth, and its fractional index is within
+    a quarter entry (the sub-entry tolerance of the whole-window test) -- a partial window
+    sees the same plane, only fewer of its pixels."""
+    inv = 1 / table.depth_m
+    entry = 8
+    i1, i2 = T.plane_pair(1 / (0.5 * (inv[entry] + inv[entry + 1])), shape=(90, 90))
+    r = runtime.DepthEstimator(table, i1.shape, window=T.WINDOW, mode=mode,
+                               threshold=0.0).estimate(i1, i2)
+    assert r.partial.mean() > 0.5 and r.partial[0, 0] and not r.partial[45, 45]
+    assert np.all(np.isfinite(r.depth))
+    assert np.max(np.abs(r.index - (entry + 0.5))) < 0.25
+    assert r.confidence[0, 0] < r.confidence[45, 45]
+
+
 # --------------------------------------------------------------------------- bad inputs
 
 def test_bad_inputs(table, slanted):
