@@ -16,14 +16,18 @@ turns a pair of linear images into a depth map:
 The content hash of every dfdcal file of format 1.1 (``content_sha256``,
 docs/table-format.md sec. 5.1) is defined here too, so that this module verifies tables alone.
 
-Cost (``method``), for the window of N x N pixels centred on every output pixel:
+Cost (``method``), for the window of N x N pixels centred on every output pixel, compared
+over the whole window (the convolutions take their kernel support from the image around
+it; ``window_bounds``):
 
-``"ratio"``     eq. (72): i1 convolved with the entry's h3 with the kernel's borders inside
-                the window ("valid" convolution, an (N-k+1)^2 result), compared with the
-                same centre region of i2.
-``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2), both
-                valid inside the window. Well posed (no division), exact when the PSFs are;
-                the default (``DEFAULT_COST_METHOD``), being the more accurate on simulated scenes.
+``"ratio"``     eq. (72): i1 convolved with the entry's h3, compared with i2.
+``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2).
+                Well posed (no division), exact when the PSFs are; the default
+                (``DEFAULT_COST_METHOD``), being the more accurate on simulated scenes.
+
+Near the image border the window is cut to the convolution domain (the pixels whose
+kernel support lies inside the image): a *partial* window, flagged in ``DepthResult.partial``,
+its confidence scaled by the share of the window it compares. Every pixel gets an estimate.
 
 Brightness: the larger aperture is brighter and vignetting differs between the apertures, so
 each window gets its own least-squares gain g between the two sides of the comparison,
@@ -37,11 +41,12 @@ the gain; it is invariant to the brightness of either image.
 
 All window sums come from integral images (cumulative sums, float64), and the convolutions
 of a tile with all kernels from one FFT of the tile, so the cost volume (entry, y, x) is
-computed at once, never window by window. Windows are centred on *every* output pixel (no
-stride); pixels closer than the window half-size to the border get no estimate (NaN).
-Images are processed in tiles with an overlap of N - 1 pixels, so memory is bounded by the
-tile size; each output pixel sees exactly the same window data as untiled, and the result
-equals the untiled one to floating-point rounding (the argmin is identical).
+computed at once, never window by window; a partial window reads the integral images at
+its clipped bounds. Windows are centred on *every* output pixel (no stride). Images are
+processed in tiles with an overlap of N + k - 2 pixels (window and kernel support), so
+memory is bounded by the tile size; each output pixel sees exactly the same window data as
+untiled, and the result equals the untiled one to floating-point rounding (the argmin is
+identical).
 
 ``reference_cost`` is the literal, obviously correct per-window implementation of the same
 costs (direct valid convolution), for checking this or any other runtime.
@@ -1351,8 +1356,8 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         Linear (radiometrically corrected) images; image 1 at the table's f_number_1
         (smaller aperture), image 2 at f_number_2. Any brightness ratio is allowed.
     window : int
-        N, the side of the image-1 window centred on each output pixel (N > k). Default
-        ``default_window``. Even N centres the window half a pixel up-left.
+        N, the side of the window centred on each output pixel, all of which is compared
+        (N > k). Default ``default_window``. Even N centres the window half a pixel up-left.
     method : "ratio" | "equalize"
         Cost criterion (module docstring); ``DEFAULT_COST_METHOD`` = "equalize".
     threshold : float
@@ -1361,8 +1366,8 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         Scales of the texture and curvature factors of the confidence (``_confidence``).
     tile : int, optional
         Largest tile side in output pixels (tiles are made equal), default max(128, 2 N) (larger windows need larger
-        tiles to keep the N - 1 overlap affordable); memory per thread ~ 12 K tile^2 bytes
-        for the cost volume plus ~ 160 (tile + N)^2 bytes of temporaries.
+        tiles to keep the N + k - 2 overlap affordable); memory per thread ~ 12 K tile^2
+        bytes for the cost volume plus ~ 160 (tile + N)^2 bytes of temporaries.
     threads : int, optional
         Tiles processed in parallel (default: CPU count); results do not depend on it.
     rank_tol : float, optional
