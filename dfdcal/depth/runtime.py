@@ -105,7 +105,9 @@ COST_METHODS = ("ratio", "equalize")
 #: window size (benchmarks/runtime_methods.py, docs/runtime-methods.md).
 DEFAULT_COST_METHOD = "equalize"
 
-#: Confidence parameters (see ``estimate_depth``).
+#: Confidence parameters (see ``estimate_depth``). The threshold 0.2 keeps ~90 % of the
+#: pixels of the benchmark scenes at the default window (0.1: 96-99 %, at 1.1-1.2x the rms;
+#: docs/runtime-accuracy.md).
 DEFAULT_THRESHOLD = 0.2
 DEFAULT_CONTRAST = 0.02
 DEFAULT_SHARPNESS = 0.1
@@ -1132,9 +1134,12 @@ class DepthResult:
 
 #: Default window side over the side k of the kernels the method convolves with. The
 #: compared region is the whole window (its convolutions take their support from the image
-#: around it); on true-PSF tables of four lens variants x three scenes, 1.5 k was the most
-#: accurate interior window on the slanted sheet and within a few per cent of the best on
-#: the others (benchmarks/runtime_accuracy.py, docs/runtime-accuracy.md).
+#: around it). On true-PSF tables of four lens variants x three scenes (benchmarks/
+#: runtime_accuracy.py, docs/runtime-accuracy.md) whole windows are most accurate at ~1.5 k,
+#: but the partial windows at the border dominate the error at >= 90 % coverage, and their
+#: band grows with N: 1.25 k with DEFAULT_THRESHOLD kept 88-94 % of the pixels, its rms
+#: within ~10 % of the best window's at that threshold on the slanted sheet and the step
+#: (the 1/f texture prefers 1.5-2 k, at lower coverage).
 WINDOW_PER_KERNEL = 1.25
 
 
