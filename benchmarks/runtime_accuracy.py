@@ -18,7 +18,7 @@ largest window or its kernel support reaches across the step, is not scored):
   window lies in the convolution domain -- an independent check of the runtime's cost;
 - the runtime at windows N = k + 2, 1.25 k, 1.5 k and 2 k (the compared region is the whole
   window): its pixels with a whole window (``full``), and every pixel with confidence >= t
-  for t = 0.1, 0.2, 0.3 (partial windows at the border included, their confidence scaled
+  for t = 0.1, 0.15, 0.2, 0.3 (partial windows at the border included, their confidence scaled
   by the share of the window they compare).
 
 Writes docs/runtime-accuracy.md.
@@ -54,7 +54,7 @@ NEAR, FAR = REFERENCE_RANGE
 VARIANTS = ("sa+0.5", "sa-1.5", "lca", "rim")
 #: Candidate windows as multiples of the kernel side k (k + 2 = the old compared region).
 WINDOW_FACTORS = (1.25, 1.5, 2.0)
-THRESHOLDS = (0.1, 0.2, 0.3)
+THRESHOLDS = (0.1, 0.15, 0.2, 0.3)
 #: The previous runtime's threshold (and the reference for the ``old`` column).
 OLD_THRESHOLD = 0.1
 

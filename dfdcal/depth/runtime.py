@@ -105,10 +105,10 @@ COST_METHODS = ("ratio", "equalize")
 #: window size (benchmarks/runtime_methods.py, docs/runtime-methods.md).
 DEFAULT_COST_METHOD = "equalize"
 
-#: Confidence parameters (see ``estimate_depth``). The threshold 0.2 keeps ~90 % of the
-#: pixels of the benchmark scenes at the default window (0.1: 96-99 %, at 1.1-1.2x the rms;
-#: docs/runtime-accuracy.md).
-DEFAULT_THRESHOLD = 0.2
+#: Confidence parameters (see ``estimate_depth``). The threshold 0.15 keeps >= 92 % of the
+#: pixels of every benchmark scene at the default window (0.2: 88-94 %, 0.1: 96-99 %, at
+#: +-10 % of the rms; docs/runtime-accuracy.md).
+DEFAULT_THRESHOLD = 0.15
 DEFAULT_CONTRAST = 0.02
 DEFAULT_SHARPNESS = 0.1
 #: Entries on each side of the minimum that belong to it (excluded from the runner-up).
@@ -1137,9 +1137,9 @@ class DepthResult:
 #: around it). On true-PSF tables of four lens variants x three scenes (benchmarks/
 #: runtime_accuracy.py, docs/runtime-accuracy.md) whole windows are most accurate at ~1.5 k,
 #: but the partial windows at the border dominate the error at >= 90 % coverage, and their
-#: band grows with N: 1.25 k with DEFAULT_THRESHOLD kept 88-94 % of the pixels, its rms
-#: within ~10 % of the best window's at that threshold on the slanted sheet and the step
-#: (the 1/f texture prefers 1.5-2 k, at lower coverage).
+#: band grows with N: at the thresholds that keep ~90 % of the pixels, 1.25 k was within
+#: ~10 % of the best window's rms on the slanted sheet and the step (the 1/f texture prefers
+#: 1.5-2 k, at lower coverage).
 WINDOW_PER_KERNEL = 1.25
 
 
