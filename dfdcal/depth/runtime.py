@@ -1008,7 +1008,7 @@ def _cost_block(b1, b2, conv1, conv2, rows, cols, chunk: int = 4):
             c /= s_aa
         np.subtract(1.0, c, out=c)
         np.clip(c, 0.0, 1.0, out=c)
-        black = ~(s_aa > 0)             # S_aa S_bb = 0 (NaN above passed through clip)
+        black = s_aa == 0               # S_aa S_bb = 0 (NaN above passed through clip)
         c[black] = 1.0
         gain[sel][black] = np.nan
     return cost, gain
@@ -1255,7 +1255,9 @@ class DepthEstimator:
             return
         k = kern1.shape[-1]
         self._bounds = tuple(window_bounds(v, n, k) for v in self.shape)
-        tile = int(tile or max(128, 2 * n))
+        # The input block is the tile plus N + k - 2: tiles of 2 (N + k) keep that overlap
+        # under half a tile (measured: 800x600, N = 69, k = 55: 0.8x the CPU of 2 N tiles).
+        tile = int(tile or max(128, 2 * (n + k)))
         # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
         self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in self.shape)
         self._tiles = [(y, x) for y in range(0, H, sy) for x in range(0, W, sx)]
@@ -1370,9 +1372,10 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     contrast, sharpness : float
         Scales of the texture and curvature factors of the confidence (``_confidence``).
     tile : int, optional
-        Largest tile side in output pixels (tiles are made equal), default max(128, 2 N) (larger windows need larger
-        tiles to keep the N + k - 2 overlap affordable); memory per thread ~ 12 K tile^2
-        bytes for the cost volume plus ~ 160 (tile + N)^2 bytes of temporaries.
+        Largest tile side in output pixels (tiles are made equal), default
+        max(128, 2 (N + k)) (larger windows need larger tiles to keep the N + k - 2 overlap
+        affordable); memory per thread ~ 12 K tile^2 bytes for the cost volume plus
+        ~ 160 (tile + N + k)^2 bytes of temporaries.
     threads : int, optional
         Tiles processed in parallel (default: CPU count); results do not depend on it.
     rank_tol : float, optional
