@@ -144,3 +144,28 @@ def test_weighted_basis_reaches_its_tolerance(reference_table):
         errs.append(err / np.linalg.norm(h))
     assert ranks[0] < ranks[1] < h.shape[0]
     assert errs[1] < errs[0] < 0.5
+
+
+@pytest.mark.parametrize("stride", [3, 4])
+def test_node_costs_equal_the_exact_regions_up_to_the_border(stride):
+    """With a basis spanning the kernels (tol 0), the cost at each grid node is the exact cost of that
+    pixel's window, partial windows at the border included: the zero cells stand exactly
+    for the region outside the convolution domain (strides 3 and 4 put the domain's first
+    row at two different offsets within a cell)."""
+    table = _small_table()
+    i1, i2, _ = T.slanted_pair(shape=(70, 90), seed=2)
+    kern1, kern2 = table.kernels("equalize")
+    f = fast.FastCost(kern1, kern2, table.h1, table.h2, i1.shape, T.WINDOW, stride, 0.0,
+                      np.fft.rfft2, np.fft.irfft2)
+    assert f.lead % stride != 0                          # the domain starts inside a cell
+    node, _ = f.cost(i1, i2)
+    conv1, conv2 = (runtime._Convolver(k, i1.shape, 1) for k in (kern1, kern2))
+    rows, cols = (runtime.window_bounds(v, T.WINDOW, kern1.shape[-1]) for v in i1.shape)
+    exact, _ = runtime._cost_block(i1, i2, conv1, conv2, rows, cols)
+    exact = exact[:, ::stride, ::stride]
+    node = node[:, :exact.shape[1], :exact.shape[2]]     # nodes past the last pixel dropped
+    np.testing.assert_array_equal(node.argmin(axis=0), exact.argmin(axis=0))
+    # float32 basis responses (relative rounding 6e-8 per value, summed in float64) leave
+    # the cost 1 - S_ab^2 / (S_aa S_bb) a few 1e-7 off; a window one pixel smaller on each
+    # side changes it by ~4e-4.
+    np.testing.assert_allclose(node, exact, rtol=0, atol=1e-6)
