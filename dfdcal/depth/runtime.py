@@ -1244,6 +1244,7 @@ class DepthEstimator:
         self.shape = H, W = tuple(int(v) for v in shape)
         _check_window(kern1.shape[-1], n, self.shape, self.method)
         self.threshold, self.contrast, self.sharpness = float(threshold), contrast, sharpness
+        self._fraction = self.window_fraction()
         if mode == "fast":
             stride = stride or max(1, n // FAST_REGION_PER_STRIDE)   # region = window
             self._fast = _fast_module().FastCost(
@@ -1305,7 +1306,7 @@ class DepthEstimator:
         (H, W), (sy, sx) = self.shape, self._step
         at_end = np.zeros((H, W), bool)
         entry = np.full((H, W), -1, np.intp)
-        fraction = self.window_fraction()
+        fraction = self._fraction
 
         def run(tile_origin):
             y, x = tile_origin
@@ -1339,7 +1340,7 @@ class DepthEstimator:
         out["index"][...] = np.clip(up(m.index), 0.0, K - 1.0)
         out["cost"][...], out["gain"][...] = up(m.cost), up(m.gain)
         # The window factor is exact per pixel; the other three are interpolated.
-        fraction = self.window_fraction()
+        fraction = self._fraction
         out["confidence"][...] = np.clip(up(conf), 0.0, 1.0) * fraction
         entry = np.rint(out["index"]).astype(np.intp)
         return (entry == 0) | (entry == K - 1), entry, fraction
