@@ -55,21 +55,24 @@ def scene(shape=SHAPE, seed=0):
 
 
 def plain_depth(table, i1, i2, window):
-    """The 20-line blur-equalization search: integer argmin of 1 - S_ab^2 / (S_aa S_bb)."""
+    """The 20-line blur-equalization search: integer argmin of 1 - S_ab^2 / (S_aa S_bb) over
+    each whole N x N window of the convolution domain (the runtime's compared region), at
+    the pixels whose window is whole ([H - N - k + 2, W - N - k + 2], from pixel
+    (N // 2 + k // 2, N // 2 + k // 2))."""
     H, W = i1.shape
     m = table.h1.shape[-1]
-    M = window - m + 1                                   # compared region
     shape = (sfft.next_fast_len(H, True), sfft.next_fast_len(W, True))
     f1, f2 = sfft.rfft2(i1, shape, workers=-1), sfft.rfft2(i2, shape, workers=-1)
     k1 = sfft.rfft2(table.h1, shape, workers=-1)         # kernel spectra: once per table
     k2 = sfft.rfft2(table.h2, shape, workers=-1)
-    ny, nx = H - window + 1, W - window + 1
-    sel = np.s_[M // 2:M // 2 + ny, M // 2:M // 2 + nx]
+    h0 = window // 2
+    ny, nx = H - m + 1 - window + 1, W - m + 1 - window + 1
+    sel = np.s_[h0:h0 + ny, h0:h0 + nx]
     best, arg = np.full((ny, nx), np.inf), np.zeros((ny, nx), int)
     for e in range(table.entries):
         a = sfft.irfft2(f1 * k2[e], shape, workers=-1)[m - 1:H, m - 1:W]
         b = sfft.irfft2(f2 * k1[e], shape, workers=-1)[m - 1:H, m - 1:W]
-        box = lambda x: ndimage.uniform_filter(x, M, mode="constant")[sel]  # noqa: E731
+        box = lambda x: ndimage.uniform_filter(x, window, mode="constant")[sel]  # noqa: E731
         cost = 1 - box(a * b) ** 2 / (box(a * a) * box(b * b))
         better = cost < best
         best[better], arg[better] = cost[better], e
@@ -179,7 +182,8 @@ def main(argv=None):
     fast, exact, plain = rows["fast"][2], rows["exact"][2], rows["plain"][2]
     h0 = n // 2
     valid = exact.entry >= 0
-    plain_same = float(np.mean(plain == exact.entry[h0:h0 + plain.shape[0], h0:h0 + plain.shape[1]]))
+    c0 = h0 + table.h1.shape[-1] // 2                   # plain_depth's first pixel
+    plain_same = float(np.mean(plain == exact.entry[c0:c0 + plain.shape[0], c0:c0 + plain.shape[1]]))
     agree = agreement(fast, exact, truth)
     # literal eq. (72) on a few pixels at the centre
     pix = [(SHAPE[0] // 2 + dy, SHAPE[1] // 2 + dx) for dy in range(2) for dx in range(2)]

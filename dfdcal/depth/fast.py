@@ -29,6 +29,12 @@ blur-equalization form) and one exact shortcut, each measured in docs/runtime-sp
    (and the last), then at the 2 COARSE_STEP + 1 entries around the coarse minimum. The
    runner-up of runtime's uniqueness is the lowest of the window's other local minima and
    the coarse local minima outside it (``NodeCosts``).
+
+The compared region of a node is its whole N x N window intersected with the convolution
+domain (runtime.window_bounds): the features exist on the domain only, and the cells
+outside it -- where a window is cut by the image border -- are zero cells of the Gram sums,
+placed per cell (no pixel work), so partial windows cost nothing extra; the contrast is
+normalized by the number of domain pixels a region holds (``FastCost.count``).
 """
 
 from __future__ import annotations
@@ -144,6 +150,13 @@ def _region_sums(cells: np.ndarray, partial: np.ndarray | None, q: int,
     return out
 
 
+def _overlap(g: int, s: int, lead: int, n: int, size: int) -> np.ndarray:
+    """Rows of [0, size) (the convolution domain) inside the n rows from j s - lead, for the
+    nodes j = 0 .. g - 1."""
+    start = np.arange(g) * s - lead
+    return np.clip(start + n, 0, size) - np.clip(start, 0, size)
+
+
 def keys_weights(s: int) -> np.ndarray:
     """Weights [s, 4] of Keys' cubic convolution for the s output phases between two nodes
     (taps at nodes -1, 0, 1, 2)."""
@@ -252,16 +265,26 @@ class FastCost:
         self.k = kern1.shape[-1]
         self.K = kern1.shape[0]
         self.n, self.s = int(window), int(stride)
-        self.m = self.n - self.k + 1                        # compared region side
+        self.m = self.n                                     # compared region side (whole window)
         self.q, self.r = divmod(self.m, self.s)
         self.shape = tuple(shape)
         self.irfft2 = irfft2
         self.rfft2 = rfft2
         H, W = shape
         self.fft_shape = (fast_len(H), fast_len(W))
-        ny, nx = H - self.n + 1, W - self.n + 1             # valid output pixels
-        self.nout = (ny, nx)
-        self.ng = (-(-(ny - 1) // self.s) + 1, -(-(nx - 1) // self.s) + 1)
+        self.nout = (H, W)                                  # every pixel has a node near it
+        self.ng = (-(-(H - 1) // self.s) + 1, -(-(W - 1) // self.s) + 1)
+        # Node j's region starts at domain row j s - lead (window N // 2 above the pixel,
+        # domain k // 2 rows into the image): the features start `lead % s` zero rows into
+        # their first cell, which is node-grid cell lead // s (``_pad``, ``_grid_cells``).
+        self.lead = self.n // 2 + self.k // 2
+        domain = (H - self.k + 1, W - self.k + 1)
+        z, off = divmod(self.lead, self.s)
+        self.data_cells = tuple(max(0, min(-(-(off + v) // self.s), g + self.q - z))
+                                for v, g in zip(domain, self.ng))
+        # Domain pixels in each node's region (the contrast's normalization).
+        self.count = np.outer(*(_overlap(g, self.s, self.lead, self.n, v)
+                                for g, v in zip(self.ng, domain)))
         self.coef1, basis1 = weighted_basis(kern1, other1, tol, rfft2)
         self.spec1 = rfft2(basis1, self.fft_shape).astype(np.complex64)
         if kern2 is None:
@@ -296,16 +319,17 @@ class FastCost:
 
     def _features(self, i1, i2, threads: int = 1) -> np.ndarray:
         """[s, s, R1 + R2 + 1, cell rows, cell cols] float32: the basis responses of image 1
-        (and 2) on the valid region, then image 2's centre region (for the contrast), padded
-        to whole cells (``_pad``), the pixels of each cell first. The inverse FFTs and the
-        copies of the two stacks run in ``threads`` threads."""
+        (and 2) on the convolution domain (valid region), then image 2 on the same domain
+        (for the contrast), on the node-grid cells the domain falls in (``_pad``), the pixels
+        of each cell first. The inverse FFTs and the copies of the two stacks run in
+        ``threads`` threads."""
         H, W = self.shape
         k, s = self.k, self.s
         f = self.rfft2(np.stack([i1, i2]).astype(np.float32), self.fft_shape, threads)
-        centre = i2[None, k // 2:H - k // 2, k // 2:W - k // 2]
+        centre = i2[None, k // 2:H - (k - 1 - k // 2), k // 2:W - (k - 1 - k // 2)]
         stacks = [(self.spec1, 0), (self.spec2, 1)]
         sizes = [self.rank[0], self.rank[1], 1]
-        cy, cx = ((g + self.q) for g in self.ng)
+        cy, cx = self.data_cells
         x = np.empty((s, s, sum(sizes), cy, cx), np.float32)
         view = x.transpose(2, 3, 0, 4, 1)                   # [nf, cy, s, cx, s] = pixels
         starts = np.cumsum([0] + sizes)
@@ -323,19 +347,30 @@ class FastCost:
         return x
 
     def _pad(self, x: np.ndarray) -> np.ndarray:
-        """Pad the last two axes to (ng + q) cells: rows past the data are reflected (the
-        last node's region extends up to s - 1 pixels past the image), the rest is zero."""
-        s, q = self.s, self.q
-        need = [(g - 1) * s + self.m for g in self.ng]
-        cells = [(g + q) * s for g in self.ng]
-        h, w = x.shape[-2:]
-        out = np.zeros(x.shape[:1] + tuple(cells), np.float32)
-        hy, wx = min(need[0], h), min(need[1], w)
-        out[:, :hy, :wx] = x[:, :hy, :wx]
-        if need[0] > h:                                   # mirror about the last row
-            out[:, h:need[0], :wx] = out[:, 2 * h - need[0] - 1:h - 1][:, ::-1, :wx]
-        if need[1] > w:
-            out[:, :need[0], w:need[1]] = out[:, :need[0], 2 * w - need[1] - 1:w - 1][..., ::-1]
+        """The domain features x [n, rows, cols] on the ``data_cells`` of the node grid:
+        lead % s zero rows (columns) before them, zeros after them to a whole cell, at most
+        the cells any region reaches (the rest is never compared)."""
+        s, off = self.s, self.lead % self.s
+        cells = self.data_cells
+        out = np.zeros(x.shape[:1] + tuple(c * s for c in cells), np.float32)
+        h, w = (max(0, min(v, c * s - off)) for v, c in zip(x.shape[-2:], cells))
+        out[:, off:off + h, off:off + w] = x[:, :h, :w]
+        return out
+
+    def _grid_cells(self, x: np.ndarray, c0: int, c1: int):
+        """Per-cell sums (cells, partial) of the node grid's cell rows c0 .. c1 - 1 and all
+        its cell columns: the sums of the data cells x (``cells``) among zero cells outside
+        the convolution domain (module docstring: partial windows cost no pixel work)."""
+        z, (ncy, ncx) = self.lead // self.s, x.shape[3:]
+        a = min(max(c0 - z, 0), ncy)
+        b = max(a, min(c1 - z, ncy))
+        width = (self.npairs + 2) * (2 if self.r else 1)
+        shape = (c1 - c0, width, self.ng[1] + self.q)
+        out = (np.zeros(shape, np.float32), np.zeros(shape, np.float32) if self.r else None)
+        if b > a:
+            for o, v in zip(out, self.cells(x[..., a:b, :])):
+                if o is not None:
+                    o[a + z - c0:b + z - c0, :, z:z + ncx] = v
         return out
 
     def cells(self, x: np.ndarray):
@@ -367,19 +402,20 @@ class FastCost:
     def _band(self, x, j0: int, j1: int):
         """NodeCosts fields of the node rows j0 .. j1 - 1 (cells j0 .. j1 + q): per-cell
         sums once, then region sums and search CHUNK_ROWS node rows at a time (in cache)."""
-        cells, partial = self.cells(x[..., j0:min(j1 + self.q + 1, x.shape[3]), :])
+        cells, partial = self._grid_cells(x, j0, min(j1 + self.q + 1, self.ng[0] + self.q))
         parts = []
         for c0 in range(0, j1 - j0, CHUNK_ROWS):
             c1 = min(c0 + CHUNK_ROWS, j1 - j0)
             sel = np.s_[c0:c1 + self.q + 1]
             G = _region_sums(cells[sel], None if partial is None else partial[sel], self.q,
                              (c1 - c0, self.ng[1]))
-            parts.append(self._search(G))
+            parts.append(self._search(G, self.count[j0 + c0:j0 + c1]))
         return _join_rows(parts)
 
-    def _search(self, G: np.ndarray) -> tuple:
-        """NodeCosts fields of the nodes [rows, gx] of the region sums G: the coarse entries,
-        their runner-up and peak, the window around the coarse minimum, the contrast."""
+    def _search(self, G: np.ndarray, count: np.ndarray) -> tuple:
+        """NodeCosts fields of the nodes [rows, gx] of the region sums G (``count`` domain
+        pixels each): the coarse entries, their runner-up and peak, the window around the
+        coarse minimum, the contrast."""
         shape = G.shape[:2]
         g = G.reshape(-1, G.shape[-1]).astype(np.float64)   # quadratic forms in float64
         K, L, coarse = self.K, self.L, self.coarse
@@ -394,7 +430,7 @@ class FastCost:
         peak = cc.max(axis=0)
         cost, gain = self._windows(g, first)
         with np.errstate(divide="ignore", invalid="ignore"):
-            mean, mean2 = (g[:, -2:] / self.m**2).T
+            mean, mean2 = (g[:, -2:] / count.reshape(-1, 1)).T
             c2 = np.maximum(mean2 - mean**2, 0.0) / mean**2
         c2 = np.where(np.isfinite(c2), c2, 0.0)
         return (cost.reshape((L,) + shape), gain.reshape((L,) + shape),

@@ -16,14 +16,18 @@ turns a pair of linear images into a depth map:
 The content hash of every dfdcal file of format 1.1 (``content_sha256``,
 docs/table-format.md sec. 5.1) is defined here too, so that this module verifies tables alone.
 
-Cost (``method``), for the window of N x N pixels centred on every output pixel:
+Cost (``method``), for the window of N x N pixels centred on every output pixel, compared
+over the whole window (the convolutions take their kernel support from the image around
+it; ``window_bounds``):
 
-``"ratio"``     eq. (72): i1 convolved with the entry's h3 with the kernel's borders inside
-                the window ("valid" convolution, an (N-k+1)^2 result), compared with the
-                same centre region of i2.
-``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2), both
-                valid inside the window. Well posed (no division), exact when the PSFs are;
-                the default (``DEFAULT_COST_METHOD``), being the more accurate on simulated scenes.
+``"ratio"``     eq. (72): i1 convolved with the entry's h3, compared with i2.
+``"equalize"``  blur equalization: i1 (x) h2 against i2 (x) h1 (the table's /h1, /h2).
+                Well posed (no division), exact when the PSFs are; the default
+                (``DEFAULT_COST_METHOD``), being the more accurate on simulated scenes.
+
+Near the image border the window is cut to the convolution domain (the pixels whose
+kernel support lies inside the image): a *partial* window, flagged in ``DepthResult.partial``,
+its confidence scaled by the share of the window it compares. Every pixel gets an estimate.
 
 Brightness: the larger aperture is brighter and vignetting differs between the apertures, so
 each window gets its own least-squares gain g between the two sides of the comparison,
@@ -37,11 +41,12 @@ the gain; it is invariant to the brightness of either image.
 
 All window sums come from integral images (cumulative sums, float64), and the convolutions
 of a tile with all kernels from one FFT of the tile, so the cost volume (entry, y, x) is
-computed at once, never window by window. Windows are centred on *every* output pixel (no
-stride); pixels closer than the window half-size to the border get no estimate (NaN).
-Images are processed in tiles with an overlap of N - 1 pixels, so memory is bounded by the
-tile size; each output pixel sees exactly the same window data as untiled, and the result
-equals the untiled one to floating-point rounding (the argmin is identical).
+computed at once, never window by window; a partial window reads the integral images at
+its clipped bounds. Windows are centred on *every* output pixel (no stride). Images are
+processed in tiles with an overlap of N + k - 2 pixels (window and kernel support), so
+memory is bounded by the tile size; each output pixel sees exactly the same window data as
+untiled, and the result equals the untiled one to floating-point rounding (the argmin is
+identical).
 
 ``reference_cost`` is the literal, obviously correct per-window implementation of the same
 costs (direct valid convolution), for checking this or any other runtime.
@@ -107,8 +112,10 @@ COST_METHODS = ("ratio", "equalize")
 #: window size (benchmarks/runtime_methods.py, docs/runtime-methods.md).
 DEFAULT_COST_METHOD = "equalize"
 
-#: Confidence parameters (see ``estimate_depth``).
-DEFAULT_THRESHOLD = 0.1
+#: Confidence parameters (see ``estimate_depth``). The threshold 0.15 keeps >= 92 % of the
+#: pixels of every benchmark scene at the default window (0.2: 88-94 %, 0.1: 96-99 %, at
+#: +-10 % of the rms; docs/runtime-accuracy.md).
+DEFAULT_THRESHOLD = 0.15
 DEFAULT_CONTRAST = 0.02
 DEFAULT_SHARPNESS = 0.1
 #: Entries on each side of the minimum that belong to it (excluded from the runner-up).
@@ -895,19 +902,31 @@ def load_table(path) -> Table:
 
 # --------------------------------------------------------------------------- cost volume
 
-def _box(x: np.ndarray, m: int) -> np.ndarray:
-    """Sums over all m x m windows of the last two axes ('valid'), by integral images
-    (float64 cumulative sums; one subtraction per axis, no temporaries)."""
+def window_bounds(size: int, window: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) [size] of every output pixel's compared rows along one axis, in rows of the
+    *convolution domain* (image row r + k // 2 for domain row r, r < size - k + 1).
+
+    The compared region of pixel p is its window, rows p - N//2 .. p - N//2 + N - 1,
+    intersected with the domain: the rows where a k x k convolution has its whole support
+    inside the image. Near the border the window is cut (a partial window; the data beyond
+    the image are unknown, so none are invented)."""
+    p = np.arange(size) - window // 2 - k // 2
+    domain = size - k + 1
+    return np.clip(p, 0, domain), np.clip(p + window, 0, domain)
+
+
+def _box(x: np.ndarray, rows, cols) -> np.ndarray:
+    """Sums of x over the regions rows[0][i] .. rows[1][i] - 1, cols[0][j] .. cols[1][j] - 1
+    of its last two axes, for every (i, j): integral images (float64 cumulative sums) read
+    at the clipped region bounds, so a partial window costs the same as a whole one."""
     out = x
-    for axis in (x.ndim - 2, x.ndim - 1):
-        c = np.cumsum(out, axis=axis, dtype=np.float64)
-        shape = list(c.shape)
-        shape[axis] -= m - 1
-        out = np.empty(shape)
+    for axis, (lo, hi) in ((x.ndim - 2, rows), (x.ndim - 1, cols)):
+        shape = list(out.shape)
+        shape[axis] += 1
+        c = np.zeros(shape)
         lead = (slice(None),) * axis
-        out[lead + (0,)] = c[lead + (m - 1,)]
-        np.subtract(c[lead + (slice(m, None),)], c[lead + (slice(0, -m),)],
-                    out=out[lead + (slice(1, None),)])
+        np.cumsum(out, axis=axis, dtype=np.float64, out=c[lead + (slice(1, None),)])
+        out = np.take(c, hi, axis=axis) - np.take(c, lo, axis=axis)
     return out
 
 
@@ -959,24 +978,25 @@ class _Convolver:
         return lambda sel: (self.coef[sel] @ images).reshape(-1, H - k + 1, W - k + 1)
 
 
-def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
-    """Normalized cost and gain for every window of an image block pair.
+def _cost_block(b1, b2, conv1, conv2, rows, cols, chunk: int = 4):
+    """Normalized cost and gain of the compared regions of an image block pair.
 
-    Returns (cost float64 [K, h, w], gain float32 [K, h, w]) for the h x w windows of size
-    n that fit in the blocks (h = rows - n + 1). conv2 None = ratio (image 2 itself, its
-    centre region). Entries are processed ``chunk`` at a time to bound the temporaries.
-    A black window (S_aa S_bb = 0) carries no information: cost 1, gain NaN.
+    The blocks cover the convolution support of the regions: their valid convolutions
+    (the block less k - 1 rows and columns) are the domain rows and columns the region
+    bounds ``rows``, ``cols`` (``window_bounds``, relative to the block) index. Returns
+    (cost float64 [K, h, w], gain float32 [K, h, w]), h = len(rows[0]). conv2 None = ratio
+    (image 2 itself on the same domain). Entries are processed ``chunk`` at a time to bound
+    the temporaries. A black region (S_aa S_bb = 0) carries no information: cost 1, gain NaN.
     """
     k = conv1.k
-    m = n - k + 1
     K = conv1.entries
-    h, w = b1.shape[0] - n + 1, b1.shape[1] - n + 1
+    h, w = len(rows[0]), len(cols[0])
     cost = np.empty((K, h, w))
     gain = np.empty((K, h, w), np.float32)
     conv_a = conv1.bind(b1)
     if conv2 is None:
-        b = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
-        s_bb = _box(b * b, m)
+        b = b2[k // 2:b2.shape[0] - (k - 1 - k // 2), k // 2:b2.shape[1] - (k - 1 - k // 2)]
+        s_bb = _box(b * b, rows, cols)
     else:
         conv_b = conv2.bind(b2)
     for e in range(0, K, chunk):
@@ -984,9 +1004,9 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
         a = conv_a(sel)
         if conv2 is not None:
             b = conv_b(sel)
-            s_bb = _box(b * b, m)
-        s_ab = _box(a * b, m)
-        s_aa = _box(a * a, m)
+            s_bb = _box(b * b, rows, cols)
+        s_ab = _box(a * b, rows, cols)
+        s_aa = _box(a * a, rows, cols)
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(s_ab, s_aa, out=gain[sel], casting="same_kind")
             c = cost[sel]
@@ -1001,14 +1021,15 @@ def _cost_block(b1, b2, conv1, conv2, n, chunk: int = 4):
     return cost, gain
 
 
-def _texture(b2: np.ndarray, n: int, k: int) -> np.ndarray:
-    """Squared contrast var / mean^2 of image 2 in the compared region of every window:
-    the centre (n - k + 1)^2 pixels, where the cost of eq. (72) is summed."""
-    m = n - k + 1
-    c = b2[k // 2:b2.shape[0] - k // 2, k // 2:b2.shape[1] - k // 2]
-    mean = _box(c, m) / m**2
+def _texture(b2: np.ndarray, k: int, rows, cols) -> np.ndarray:
+    """Squared contrast var / mean^2 of image 2 over every compared region (the domain
+    pixels of the block ``b2`` that the bounds ``rows``, ``cols`` select), where the cost
+    of eq. (72) is summed."""
+    c = b2[k // 2:b2.shape[0] - (k - 1 - k // 2), k // 2:b2.shape[1] - (k - 1 - k // 2)]
+    count = np.outer(rows[1] - rows[0], cols[1] - cols[0])
     with np.errstate(divide="ignore", invalid="ignore"):
-        c2 = np.maximum(_box(c * c, m) / m**2 - mean**2, 0.0) / mean**2
+        mean = _box(c, rows, cols) / count
+        c2 = np.maximum(_box(c * c, rows, cols) / count - mean**2, 0.0) / mean**2
     return np.where(np.isfinite(c2), c2, 0.0)
 
 
@@ -1066,16 +1087,20 @@ def _minimum(cost: np.ndarray, gain: np.ndarray, outside=None) -> _Minimum:
                     ~interior)
 
 
-def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
-                sharpness: float) -> np.ndarray:
-    """Product of three factors in [0, 1]:
+def _confidence(m: _Minimum, contrast2: np.ndarray, fraction: np.ndarray, K: int,
+                contrast: float, sharpness: float) -> np.ndarray:
+    """Product of four factors in [0, 1]:
 
     texture     c^2 / (c^2 + contrast^2), c the contrast (std / mean) of image 2 in the
                 compared region of the window: flat regions carry no depth;
     curvature   1 / (1 + (w / sharpness)^2), w = sqrt(cost_min / curvature) / (K - 1) the
                 half-width (as a fraction of the table) at which the parabola doubles the
                 minimum cost: a flat minimum is imprecise;
-    uniqueness  1 - cost_min / runner_up: a second, almost as good minimum is ambiguous.
+    uniqueness  1 - cost_min / runner_up: a second, almost as good minimum is ambiguous;
+    window      ``fraction``, the compared region's share of the N x N window: a window cut
+                by the image border compares fewer pixels (the variance of the estimate
+                grows as their number falls) and, on a slanted surface, measures the depth
+                of the part that is left, off-centre.
     """
     tex = contrast2 / (contrast2 + contrast**2)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -1083,7 +1108,7 @@ def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
         sharp = np.where(m.curvature > 0, 1.0 / (1.0 + (w / sharpness) ** 2), 0.0)
         sharp = np.where(m.cost == 0, 1.0, sharp)
         unique = np.where(m.runner_up > 0, 1.0 - m.cost / m.runner_up, 0.0)
-    return np.clip(tex * np.nan_to_num(sharp) * np.clip(unique, 0.0, 1.0), 0.0, 1.0)
+    return np.clip(tex * np.nan_to_num(sharp) * np.clip(unique, 0.0, 1.0) * fraction, 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------- public API
@@ -1092,16 +1117,18 @@ def _confidence(m: _Minimum, contrast2: np.ndarray, K: int, contrast: float,
 class DepthResult:
     """Per-pixel outputs, all at the input resolution (H x W).
 
-    depth       metres; NaN outside the valid region (window does not fit) and where
-                confidence < threshold
-    confidence  [0, 1]; 0 outside the valid region
+    depth       metres; NaN where confidence < threshold
+    confidence  [0, 1]
     cost        minimum normalized cost 1 - S_ab^2 / (S_aa S_bb) (residual of eq. 72 over
-                the energy of the compared image); NaN outside the valid region
-    index       fractional table index of the minimum (NaN outside the valid region)
-    entry       integer argmin of the cost over entries (-1 outside the valid region)
+                the energy of the compared image), at every pixel
+    index       fractional table index of the minimum
+    entry       integer argmin of the cost over entries
     gain        least-squares brightness gain at the minimum (~ (f_1/f_2)^2 for ratio)
     at_end      the minimum is at the first or last entry: the true depth may lie
                 outside the table's range (depth is then the end entry's)
+    partial     the window is cut by the image border (compared region smaller than
+                N x N, ``window_bounds``): an estimate from part of a window, its
+                confidence scaled by the part's share (``_confidence``)
     """
 
     depth: np.ndarray
@@ -1111,15 +1138,27 @@ class DepthResult:
     entry: np.ndarray
     gain: np.ndarray
     at_end: np.ndarray
+    partial: np.ndarray
     method: str
     window: int
     threshold: float
 
 
+#: Default window side over the side k of the kernels the method convolves with. The
+#: compared region is the whole window (its convolutions take their support from the image
+#: around it). On true-PSF tables of four lens variants x three scenes (benchmarks/
+#: runtime_accuracy.py, docs/runtime-accuracy.md) whole windows are most accurate at ~1.5 k,
+#: but the partial windows at the border dominate the error at >= 90 % coverage, and their
+#: band grows with N: at the thresholds that keep ~90 % of the pixels, 1.25 k was within
+#: ~10 % of the best window's rms on the slanted sheet and the step (the 1/f texture prefers
+#: 1.5-2 k, at lower coverage).
+WINDOW_PER_KERNEL = 1.25
+
+
 def default_window(table: Table, method: str = "ratio") -> int:
-    """2 k + 1 for the largest kernel the method convolves with: the compared region
-    (N - k + 1)^2 then has k + 2 pixels a side, comparable to the kernel's support."""
-    return 2 * table.kernels(method)[0].shape[-1] + 1
+    """WINDOW_PER_KERNEL k, rounded to an odd side (a window centred on its pixel), for the
+    kernels of size k the method convolves with."""
+    return 2 * int(round(WINDOW_PER_KERNEL * table.kernels(method)[0].shape[-1] / 2)) + 1
 
 
 def _check_images(image1, image2):
@@ -1136,10 +1175,12 @@ def _check_images(image1, image2):
 
 
 def _check_window(k: int, window, shape, method: str):
+    """N > k (docs/table-format.md sec. 6): then every window, even a corner's, keeps part
+    of the convolution domain (N - 1 - N // 2 >= k // 2)."""
     if not int(window) == window or window <= k:
         raise ValueError(f"window {window} must be an integer larger than the table's "
                          f"{k}x{k} kernels for method {method!r} (eq. 72 needs N > k); "
-                         f"the default is {2 * k + 1}")
+                         f"the default is {2 * int(round(WINDOW_PER_KERNEL * k / 2)) + 1}")
     if window > min(shape):
         raise ValueError(f"window {window} is larger than the images ({shape[1]}x{shape[0]})")
 
@@ -1162,11 +1203,16 @@ def brightness_warning(table: Table, image1, image2, tolerance: float = 1.5) -> 
 
 
 #: Fast mode (``DepthEstimator(mode="fast")``, dfdcal/depth/fast.py): windows every
-#: region / FAST_REGION_PER_STRIDE pixels (at least 1), interpolated; basis kernels to a
-#: weighted relative error FAST_BASIS_TOL. Measured (docs/runtime-speed.md): with a 57-px
-#: region, stride 3 keeps the exact entry at 99.0-99.4 % of the pixels, stride 4 at
-#: 98.0-98.9 %; the basis error is then a minor part of the difference.
-FAST_REGION_PER_STRIDE = 19
+#: min(FAST_MAX_STRIDE, N // FAST_REGION_PER_STRIDE) pixels (at least 1), interpolated;
+#: basis kernels to a weighted relative error FAST_BASIS_TOL. Measured (docs/runtime-speed.md,
+#: tests/depth/test_fast.py's slanted sheet): the compared region being the window (69 px by
+#: default for the reference table), stride 3 keeps the exact entry at 99.2 % of the pixels
+#: and stride 4 at 98.6 %; the basis error is then a minor part of the difference. A wider
+#: window does not allow a wider stride: at N = 121, strides 3 / 4 / 5 keep 99.4 / 99.0 /
+#: 98.1 % (the interpolated index moves pixels across the rounding boundaries of the
+#: entries whatever the window), so the stride is capped at 3.
+FAST_REGION_PER_STRIDE = 23
+FAST_MAX_STRIDE = 3
 FAST_BASIS_TOL = 3e-4
 MODES = ("exact", "fast")
 
@@ -1237,8 +1283,9 @@ class DepthEstimator:
     shape : (H, W)
         The image size every pair must have.
     mode : "fast" | "exact"
-    stride, basis_tol : fast mode only; default (N - k + 1) // FAST_REGION_PER_STRIDE
-        (at least 1) and FAST_BASIS_TOL.
+    stride, basis_tol : fast mode only; default min(FAST_MAX_STRIDE, N //
+        FAST_REGION_PER_STRIDE) (the compared region is the window; at least 1) and
+        FAST_BASIS_TOL.
     """
 
     def __init__(self, table: Table, shape, method: str | None = None, window: int | None = None,
@@ -1256,8 +1303,9 @@ class DepthEstimator:
         self.shape = H, W = tuple(int(v) for v in shape)
         _check_window(kern1.shape[-1], n, self.shape, self.method)
         self.threshold, self.contrast, self.sharpness = float(threshold), contrast, sharpness
+        self._fraction = self.window_fraction()
         if mode == "fast":
-            stride = stride or max(1, (n - kern1.shape[-1] + 1) // FAST_REGION_PER_STRIDE)
+            stride = stride or max(1, min(FAST_MAX_STRIDE, n // FAST_REGION_PER_STRIDE))
             self._fast = _fast_module().FastCost(
                 kern1, kern2, table.h1, None if kern2 is None else table.h2, self.shape, n,
                 stride, FAST_BASIS_TOL if basis_tol is None else basis_tol,
@@ -1267,13 +1315,17 @@ class DepthEstimator:
                 _fast_len)
             self._threads = max(1, threads or os.cpu_count() or 1)
             return
-        ny, nx = H - n + 1, W - n + 1    # number of valid output rows / columns
-        tile = int(tile or max(128, 2 * n))
+        k = kern1.shape[-1]
+        self._bounds = tuple(window_bounds(v, n, k) for v in self.shape)
+        # The input block is the tile plus N + k - 2: tiles of 2 (N + k) keep that overlap
+        # under half a tile (measured: 800x600, N = 69, k = 55: 0.8x the CPU of 2 N tiles).
+        tile = int(tile or max(128, 2 * (n + k)))
         # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
-        self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in (ny, nx))
-        self._tiles = [(y, x) for y in range(0, ny, sy) for x in range(0, nx, sx)]
+        self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in self.shape)
+        self._tiles = [(y, x) for y in range(0, H, sy) for x in range(0, W, sx)]
         self._threads = max(1, min(threads or os.cpu_count() or 1, len(self._tiles)))
-        block = (min(sy + n - 1, H), min(sx + n - 1, W))
+        # A tile's regions span (tile + N - 1) domain rows, plus k - 1 rows of support.
+        block = (min(sy + n + k - 2, H), min(sx + n + k - 2, W))
         fft_workers = -1 if self._threads == 1 else 1
         self._conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
         self._conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
@@ -1318,9 +1370,9 @@ class DepthEstimator:
         out = {name: np.full(self.shape, np.nan) for name in ("cost", "index", "gain",
                                                               "confidence")}
         if self.mode == "fast":
-            at_end, entry = self._estimate_fast(i1, i2, out, threads)
+            at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads)
         else:
-            at_end, entry = self._estimate_exact(i1, i2, out, progress)
+            at_end, entry, fraction = self._estimate_exact(i1, i2, out, progress)
         conf = np.nan_to_num(out["confidence"], nan=0.0)
         K = self.table.entries
         depth = np.full(self.shape, np.nan)
@@ -1328,26 +1380,40 @@ class DepthEstimator:
         # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
         depth[ok] = 1.0 / np.interp(out["index"][ok], np.arange(K), 1.0 / self.table.depth_m)
         return DepthResult(depth=depth, confidence=conf, cost=out["cost"], index=out["index"],
-                           entry=entry, gain=out["gain"], at_end=at_end, method=self.method,
-                           window=self.window, threshold=self.threshold)
+                           entry=entry, gain=out["gain"], at_end=at_end,
+                           partial=fraction < 1.0, method=self.method, window=self.window,
+                           threshold=self.threshold)
+
+    def window_fraction(self) -> np.ndarray:
+        """[H, W] share of each pixel's N x N window that is compared (1 inside, < 1 where
+        the border cuts it; ``window_bounds``)."""
+        n = self.window
+        k = self.table.kernels(self.method)[0].shape[-1]
+        (ly, hy), (lx, hx) = (window_bounds(v, n, k) for v in self.shape)
+        return np.outer(hy - ly, hx - lx) / float(n * n)
 
     def _estimate_exact(self, i1, i2, out, progress):
-        n, K = self.window, self.table.entries
-        h0 = n // 2                      # output pixel p uses input rows p - h0 .. p - h0 + n - 1
+        n, K, k = self.window, self.table.entries, self._conv1.k
         (H, W), (sy, sx) = self.shape, self._step
-        ny, nx = H - n + 1, W - n + 1
         at_end = np.zeros((H, W), bool)
         entry = np.full((H, W), -1, np.intp)
+        fraction = self._fraction
 
         def run(tile_origin):
             y, x = tile_origin
-            ty, tx = min(sy, ny - y), min(sx, nx - x)
-            sl = np.s_[y:y + ty + n - 1, x:x + tx + n - 1]
-            m = _minimum(*_cost_block(i1[sl], i2[sl], self._conv1, self._conv2, n))
-            dst = np.s_[y + h0:y + h0 + ty, x + h0:x + h0 + tx]
+            ty, tx = min(sy, H - y), min(sx, W - x)
+            # The tile's regions in domain rows, then the image block holding their support.
+            rows, cols = ((lo[t:t + d], hi[t:t + d]) for (lo, hi), t, d in
+                          zip(self._bounds, (y, x), (ty, tx)))
+            r0, c0, r1, c1 = int(rows[0][0]), int(cols[0][0]), int(rows[1][-1]), int(cols[1][-1])
+            sl = np.s_[r0:r1 + k - 1, c0:c1 + k - 1]
+            rows, cols = (rows[0] - r0, rows[1] - r0), (cols[0] - c0, cols[1] - c0)
+            m = _minimum(*_cost_block(i1[sl], i2[sl], self._conv1, self._conv2, rows, cols))
+            dst = np.s_[y:y + ty, x:x + tx]
             out["cost"][dst], out["index"][dst], out["gain"][dst] = m.cost, m.index, m.gain
-            out["confidence"][dst] = _confidence(m, _texture(i2[sl], n, self._conv1.k), K,
-                                                 self.contrast, self.sharpness)
+            out["confidence"][dst] = _confidence(m, _texture(i2[sl], k, rows, cols),
+                                                 fraction[dst], K, self.contrast,
+                                                 self.sharpness)
             at_end[dst], entry[dst] = m.at_end, m.entry
 
         # Tiles are independent and numpy/FFT release the GIL: threads use both cores.
@@ -1355,17 +1421,17 @@ class DepthEstimator:
             for t, _ in enumerate(pool.map(run, self._tiles)):
                 if progress is not None:
                     progress(t + 1, len(self._tiles), "tiles")
-        return at_end, entry
+        return at_end, entry, fraction
 
     def _estimate_fast(self, i1, i2, out, threads: int):
-        f, K, h0 = self._fast, self.table.entries, self.window // 2
+        f, K = self._fast, self.table.entries
         with _OneBlasThread():
             nodes = f.cost(i1, i2, threads)
 
         def fields(rows):           # minimum and confidence of a block of node rows
             m = _minimum(nodes.cost[:, rows], nodes.gain[:, rows],
                          outside=(nodes.other[rows], nodes.peak[rows]))
-            conf = _confidence(m, nodes.contrast2[rows], K, self.contrast, self.sharpness)
+            conf = _confidence(m, nodes.contrast2[rows], 1.0, K, self.contrast, self.sharpness)
             return m.index + nodes.first[rows], m.cost, m.gain, conf
 
         blocks = np.array_split(np.arange(f.ng[0]), min(threads, f.ng[0]))
@@ -1373,13 +1439,13 @@ class DepthEstimator:
             parts = list(pool.map(lambda b: fields(slice(b[0], b[-1] + 1)), blocks))
             grids = [np.concatenate(p) for p in zip(*parts)]
             up = list(pool.map(lambda g: _fast_module().upsample(g, f.s, f.nout), grids))
-        dst = np.s_[h0:h0 + f.nout[0], h0:h0 + f.nout[1]]
-        out["index"][dst] = np.clip(up[0], 0.0, K - 1.0)
-        out["cost"][dst], out["gain"][dst] = up[1], up[2]
-        out["confidence"][dst] = np.clip(up[3], 0.0, 1.0)
-        entry = np.full(self.shape, -1, np.intp)
-        entry[dst] = np.rint(out["index"][dst]).astype(np.intp)
-        return (entry == 0) | (entry == K - 1), entry
+        out["index"][...] = np.clip(up[0], 0.0, K - 1.0)
+        out["cost"][...], out["gain"][...] = up[1], up[2]
+        # The window factor is exact per pixel; the other three are interpolated.
+        fraction = self._fraction
+        out["confidence"][...] = np.clip(up[3], 0.0, 1.0) * fraction
+        entry = np.rint(out["index"]).astype(np.intp)
+        return (entry == 0) | (entry == K - 1), entry, fraction
 
 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
@@ -1400,8 +1466,8 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         Linear (radiometrically corrected) images; image 1 at the table's f_number_1
         (smaller aperture), image 2 at f_number_2. Any brightness ratio is allowed.
     window : int
-        N, the side of the image-1 window centred on each output pixel (N > k). Default
-        ``default_window``. Even N centres the window half a pixel up-left.
+        N, the side of the window centred on each output pixel, all of which is compared
+        (N > k). Default ``default_window``. Even N centres the window half a pixel up-left.
     method : "ratio" | "equalize"
         Cost criterion (module docstring); ``DEFAULT_COST_METHOD`` = "equalize".
     threshold : float
@@ -1409,9 +1475,10 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
     contrast, sharpness : float
         Scales of the texture and curvature factors of the confidence (``_confidence``).
     tile : int, optional
-        Largest tile side in output pixels (tiles are made equal), default max(128, 2 N) (larger windows need larger
-        tiles to keep the N - 1 overlap affordable); memory per thread ~ 12 K tile^2 bytes
-        for the cost volume plus ~ 160 (tile + N)^2 bytes of temporaries.
+        Largest tile side in output pixels (tiles are made equal), default
+        max(128, 2 (N + k)) (larger windows need larger tiles to keep the N + k - 2 overlap
+        affordable); memory per thread ~ 12 K tile^2 bytes for the cost volume plus
+        ~ 160 (tile + N + k)^2 bytes of temporaries.
     threads : int, optional
         Tiles processed in parallel (default: CPU count); results do not depend on it.
     rank_tol : float, optional
@@ -1435,31 +1502,32 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
 def reference_cost(table: Table, image1, image2, window: int, pixels, method: str = "ratio"):
     """Literal per-window, per-entry implementation of the normalized eq. (72) cost.
 
-    For each output pixel (y, x) in ``pixels`` and each entry, the n x n window of image 1
-    is convolved with the kernel by a direct sum (valid: the kernel stays inside the window),
-    compared with the centre region of image 2 (or image 2's window convolved with h1 for
-    ``equalize``), with the least-squares gain. Returns cost [len(pixels), K]. Slow on
+    For each output pixel (y, x) in ``pixels`` and each entry, the compared region is the
+    n x n window on (y, x) cut to the convolution domain (``window_bounds``); image 1 is
+    convolved with the kernel by a direct sum over the image around each compared pixel,
+    compared with image 2 there (or image 2 convolved with h1 for ``equalize``), with the
+    least-squares gain. Returns cost [len(pixels), K]. Slow on
     purpose: it is the obviously correct definition the fast runtime is tested against.
     """
     kern1, kern2 = table.kernels(method)
-    n = int(window)
+    n, k = int(window), kern1.shape[-1]
     i1, i2 = _check_images(image1, image2)
-    _check_window(kern1.shape[-1], n, i1.shape, method)
-    h0 = n // 2
+    _check_window(k, n, i1.shape, method)
+    (ly, hy), (lx, hx) = (window_bounds(v, n, k) for v in i1.shape)
 
-    def valid_conv(w, h):          # convolution, not correlation: flip the kernel
-        k = h.shape[0]
-        patches = np.lib.stride_tricks.sliding_window_view(w, (k, k))
+    def conv(img, h, rows, cols):  # convolution, not correlation: flip the kernel
+        patches = np.lib.stride_tricks.sliding_window_view(img[rows, cols], h.shape)
         return np.einsum("ijuv,uv->ij", patches, h[::-1, ::-1])
 
     costs = np.zeros((len(pixels), table.entries))
     for p, (y, x) in enumerate(pixels):
-        w1 = i1[y - h0:y - h0 + n, x - h0:x - h0 + n]
-        w2 = i2[y - h0:y - h0 + n, x - h0:x - h0 + n]
+        # domain rows lo .. hi - 1 = image rows lo + k // 2 ..; their support lo .. hi + k - 2
+        rows, cols = slice(ly[y], hy[y] + k - 1), slice(lx[x], hx[x] + k - 1)
+        c = k // 2
         for e in range(table.entries):
-            k = kern1.shape[-1]
-            a = valid_conv(w1, kern1[e])
-            b = w2[k // 2:n - k // 2, k // 2:n - k // 2] if kern2 is None else valid_conv(w2, kern2[e])
-            g = np.sum(a * b) / np.sum(a * a)                 # least-squares gain
+            a = conv(i1, kern1[e], rows, cols)
+            b = (i2[ly[y] + c:hy[y] + c, lx[x] + c:hx[x] + c] if kern2 is None
+                 else conv(i2, kern2[e], rows, cols))
+            g = np.sum(a * b) / np.sum(a * a)                     # least-squares gain
             costs[p, e] = np.sum((b - g * a) ** 2) / np.sum(b * b)
     return costs

@@ -56,16 +56,17 @@ def reference_table():
 def test_fast_matches_exact_on_the_reference_table(reference_table, kind, seed, window):
     """64 entries, blur equalization, the default window, a scene through the lens the
     reference table describes (not the one the fast mode's defaults were chosen on: other
-    seeds, and the step scene's occlusion edge); window 121, whose 67-px compared region
-    is not a whole number of 3-px cells (the partial cells of fast._region_sums)."""
+    seeds, and the step scene's occlusion edge); window 121, whose compared region (the
+    window) is not a whole number of 3-px cells (the partial cells of fast._region_sums)."""
     shape = (300, 420)
     i1, i2 = _pair(kind, shape, seed, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
-    # The step's edge band: pixels whose compared region (N - k + 1 = 57 px) holds both
-    # planes, where the cost mixes two depths and no entry is right (the step is at W / 2).
+    # The step's edge band: pixels whose compared region (the window) or its convolutions'
+    # support holds both planes, where the cost mixes two depths and no entry is right (the
+    # step is at W / 2).
     band = None
     if kind == "step":
-        half = (runtime.default_window(reference_table, "equalize") - reference_table.h2.shape[-1]
-                + 1) // 2
+        half = (runtime.default_window(reference_table, "equalize") // 2
+                + reference_table.h2.shape[-1] // 2)
         band = np.broadcast_to(np.abs(np.arange(shape[1]) - shape[1] // 2) <= half, shape)
     same, rms, kept, exact, fastr = _compare(reference_table, i1, i2, window=window,
                                              exclude=band)
@@ -161,7 +162,7 @@ def test_coarse_to_fine_search_finds_the_full_search_minimum(reference_table):
 
     def search(nodes, outside):
         m = runtime._minimum(nodes.cost, nodes.gain, outside=outside)
-        conf = runtime._confidence(m, nodes.contrast2, f.K, est.contrast, est.sharpness)
+        conf = runtime._confidence(m, nodes.contrast2, 1.0, f.K, est.contrast, est.sharpness)
         return m.entry + nodes.first, m.index + nodes.first, conf >= est.threshold
 
     nodes = f.cost(i1, i2)
@@ -234,12 +235,46 @@ def test_sliding_sums_are_window_sums(q):
 
 
 def test_more_threads_than_node_rows(reference_table):
-    """An image only a few windows tall, split between more threads than it has node rows,
-    gives the one-thread result (to the float32 rounding of the window sums)."""
-    i1, i2 = _pair("slanted", (115, 140), 2, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
+    """An image only a few windows tall, split between more threads than it has node rows
+    (a node every 3 rows from the first pixel to the last), gives the one-thread result: to
+    the float32 rounding of the window sums where the window is whole, and within the 0.2
+    entries the fast mode promises where the border cuts it (there the region holds a
+    fraction of the sums' magnitude, and where the running sums restart moves the
+    rounding: up to 0.1 entries measured in a corner)."""
+    i1, i2 = _pair("slanted", (180, 200), 2, ThinLens(REFERENCE_CAMERA, sigma_px=0.5))
     one = runtime.DepthEstimator(reference_table, i1.shape, threads=1)
-    many = runtime.DepthEstimator(reference_table, i1.shape, threads=8)
-    assert many._fast.ng[0] < 8
+    many = runtime.DepthEstimator(reference_table, i1.shape, threads=64)
+    assert many._fast.ng[0] < 64
     a, b = one.estimate(i1, i2), many.estimate(i1, i2)
     assert np.isfinite(a.index).any()
-    np.testing.assert_allclose(b.index, a.index, atol=1e-2, equal_nan=True)
+    whole = ~a.partial
+    assert whole.mean() > 0.1                      # N + k - 1 = 123 px: some whole windows
+    np.testing.assert_allclose(b.index[whole], a.index[whole], atol=1e-2, equal_nan=True)
+    np.testing.assert_allclose(b.index, a.index, atol=0.2, equal_nan=True)
+
+
+@pytest.mark.parametrize("stride", [3, 4])
+def test_node_costs_equal_the_exact_regions_up_to_the_border(stride):
+    """With a basis spanning the kernels (tol 0), the cost at each grid node is the exact cost of that
+    pixel's window, partial windows at the border included: the zero cells stand exactly
+    for the region outside the convolution domain (strides 3 and 4 put the domain's first
+    row at two different offsets within a cell)."""
+    table = _small_table()
+    i1, i2, _ = T.slanted_pair(shape=(70, 90), seed=2)
+    kern1, kern2 = table.kernels("equalize")
+    f = fast.FastCost(kern1, kern2, table.h1, table.h2, i1.shape, T.WINDOW, stride, 0.0,
+                      lambda x, s, threads=None: np.fft.rfft2(x, s, axes=(-2, -1)),
+                      lambda x, s, threads=None: np.fft.irfft2(x, s, axes=(-2, -1)))
+    assert f.lead % stride != 0                          # the domain starts inside a cell
+    f.L, f.coarse = f.K, np.arange(f.K)              # every entry: the full search
+    node = f.cost(i1, i2).cost
+    conv1, conv2 = (runtime._Convolver(k, i1.shape, 1) for k in (kern1, kern2))
+    rows, cols = (runtime.window_bounds(v, T.WINDOW, kern1.shape[-1]) for v in i1.shape)
+    exact, _ = runtime._cost_block(i1, i2, conv1, conv2, rows, cols)
+    exact = exact[:, ::stride, ::stride]
+    node = node[:, :exact.shape[1], :exact.shape[2]]     # nodes past the last pixel dropped
+    np.testing.assert_array_equal(node.argmin(axis=0), exact.argmin(axis=0))
+    # float32 basis responses and float32 region sums (relative rounding ~1e-6 of each
+    # Gram sum, fast._region_sums) leave the cost 1 - S_ab^2 / (S_aa S_bb) a few 1e-6 off;
+    # a window one pixel smaller on each side changes it by ~4e-4, 40x the tolerance.
+    np.testing.assert_allclose(node, exact, rtol=0, atol=1e-5)
