@@ -35,6 +35,24 @@ def energy_halfwidth(x_px, lsf, fraction: float = ENERGY_FRACTION) -> float:
     return float(max(abs(lo), abs(hi))) + SUPPORT_MARGIN_PX
 
 
+def edge_settings(lik: Likelihood) -> np.ndarray:
+    """Index into the likelihood's settings (lik.s_distance, lik.s_f_index) of every edge."""
+    ed = lik.edges
+    s_keys = list(zip(lik.s_distance, lik.s_f_index))
+    return np.array([s_keys.index(k) for k in zip(np.round(ed.distance_m, 9), ed.f_index)])
+
+
+def setting_supports(lik: Likelihood, setting: np.ndarray) -> np.ndarray:
+    """Half-width (px) of each setting's LSFs from where the energy is, not from the
+    measurement strip (which is 2.25 R wide so as to see the whole blur): the median over
+    a setting's edges of :func:`energy_halfwidth` resists noise."""
+    ed = lik.edges
+    halfwidth = np.array([energy_halfwidth(ed.x[e] - lik.shifts[e], ed.y[e])
+                          for e in range(ed.n_edges)])
+    return np.array([float(np.median(halfwidth[setting == s]))
+                     for s in range(len(lik.s_distance))])
+
+
 def measured_table(lik: Likelihood, theta) -> MeasuredTable:
     """The `measured` model: per setting the mean OTF (eq. 74-77) of its edges, each centred
     by its fitted offset; every edge's OTF is kept for the bootstrap posterior.
@@ -42,18 +60,11 @@ def measured_table(lik: Likelihood, theta) -> MeasuredTable:
     ``theta`` (the best parametric MAP) supplies the effective f-number of each setting.
     """
     ed = lik.edges
-    keys = list(zip(np.round(ed.distance_m, 9), ed.f_index))
-    s_keys = list(zip(lik.s_distance, lik.s_f_index))
-    setting = np.array([s_keys.index(k) for k in keys])
+    setting = edge_settings(lik)
     edge_otf = np.array([lsf_to_otf(ed.x[e] - lik.shifts[e], ed.y[e], MEASURED_RHO)
                          for e in range(ed.n_edges)])
-    n = len(s_keys)
+    n = len(lik.s_distance)
     otf = np.array([edge_otf[setting == s].mean(axis=0) for s in range(n)])
-    # Support from where the energy is, not from the measurement strip (which is 2.25 R
-    # wide so as to see the whole blur): the median over a setting's edges resists noise.
-    halfwidth = np.array([energy_halfwidth(ed.x[e] - lik.shifts[e], ed.y[e])
-                          for e in range(ed.n_edges)])
-    support = np.array([float(np.median(halfwidth[setting == s])) for s in range(n)])
     f_eff = np.where(lik.s_f_index == 0, theta[2], theta[3])
-    return MeasuredTable(lik.s_distance.copy(), f_eff, MEASURED_RHO.copy(), otf, support,
-                         edge_otf, setting)
+    return MeasuredTable(lik.s_distance.copy(), f_eff, MEASURED_RHO.copy(), otf,
+                         setting_supports(lik, setting), edge_otf, setting)

@@ -8,7 +8,8 @@ The stage, in order (one module each):
 - dfdcal.fit.optimize: the MAP by nlopt in identified coordinates (dfdcal.fit.identified);
 - dfdcal.fit.compare: BIC between the families (`--model auto`), WAIC;
 - dfdcal.fit.posterior: the emcee posterior of the chosen family;
-- dfdcal.fit.measured: the non-parametric `measured` model.
+- dfdcal.fit.measured: the non-parametric `measured` model;
+- dfdcal.fit.smooth: the non-parametric `smooth` model (penalized OTF surfaces).
 
 This module runs them and assembles the psf.h5 record (dfdcal.io.psffile). It draws
 nothing: the CLI passes the returned :class:`FitOutput` to dfdcal.plots.fit.
@@ -30,6 +31,7 @@ from dfdcal.fit.measured import measured_table
 from dfdcal.fit.optimize import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, MapResult, find_map
 from dfdcal.fit.posterior import MIN_CHAIN_TAU, SAMPLER, Posterior, sample_posterior
 from dfdcal.fit.prior import NOISE_PRIOR_TEXT, Prior
+from dfdcal.fit.smooth import describe_smooth, smooth_table
 from dfdcal.io.measurements import MeasurementSet, read_measurements
 from dfdcal.io.psffile import PSFRecord, write_psf_file
 from dfdcal.optics.families import FAMILY_NAMES, get_family, param_names
@@ -41,6 +43,8 @@ NOISE_SCALE_OK = (0.5, 2.0)
 #: Shortest posterior run accepted (besides 0 = MAP only): fewer steps cannot hold
 #: MIN_CHAIN_TAU autocorrelation times.
 MIN_STEPS = 100
+#: The models fitted without a parametric family (the best family supplies the camera).
+NON_PARAMETRIC = ("measured", "smooth")
 
 
 @dataclass
@@ -55,8 +59,9 @@ class FitOutput:
 
 
 def _check_options(model, n_steps, global_algorithm, local_algorithm):
-    if model not in ("auto",) + FAMILY_NAMES + ("measured",):
-        raise InputError(f"--model {model!r}: choose auto, {', '.join(FAMILY_NAMES)} or measured")
+    if model not in ("auto",) + FAMILY_NAMES + NON_PARAMETRIC:
+        raise InputError(f"--model {model!r}: choose auto, {', '.join(FAMILY_NAMES)}, measured "
+                         "or smooth")
     for name, value, allowed in (("global algorithm", global_algorithm, GLOBAL_ALGORITHMS),
                                  ("local algorithm", local_algorithm, LOCAL_ALGORITHMS)):
         if value not in allowed:
@@ -119,10 +124,17 @@ def _sample(out: FitOutput, n_walkers, n_steps, seed, progress) -> None:
 
 
 def _measured(out: FitOutput, chosen: str) -> None:
-    """Turn ``out`` into the `measured` model, with the ``chosen`` family's camera."""
+    """Turn ``out`` into the `measured` or `smooth` model (``out.record.family``), with the
+    ``chosen`` family's camera."""
     lik, mp, rec = out.likelihood, out.map, out.record
     rec.param_names, rec.map_theta = param_names(lik.family)[:4], mp.theta[:4]
     rec.family_config = {"camera_family": chosen}
+    if rec.family == "smooth":
+        rec.smooth = smooth_table(lik, mp.theta)
+        rec.diagnostics.update(sampler="bootstrap over the edges of each setting, surfaces "
+                               "refitted", converged=True, message="non-parametric")
+        out.report += describe_smooth(rec.smooth, chosen)
+        return
     rec.measured = measured_table(lik, mp.theta)
     rec.diagnostics.update(sampler="bootstrap over the edges of each setting", converged=True,
                            message="non-parametric: posterior draws resample edges")
@@ -146,7 +158,7 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
     t0 = time.perf_counter()
     edges = collect_edges(ms, source)
     kw = {} if wavelength_m is None else {"wavelength_m": wavelength_m}
-    names = FAMILY_NAMES if model in ("auto", "measured") else (model,)
+    names = FAMILY_NAMES if model in ("auto",) + NON_PARAMETRIC else (model,)
     fits = {}
     for name in names:
         fam = get_family(name, **kw).for_camera(ms.camera)
@@ -155,9 +167,9 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
         lik = Likelihood(edges, fam, prior)
         fits[name] = (lik, find_map(lik, global_algorithm, local_algorithm, seed))
     comparison, best = compare(fits)
-    chosen = best if model in ("auto", "measured") else model
+    chosen = best if model in ("auto",) + NON_PARAMETRIC else model
     lik, mp = fits[chosen]
-    rec = PSFRecord(family="measured" if model == "measured" else chosen,
+    rec = PSFRecord(family=model if model in NON_PARAMETRIC else chosen,
                     param_names=param_names(lik.family), map_theta=mp.theta,
                     noise_scale=math.exp(mp.log_s),
                     nominal_camera=ms.camera, family_config=lik.family.config(),
@@ -170,7 +182,7 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
         "map_evaluations": int(sum(m.evaluations for _, m in fits.values())), "seed": int(seed),
         "priors": "; ".join(lik.prior.describe() + [NOISE_PRIOR_TEXT])}
     out = FitOutput(rec, lik, mp, None, describe(comparison))
-    if model == "measured":
+    if model in NON_PARAMETRIC:
         _measured(out, chosen)
     elif n_steps > 0:
         _sample(out, n_walkers, n_steps, seed, progress)

@@ -1,6 +1,6 @@
 """psf.h5: the artifact of `dfdcal fit`, read by `dfdcal build-table` (docs/fit.md).
 
-This module is the only place that reads or writes the format. Layout (format_version 1.1)::
+This module is the only place that reads or writes the format. Layout (format_version 1.2)::
 
     /   attrs: format="dfdcal-psf", format_version, dfdcal_version, family,
                chosen_by ("auto: lowest BIC" | "user"), param_names (JSON),
@@ -24,14 +24,21 @@ This module is the only place that reads or writes the format. Layout (format_ve
                             (y - model) / (s * lsf_sigma) at the MAP
     /measured               (family "measured" only) datasets distances_m, f_numbers, rho,
                             otf (n, K), support_px (n,), edge_otf (E, K), edge_setting (E,)
+    /smooth                 (1.2, family "smooth" only) datasets distances_m (n,), f_index (n,),
+                            f_numbers (n,), nu (J,), rho (K,), lam (2,), support_px (n,),
+                            weight (n, J), edge_otf (E, J), edge_setting (E,),
+                            cv_lambdas (L,), cv_chi2 (2, L)
 
 For the `measured` family, ``map`` holds the camera (focal length, focus distance, f-numbers)
 used to interpolate in the blur-radius domain and posterior draws are bootstrap resamples
-of the edges of every setting.
+of the edges of every setting. For `smooth` (dfdcal.fit.smooth) ``map`` holds the camera
+that defines the reduced frequency; the surfaces are refitted on read from the edges'
+reduced OTFs, the weights and the stored penalties, and posterior draws refit bootstrap
+resamples of the edges of every setting with them.
 
 Every dataset is chunked with Fletcher-32 and the root ``content_sha256`` covers every
 object (docs/table-format.md sec. 5.1); both are verified on read. 1.0 files (without
-/capture and hashes) are still read.
+/capture and hashes) and 1.1 files (without /smooth) are still read.
 """
 
 from __future__ import annotations
@@ -53,9 +60,10 @@ from dfdcal.io.h5read import H5Reader
 from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.families import MeasuredLens, family_lens, get_family
 from dfdcal.optics.camera import Camera
+from dfdcal.optics.surface import SmoothLens, fit_surface
 
 FORMAT = "dfdcal-psf"
-FORMAT_VERSION = "1.1"
+FORMAT_VERSION = "1.2"
 
 
 def sha256_file(path) -> str:
@@ -84,6 +92,35 @@ MEASURED_FIELDS = tuple(MeasuredTable.__dataclass_fields__)
 
 
 @dataclass
+class SmoothTable:
+    """The data of the `smooth` model (dfdcal.fit.smooth, dfdcal.optics.surface)."""
+
+    distances_m: np.ndarray        # (n,) calibration settings
+    f_index: np.ndarray            # (n,) 0: f_number_1, 1: f_number_2
+    f_numbers: np.ndarray          # (n,) effective f-number of each setting
+    nu: np.ndarray                 # (J,) reduced frequency rho * w
+    rho: np.ndarray                # (K,) band of the lens's tabulated OTFs
+    lam: np.ndarray                # (2,) penalty chosen per aperture
+    support_px: np.ndarray         # (n,)
+    weight: np.ndarray             # (n, J) inverse variance of each setting's mean
+    edge_otf: np.ndarray           # (E, J) every used edge's OTF at rho = nu / w
+    edge_setting: np.ndarray       # (E,)
+    cv_lambdas: np.ndarray         # (L,) candidate penalties
+    cv_chi2: np.ndarray            # (2, L) their leave-one-distance-out chi2
+
+    def means(self, rows=None) -> np.ndarray:
+        """Per setting the mean of its edges (``rows``: a resample of edge indices)."""
+        rows = np.arange(len(self.edge_setting)) if rows is None else rows
+        s = self.edge_setting[rows]
+        return np.array([self.edge_otf[rows[s == i]].mean(axis=0)
+                         for i in range(len(self.distances_m))])
+
+
+#: The datasets of /smooth, one per SmoothTable field.
+SMOOTH_FIELDS = tuple(SmoothTable.__dataclass_fields__)
+
+
+@dataclass
 class PSFRecord:
     """Everything `dfdcal fit` stores; written by :func:`write_psf_file`."""
 
@@ -104,6 +141,7 @@ class PSFRecord:
     residuals: list[dict] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     measured: MeasuredTable | None = None
+    smooth: SmoothTable | None = None
     #: the settings of the captures fitted (None: unknown, e.g. from a 1.0 measurements file)
     capture: CaptureSettings | None = None
     #: content hash of the measurements.h5 fitted ("" when there is none)
@@ -158,6 +196,10 @@ def write_psf_file(path, rec: PSFRecord, measurements_path=None, command_line: s
         if rec.measured is not None:
             g = f.create_group("measured")
             for key, value in rec.measured.__dict__.items():
+                dataset(g, key, value)
+        if rec.smooth is not None:
+            g = f.create_group("smooth")
+            for key, value in rec.smooth.__dict__.items():
                 dataset(g, key, value)
         seal(f)
 
@@ -231,6 +273,11 @@ class PSFFile:
         g = r.get(f, "measured", required=False)
         self.measured = (None if g is None else
                          MeasuredTable(**{k: np.asarray(r.data(g, k)) for k in MEASURED_FIELDS}))
+        g = r.get(f, "smooth", required=False)
+        self.smooth = (None if g is None else
+                       SmoothTable(**{k: np.asarray(r.data(g, k)) for k in SMOOTH_FIELDS}))
+        if self.family == "smooth" and self.smooth is None:
+            r.fail("/smooth", "a `smooth` model MUST store /smooth (re-run `dfdcal fit`)")
         # last: a malformed object is named by the checks above, a changed one by the hash
         self.content_sha256 = check_content(self.path, f, "dfdcal fit")
 
@@ -241,25 +288,49 @@ class PSFFile:
     def _lens(self, theta, measured: MeasuredTable | None = None):
         pitch = self.nominal_camera.pixel_pitch_m
         nominal = self.nominal_camera.f_numbers
-        if self.family != "measured":
+        if self.family not in ("measured", "smooth"):
             family = get_family(self.family, **self.family_config)
             return family_lens(family, theta, pitch, nominal)
-        t = measured or self.measured
         F, Df, f1, f2 = (float(v) for v in theta[:4])
-        return MeasuredLens(Camera(F, Df, pitch, (f1, f2)), t.distances_m, t.f_numbers, t.rho,
-                            t.otf, t.support_px, nominal)
+        camera = Camera(F, Df, pitch, (f1, f2))
+        if self.family == "smooth":
+            return self._smooth_lens(camera, self.smooth.means() if measured is None else measured)
+        t = measured or self.measured
+        return MeasuredLens(camera, t.distances_m, t.f_numbers, t.rho, t.otf, t.support_px,
+                            nominal)
+
+    def _smooth_lens(self, camera: Camera, means) -> SmoothLens:
+        """The surfaces of both apertures through the settings' mean reduced OTFs ``means``."""
+        t = self.smooth
+        u = 1.0 / t.distances_m
+        surfaces = tuple(fit_surface(u[t.f_index == a], means[t.f_index == a],
+                                     t.weight[t.f_index == a], float(t.lam[a]), t.nu)
+                         for a in (0, 1))
+        return SmoothLens(camera, surfaces, t.rho, t.distances_m, t.f_index, t.support_px,
+                          self.nominal_camera.f_numbers)
 
     def posterior_lenses(self, m: int, seed: int = 0) -> list:
         """``m`` lenses from the posterior: random thinned MCMC samples (parametric families),
-        or bootstrap resamples of each setting's edges (`measured`). Reproducible by ``seed``."""
+        or bootstrap resamples of each setting's edges (`measured`; `smooth` refits its
+        surfaces to them with the stored penalties and weights). Reproducible by ``seed``."""
         rng = np.random.default_rng(seed)
         if self.family == "measured":
             return [self._lens(self.map_theta, self._bootstrap(rng)) for _ in range(m)]
+        if self.family == "smooth":
+            return [self._lens(self.map_theta, self.smooth.means(self._resample(rng)))
+                    for _ in range(m)]
         if len(self.samples) == 0:
             raise InputError(f"{self.path}: no posterior samples stored (fit was run with "
                              "--steps 0); re-run `dfdcal fit` with sampling")
         idx = rng.choice(len(self.samples), size=m, replace=m > len(self.samples))
         return [self._lens(self.samples[i]) for i in idx]
+
+    def _resample(self, rng) -> np.ndarray:
+        """Edge indices of a bootstrap resample within every setting of /smooth."""
+        t = self.smooth
+        return np.concatenate([rng.choice(rows, size=rows.size) for rows in
+                               (np.flatnonzero(t.edge_setting == s)
+                                for s in range(len(t.distances_m))) if rows.size])
 
     def _bootstrap(self, rng) -> MeasuredTable:
         t = self.measured

@@ -34,6 +34,8 @@ Family-specific shape parameters:
                    circular pupil with spherical aberration and longitudinal colour
                    (dfdcal.optics.wavefront), plus a sensor Gaussian
 ``measured``       non-parametric: the measured LSFs themselves (:class:`MeasuredLens`)
+``smooth``         non-parametric: a penalized surface through the measured OTFs over
+                   (frequency, 1/D) per aperture (dfdcal.optics.surface)
 =================  =========================================================================
 """
 
@@ -299,7 +301,7 @@ class FamilyPSF(RadialPSF):
 
 
 FAMILY_NAMES = ("pillbox", "gauss", "pillbox-gauss", "diffraction", "wavefront")
-MODEL_NAMES = FAMILY_NAMES + ("measured",)
+MODEL_NAMES = FAMILY_NAMES + ("measured", "smooth")
 
 
 def get_family(name: str, wavelength_m: float = DEFAULT_WAVELENGTH_M, **settings) -> Family:
@@ -386,12 +388,26 @@ def lsf_to_otf(x_px, lsf, rho):
     return H / H[0] if np.ndim(rho) and rho[0] == 0 else H / np.sum(lsf * dx)
 
 
+def rms_width_px(radius_px):
+    """rms width sqrt(R^2/4 + 1/12) of a pillbox of radius R (eq. 2: per-axis variance
+    R^2/4) seen through the 1-px box (variance 1/12)."""
+    return np.sqrt(np.square(radius_px) / 4.0 + 1.0 / 12.0)
+
+
 def width_ratio(radius_px, radius_cal_px):
     """How much wider the LSF at blur ``radius_px`` is than at ``radius_cal_px``: the ratio of
-    rms widths sqrt(R^2/4 + 1/12) of a pillbox (eq. 2) seen through the pixel box, so
-    near-focus LSFs (dominated by the pixel) are not stretched by the thin-lens R ratio alone."""
-    return np.sqrt((np.square(radius_px) / 4.0 + 1.0 / 12.0)
-                   / (np.square(radius_cal_px) / 4.0 + 1.0 / 12.0))
+    :func:`rms_width_px`, so near-focus LSFs (dominated by the pixel) are not stretched by
+    the thin-lens R ratio alone."""
+    return rms_width_px(radius_px) / rms_width_px(radius_cal_px)
+
+
+def band_taper(rho):
+    """Raised-cosine taper over the top quarter of the measured band rho[-1]: a tabulated
+    OTF read at a stretched frequency would otherwise end in a step at the band edge and
+    ring in the LSF tails."""
+    rho = np.asarray(rho, float)
+    edge = rho[-1]
+    return np.cos(0.5 * np.pi * np.clip((rho - 0.75 * edge) / (0.25 * edge), 0.0, 1.0)) ** 2
 
 
 def _spline(grid, values, at):
@@ -451,10 +467,6 @@ class MeasuredLens:
         t = 0.0 if pair[0] == pair[1] else float(np.clip(
             (target - inv[k - 1]) / (inv[k] - inv[k - 1]), 0.0, 1.0))
         R = float(self.camera.blur_radius_px(distance_m, f))
-        # raised-cosine taper over the top quarter of the measured band: a widened OTF would
-        # otherwise end in a step at the band edge and ring in the LSF tails
-        edge = self.rho[-1]
-        taper = np.cos(0.5 * np.pi * np.clip((self.rho - 0.75 * edge) / (0.25 * edge), 0, 1)) ** 2
         values = np.zeros_like(self.rho)
         support = 0.0
         for j, wgt in zip(pair, (1.0 - t, t)):
@@ -463,4 +475,4 @@ class MeasuredLens:
             ratio = float(width_ratio(R, self.camera.blur_radius_px(self.distances_m[j], f)))
             values += wgt * _spline(self.rho, self.otfs[j], self.rho * ratio)
             support = max(support, self.supports_px[j] * ratio)
-        return MeasuredPSF(self.rho, values * taper, support)
+        return MeasuredPSF(self.rho, values * band_taper(self.rho), support)

@@ -1,0 +1,242 @@
+"""The `smooth` model: per aperture one penalized OTF surface over (frequency, 1/D).
+
+Every used edge's LSF, centred by its fitted offset, becomes a radial OTF slice (eq. 74-77)
+read at the reduced frequencies nu / w_s of its setting (dfdcal.optics.surface: w from the
+thin-lens blur radius of eq. 7 of the best parametric camera); per setting the mean over
+its edges, weighted by the inverse variance of that mean (the scatter of the edges about
+it, smoothed over a few nu samples), is the datum G_s(nu) of a cubic P-spline in u = 1/D
+with a second-difference penalty (Eilers & Marx 1996). The penalty lam is chosen per
+aperture by leave-one-distance-out cross-validation: each interior calibration distance in
+turn is left out, the surface refitted from the others predicts its edges' LSFs, and the
+score is their chi2 in the likelihood's noise model (dfdcal.fit.likelihood: LSF samples
+independent with the measured lsf_sigma). The posterior (dfdcal.io.psffile) is a bootstrap
+over the edges of each setting, refitted with the chosen lam and weights.
+
+:func:`held_out_score` gives the same held-out predictive score at the chosen lam, per
+calibration distance, in units another model's held-out refit can be scored in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+from dfdcal.fit.likelihood import Likelihood
+from dfdcal.fit.measured import MEASURED_RHO, edge_settings, setting_supports
+from dfdcal.io.psffile import SmoothTable
+from dfdcal.optics.families import blur_radius_px, lsf_to_otf, rms_width_px
+from dfdcal.optics.surface import aperture_basis, basis, otf_from_reduced, solve_columns
+
+#: Candidate penalties (dimensionless, relative to each column's mean weight): from ~1e-3,
+#: nearly interpolating, to 1e7, the linear-in-1/D limit for any calibration set.
+LAMBDAS = np.logspace(-3.0, 7.0, 21)
+#: Reduced-frequency samples per unit of rho * (w_max / w_min): the narrowest setting's OTF
+#: is then sampled every 1/32 cy/px (its features are >= 1/4 cy/px wide), the widest finer.
+NU_DENSITY = 32
+#: Bounds on the number of reduced-frequency samples (memory of the per-column systems).
+NU_POINTS = (256, 4096)
+#: Width (nu samples) of the moving average of the variance of a setting's mean OTF: the
+#: variance from a handful of edges is itself noisy (chi^2 with n-1 dof).
+VARIANCE_WINDOW = 9
+#: Floor of that variance relative to its largest value per setting: keeps rho = 0 (where
+#: every edge is normalized to exactly 1) from an infinite weight.
+VARIANCE_FLOOR = 1e-6
+#: Beyond a setting's band (rho > 2 cy/px, past the 1/4-px sampling of its LSF) its OTF is
+#: taken as 0 with this fraction of its median weight: the surface there is read only at
+#: the top of the band, where the taper is ~0, but every column needs two settings to
+#: fix the line (the penalty's null space) through them.
+BEYOND_BAND_WEIGHT = 1e-3
+
+
+@dataclass(frozen=True)
+class ReducedData:
+    """Per setting (the likelihood's order) and edge: the inputs of the surfaces."""
+
+    u: np.ndarray            # (n,) 1/D of each setting
+    f_index: np.ndarray      # (n,)
+    width_px: np.ndarray     # (n,) rms_width_px of the camera's blur radius
+    nu: np.ndarray           # (J,)
+    edge_g: np.ndarray       # (E, J) each edge's OTF at rho = nu / w of its setting
+    setting: np.ndarray      # (E,)
+    mean: np.ndarray         # (n, J) mean over a setting's edges
+    weight: np.ndarray       # (n, J) inverse variance of the mean; 0 beyond the band
+
+
+def nu_grid(width_px) -> np.ndarray:
+    """Reduced frequencies 0 .. rho_band * w_max, dense enough for the narrowest setting."""
+    w = np.asarray(width_px, float)
+    band = MEASURED_RHO[-1]
+    n = int(np.clip(np.ceil(band * NU_DENSITY * w.max() / w.min()), *NU_POINTS))
+    return np.linspace(0.0, band * w.max(), n)
+
+
+def mean_weights(edge_g, setting, n_settings) -> tuple[np.ndarray, np.ndarray]:
+    """Per setting the mean of its edges' OTFs and the inverse of its variance (edge scatter
+    / n, smoothed over VARIANCE_WINDOW samples, floored); a setting with a single edge takes
+    the pooled per-edge scatter of all settings."""
+    means = np.array([edge_g[setting == s].mean(axis=0) for s in range(n_settings)])
+    resid = edge_g - means[setting]
+    counts = np.bincount(setting, minlength=n_settings)
+    pooled = (resid**2).sum(axis=0) / max(len(setting) - n_settings, 1)
+    var = np.array([(resid[setting == s] ** 2).sum(axis=0) / (counts[s] - 1)
+                    if counts[s] > 1 else pooled for s in range(n_settings)]) / counts[:, None]
+    var = uniform_filter1d(var, VARIANCE_WINDOW, axis=1, mode="nearest")
+    var = np.maximum(var, VARIANCE_FLOOR * var.max(axis=1, keepdims=True) + np.finfo(float).tiny)
+    return means, 1.0 / var
+
+
+def reduced_data(lik: Likelihood, theta) -> ReducedData:
+    """Every edge's OTF slice (eq. 74-77) on the reduced-frequency grid of its setting."""
+    ed, pitch = lik.edges, lik.pitch
+    f_eff = np.where(lik.s_f_index == 0, theta[2], theta[3])
+    width = rms_width_px(blur_radius_px(theta[0], theta[1], f_eff, lik.s_distance, pitch))
+    nu = nu_grid(width)
+    setting = edge_settings(lik)
+    band = MEASURED_RHO[-1]
+    edge_g = np.array([lsf_to_otf(ed.x[e] - lik.shifts[e], ed.y[e], nu / width[setting[e]])
+                       for e in range(ed.n_edges)])
+    means, weight = mean_weights(edge_g, setting, len(width))
+    inside = nu[None, :] <= band * width[:, None]        # the LSF's 1/4-px sampling band
+    beyond = BEYOND_BAND_WEIGHT * np.array([np.median(w[i]) for w, i in zip(weight, inside)])
+    return ReducedData(1.0 / lik.s_distance, lik.s_f_index.copy(), width, nu, edge_g, setting,
+                       np.where(inside, means, 0.0), np.where(inside, weight, beyond[:, None]))
+
+
+class _HeldOut:
+    """The edges of one setting as a linear map from a predicted OTF on MEASURED_RHO to
+    their whitened LSF residuals: LSF(x) = 2 int_0^band H(rho) cos(2 pi rho x) drho (the
+    inverse of the projection-slice transform, eq. 74-77, trapezoid rule)."""
+
+    def __init__(self, lik: Likelihood, edges):
+        ed = lik.edges
+        dr = np.gradient(MEASURED_RHO)
+        dr[[0, -1]] *= 0.5
+        rows, target, norm = [], [], 0.0
+        for e in edges:
+            x = ed.x[e] - lik.shifts[e]
+            rows.append(2.0 * np.cos(2.0 * np.pi * np.outer(x, MEASURED_RHO)) * dr
+                        / ed.sigma[e][:, None])
+            target.append(ed.y[e] / ed.sigma[e])
+            norm -= float(np.sum(np.log(np.sqrt(2.0 * np.pi) * ed.sigma[e])))
+        self.matrix, self.target = np.concatenate(rows), np.concatenate(target)
+        self.n_samples, self.log_norm = self.target.size, norm
+
+    def chi2(self, H) -> np.ndarray:
+        """chi2 of predicted OTFs H (L, K) -> (L,)."""
+        r = self.matrix @ np.atleast_2d(H).T - self.target[:, None]
+        return np.einsum("nl,nl->l", r, r)
+
+
+def _fold_predictions(data: ReducedData, rows, held, u_range, n_segments, lambdas):
+    """OTF on MEASURED_RHO at setting ``held`` predicted by the surfaces fitted without it,
+    one per lambda: (L, K)."""
+    keep = rows[rows != held]
+    B = basis(data.u[keep], u_range, n_segments)
+    b_held = basis(data.u[held], u_range, n_segments)
+    out = []
+    for lam in lambdas:
+        coef = solve_columns(B, data.mean[keep], data.weight[keep], lam)
+        out.append(otf_from_reduced(data.nu, (b_held @ coef)[0], data.width_px[held],
+                                    MEASURED_RHO))
+    return np.array(out)
+
+
+def interior_settings(data: ReducedData, a: int) -> np.ndarray:
+    """Settings of aperture ``a`` strictly inside its calibrated range of 1/D: the ones a
+    refit without them predicts by interpolation (the smooth lens never extrapolates)."""
+    rows = np.flatnonzero(data.f_index == a)
+    return rows[(data.u[rows] > data.u[rows].min()) & (data.u[rows] < data.u[rows].max())]
+
+
+def cross_validate(lik: Likelihood, data: ReducedData, a: int, lambdas=LAMBDAS):
+    """Leave-one-distance-out chi2 of aperture ``a`` for every lambda, summed over its
+    interior settings: (L,). All zeros when fewer than 3 distances leave no interior one."""
+    rows = np.flatnonzero(data.f_index == a)
+    u_range, n_seg = aperture_basis(data.u[rows])
+    score = np.zeros(len(lambdas))
+    for s in interior_settings(data, a):
+        held = _HeldOut(lik, np.flatnonzero(data.setting == s))
+        score += held.chi2(_fold_predictions(data, rows, s, u_range, n_seg, lambdas))
+    return score
+
+
+def smooth_table(lik: Likelihood, theta, lambdas=LAMBDAS) -> SmoothTable:
+    """The `smooth` model of the used edges: per aperture the surface at the lambda of lowest
+    leave-one-distance-out chi2 (the largest lambda, i.e. linear in 1/D, when an aperture
+    has no interior distance to hold out). ``theta``: the best parametric MAP (camera)."""
+    data = reduced_data(lik, theta)
+    lambdas = np.asarray(lambdas, float)
+    cv = np.array([cross_validate(lik, data, a, lambdas) for a in (0, 1)])
+    lam = np.array([lambdas[int(np.argmin(c))] if np.any(c) else lambdas[-1] for c in cv])
+    f_eff = np.where(data.f_index == 0, theta[2], theta[3])
+    return SmoothTable(lik.s_distance.copy(), data.f_index, f_eff, data.nu, MEASURED_RHO.copy(),
+                       lam, setting_supports(lik, data.setting), data.weight, data.edge_g,
+                       data.setting, lambdas, cv)
+
+
+@dataclass(frozen=True)
+class HeldOutScore:
+    """Leave-one-distance-out predictive score of a model, one entry per held-out distance.
+
+    ``chi2[i]``: sum over every used edge at ``distance_m[i]`` (both apertures) of
+    ((y - m) / lsf_sigma)^2, m the LSF predicted by the model fitted without that distance;
+    ``n_samples[i]`` LSF samples, ``log_norm[i]`` = -sum ln(sqrt(2 pi) lsf_sigma) over them
+    (the constant of dfdcal.fit.likelihood)."""
+
+    distance_m: np.ndarray
+    chi2: np.ndarray
+    n_samples: np.ndarray
+    log_norm: np.ndarray
+
+    def log_density(self, noise_scale: float = 1.0) -> np.ndarray:
+        """ln p(held-out LSF samples) per distance in the likelihood's noise model,
+        -chi2 / (2 s^2) - N ln s + log_norm."""
+        s = float(noise_scale)
+        return -0.5 * self.chi2 / s**2 - self.n_samples * np.log(s) + self.log_norm
+
+    def elpd(self, noise_scale: float = 1.0) -> float:
+        """Sum of :meth:`log_density` over the held-out distances (higher is better)."""
+        return float(np.sum(self.log_density(noise_scale)))
+
+
+def held_out_score(lik: Likelihood, theta, lam) -> HeldOutScore:
+    """Leave-one-distance-out score of the `smooth` model at penalties ``lam`` (one per
+    aperture, e.g. SmoothTable.lam): for every calibration distance that is interior for
+    both apertures, the surfaces refitted without it predict its edges' LSFs.
+
+    Distances at the ends of the calibrated range are not scored: the smooth model does not
+    extrapolate, and a table is built inside the calibrated range. The lambda was itself
+    chosen by the same folds, so the score is optimistic by about one parameter per
+    aperture (negligible against thousands of LSF samples).
+    """
+    data = reduced_data(lik, theta)
+    inner = [set(np.round(1.0 / data.u[interior_settings(data, a)], 9)) for a in (0, 1)]
+    distances = np.array(sorted(inner[0] & inner[1]))
+    chi2, n, norm = (np.zeros(len(distances)) for _ in range(3))
+    for i, d in enumerate(distances):
+        for s in np.flatnonzero(np.isclose(1.0 / data.u, d, rtol=0, atol=1e-9)):
+            a = data.f_index[s]
+            rows = np.flatnonzero(data.f_index == a)
+            u_range, n_seg = aperture_basis(data.u[rows])
+            held = _HeldOut(lik, np.flatnonzero(data.setting == s))
+            chi2[i] += held.chi2(_fold_predictions(data, rows, s, u_range, n_seg, [lam[a]]))[0]
+            n[i] += held.n_samples
+            norm[i] += held.log_norm
+    return HeldOutScore(distances, chi2, n, norm)
+
+
+def describe_smooth(table: SmoothTable, camera_family: str) -> list[str]:
+    """Report lines: the penalty chosen per aperture and what the cross-validation saw."""
+    lines = [f"smooth model: {len(table.distances_m)} settings, reduced frequency from the "
+             f"{camera_family} camera"]
+    for a, (lam, cv) in enumerate(zip(table.lam, table.cv_chi2)):
+        if not np.any(cv):
+            lines.append(f"  aperture {a + 1}: no interior distance to hold out; lambda "
+                         f"{lam:.3g} (linear in 1/D)")
+            continue
+        lines.append(f"  aperture {a + 1}: lambda {lam:.3g} by leave-one-distance-out chi2 "
+                     f"{cv.min():.1f} (nearly interpolating {cv[0]:.1f}, linear in 1/D "
+                     f"{cv[-1]:.1f})")
+    return lines

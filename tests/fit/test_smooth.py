@@ -1,0 +1,132 @@
+"""The `smooth` model (dfdcal.fit.smooth, dfdcal.optics.surface): penalized OTF surfaces over
+(frequency, 1/D), chosen by leave-one-distance-out cross-validation, stored in psf.h5."""
+
+import h5py
+import numpy as np
+import pytest
+from _fit_sets import NOMINAL, TRUE_CAM
+
+from dfdcal.errors import InputError
+from dfdcal.fit.edges import collect_edges
+from dfdcal.fit.likelihood import Likelihood
+from dfdcal.fit.prior import Prior
+from dfdcal.fit.smooth import held_out_score, nu_grid, smooth_table
+from dfdcal.io.psffile import PSFRecord, read_psf_file, write_psf_file
+from dfdcal.optics.camera import Camera, inverse_spaced
+from dfdcal.optics.families import get_family, rms_width_px
+from dfdcal.optics.lens import RimLens, ThinLens
+from dfdcal.optics.surface import SmoothLens, fit_surface
+from dfdcal.simulate.measurements import simulate_measurements
+from dfdcal.table.request import TableRequest, build_table_file
+
+#: Another camera than the paper's: 35 mm focused at 2 m, f/4 and f/2.8, 6 um pixels.
+CAM35 = Camera(0.035, 2.0, 6e-6, (4.0, 2.8))
+
+
+def _theta(cam):
+    return np.array([cam.focal_length_m, cam.focus_distance_m, *cam.f_numbers])
+
+
+def _likelihood(lens, nominal, distances, noise, seed=0):
+    ms = simulate_measurements(lens, distances, nominal=nominal, edges_per_capture=3,
+                               noise=noise, seed=seed)
+    family = get_family("pillbox")
+    return Likelihood(collect_edges(ms), family, Prior.for_family(family, ms.camera))
+
+
+@pytest.mark.parametrize("lens", [ThinLens(TRUE_CAM, sigma_px=0.6, sigma_per_px=0.04),
+                                  RimLens(CAM35, rim_weight=0.4)], ids=["pillbox-gauss", "rim"])
+def test_surface_through_exact_otfs_predicts_a_held_out_distance(lens):
+    cam = lens.camera
+    near, far = (0.80, 0.95) if cam is TRUE_CAM else (1.2, 1.7)
+    D = inverse_spaced(near, far, 7)            # equally spaced in 1/D
+    f = cam.f_numbers[1]
+    w = rms_width_px(cam.blur_radius_px(D, f))
+    nu = nu_grid(w)
+    G = np.array([lens.psf(d, f).transfer(nu / wi, 0.0) for d, wi in zip(D, w)])
+    keep, held = np.arange(7) != 3, 3
+    # nearly interpolating penalty, exact data (unit weights): the error at the held-out
+    # distance is interpolation error only. Its scale is the chord across the gap,
+    # |G(u-) + G(u+) - 2 G(u)| / 2 = h^2 |G_uu| / 2 of the reduced surface; a cubic through
+    # smooth data does no worse than that chord
+    surface = fit_surface(1 / D[keep], G[keep], np.ones_like(G[keep]), 1e-3, nu)
+    smooth = SmoothLens(cam, (surface, surface), np.linspace(0, 2, 513), D, np.ones(7, int),
+                        np.full(7, 30.0))
+    rho = np.linspace(0, 1.0, 101)
+    predicted = smooth.psf(D[held], f).otf(rho)
+    exact = lens.psf(D[held], f).transfer(rho, 0.0)
+    chord = np.max(np.abs(0.5 * (G[held - 1] + G[held + 1]) - G[held]))
+    assert np.max(np.abs(predicted - exact)) <= chord
+    # at fixed rho the same chord is far larger (the OTF oscillates in 1/D): this is why the
+    # surface lives on the reduced frequency
+    fixed = np.array([lens.psf(d, f).transfer(rho, 0.0) for d in D[held - 1:held + 2]])
+    assert np.max(np.abs(0.5 * (fixed[0] + fixed[2]) - fixed[1])) > 10 * chord
+
+
+def test_cross_validation_picks_a_larger_penalty_for_noisier_data():
+    lens = RimLens(TRUE_CAM, rim_weight=0.4)
+    D = inverse_spaced(0.80, 0.95, 7)
+    lam = {}
+    for noise in (0.002, 0.02):
+        lik = _likelihood(lens, NOMINAL, D, noise)
+        table = smooth_table(lik, _theta(TRUE_CAM))
+        lam[noise] = table.lam
+        # the choice is an interior minimum of the held-out chi2 or the linear limit
+        assert np.all(table.cv_chi2.min(axis=1) <= table.cv_chi2[:, [0, -1]].min(axis=1))
+    assert np.all(lam[0.02] > lam[0.002])
+
+
+def test_held_out_score_is_the_likelihood_of_the_held_out_lsfs():
+    lens = RimLens(TRUE_CAM, rim_weight=0.4)
+    D = inverse_spaced(0.80, 0.95, 6)
+    lik = _likelihood(lens, NOMINAL, D, 0.002)
+    table = smooth_table(lik, _theta(TRUE_CAM))
+    score = held_out_score(lik, _theta(TRUE_CAM), table.lam)
+    np.testing.assert_allclose(score.distance_m, D[1:-1], rtol=1e-9)   # interior only
+    # the same folds as the cross-validation, at the chosen lambda of each aperture
+    best = np.take_along_axis(table.cv_chi2, np.argmin(table.cv_chi2, axis=1)[:, None], 1)
+    np.testing.assert_allclose(score.chi2.sum(), best.sum(), rtol=1e-9)
+    # noise-limited prediction: chi2 per LSF sample within a few tenths of 1 (the chi^2 of
+    # the noise alone is 1 +- sqrt(2 / N), N ~ 1e3 per distance); misfit would be >> 1
+    assert np.all(score.chi2 / score.n_samples < 2.0)
+    s = 1.3
+    expected = (-0.5 * score.chi2 / s**2 - score.n_samples * np.log(s) + score.log_norm).sum()
+    assert score.elpd(s) == pytest.approx(expected)
+
+
+def _record(lik, table, cam):
+    return PSFRecord(family="smooth", param_names=("focal_length_m", "focus_distance_m",
+                                                   "f_number_1", "f_number_2"),
+                     map_theta=_theta(cam), noise_scale=1.0, nominal_camera=NOMINAL,
+                     family_config={"camera_family": "pillbox"}, smooth=table,
+                     residuals=[{"capture": "c", "edge": 0, "distance_m": d, "f_number": 2.0,
+                                 "chi2": 1.0, "n_samples": 1, "shift_px": 0.0,
+                                 "normalized": np.zeros(1)} for d in (0.80, 0.95)])
+
+
+def test_psf_file_round_trip_posterior_and_no_extrapolation(tmp_path):
+    lens = RimLens(TRUE_CAM, rim_weight=0.4)
+    D = inverse_spaced(0.80, 0.95, 5)
+    lik = _likelihood(lens, NOMINAL, D, 0.002)
+    table = smooth_table(lik, _theta(TRUE_CAM))
+    write_psf_file(tmp_path / "psf.h5", _record(lik, table, TRUE_CAM), command_line="test")
+    with h5py.File(tmp_path / "psf.h5") as f:
+        assert f.attrs["format_version"] == "1.2" and "smooth" in f
+    psf = read_psf_file(tmp_path / "psf.h5")
+    np.testing.assert_array_equal(psf.smooth.lam, table.lam)
+    d, rho = 0.87, np.linspace(0, 0.5, 26)
+    for f_nom, f_true in zip(NOMINAL.f_numbers, TRUE_CAM.f_numbers):
+        # the MTF between calibration distances: the 3-edge means carry ~0.005 of noise
+        np.testing.assert_allclose(psf.lens.psf(d, f_nom).mtf(rho),
+                                   lens.psf(d, f_true).mtf(rho, np.radians(5)), atol=0.02)
+    a, b = psf.posterior_lenses(2, seed=1)
+    again = psf.posterior_lenses(2, seed=1)[0]
+    x = np.array([0.05, 0.1])
+    assert np.array_equal(a.psf(d, 2.0).otf(x), again.psf(d, 2.0).otf(x))
+    assert not np.array_equal(a.psf(d, 2.0).otf(x), b.psf(d, 2.0).otf(x))
+    with pytest.raises(ValueError, match="does not extrapolate"):
+        psf.lens.psf(0.97, 2.0)
+    with pytest.raises(InputError, match="does not extrapolate"):
+        build_table_file(TableRequest(str(tmp_path / "psf.h5"), str(tmp_path / "t.h5"),
+                                      0.78, 0.95, entries=4))
+    assert not (tmp_path / "t.h5").exists()
