@@ -35,6 +35,22 @@ def energy_halfwidth(x_px, lsf, fraction: float = ENERGY_FRACTION) -> float:
     return float(max(abs(lo), abs(hi))) + SUPPORT_MARGIN_PX
 
 
+def folded_lsf(x_px, lsf, sigma):
+    """The symmetric part of a centred LSF, each sample averaged with its mirror image at
+    -x by inverse variance: (w(x) y(x) + w(-x) y(-x)) / (w(x) + w(-x)), w = 1 / sigma^2
+    (the mirror linearly interpolated). A circularly symmetric PSF has an even LSF, so the
+    odd part is noise; and the bright side of an edge is far noisier than the dark side
+    (photon noise), which an unweighted cosine transform (eq. 74-77) would pass into the
+    OTF at full strength. Returns (folded LSF, its sigma)."""
+    x_px, lsf, sigma = (np.asarray(v, float) for v in (x_px, lsf, sigma))
+    w = 1.0 / sigma**2
+    inside = (-x_px >= x_px[0]) & (-x_px <= x_px[-1])
+    w_m = np.where(inside, np.interp(-x_px, x_px, w), 0.0)
+    y_m = np.interp(-x_px, x_px, lsf)
+    total = w + w_m
+    return (w * lsf + w_m * y_m) / total, 1.0 / np.sqrt(total)
+
+
 def edge_settings(lik: Likelihood) -> np.ndarray:
     """Index into the likelihood's settings (lik.s_distance, lik.s_f_index) of every edge."""
     ed = lik.edges

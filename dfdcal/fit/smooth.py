@@ -24,7 +24,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from dfdcal.fit.likelihood import Likelihood
-from dfdcal.fit.measured import MEASURED_RHO, edge_settings, setting_supports
+from dfdcal.fit.measured import MEASURED_RHO, edge_settings, folded_lsf, setting_supports
 from dfdcal.io.psffile import SmoothTable
 from dfdcal.optics.families import blur_radius_px, lsf_to_otf, rms_width_px
 from dfdcal.optics.surface import aperture_basis, basis, otf_from_reduced, solve_columns
@@ -95,8 +95,9 @@ def reduced_data(lik: Likelihood, theta) -> ReducedData:
     nu = nu_grid(width)
     setting = edge_settings(lik)
     band = MEASURED_RHO[-1]
-    edge_g = np.array([lsf_to_otf(ed.x[e] - lik.shifts[e], ed.y[e], nu / width[setting[e]])
-                       for e in range(ed.n_edges)])
+    edge_g = np.array([lsf_to_otf(ed.x[e] - lik.shifts[e],
+                                  folded_lsf(ed.x[e] - lik.shifts[e], ed.y[e], ed.sigma[e])[0],
+                                  nu / width[setting[e]]) for e in range(ed.n_edges)])
     means, weight = mean_weights(edge_g, setting, len(width))
     inside = nu[None, :] <= band * width[:, None]        # the LSF's 1/4-px sampling band
     beyond = BEYOND_BAND_WEIGHT * np.array([np.median(w[i]) for w, i in zip(weight, inside)])
