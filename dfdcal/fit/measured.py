@@ -10,6 +10,7 @@ interpolates in blur radius with the best parametric camera.
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from dfdcal.fit.likelihood import Likelihood
 from dfdcal.io.psffile import MeasuredTable
@@ -21,6 +22,12 @@ MEASURED_RHO = np.linspace(0.0, 2.0, 513)
 ENERGY_FRACTION = 0.995
 #: Margin (px) added to the energy half-width.
 SUPPORT_MARGIN_PX = 1.0
+#: Half-width (px) of the search for an LSF's centre of symmetry about the fitted offset:
+#: offsets profiled against a misfitting family are off by a few tenths of a pixel at most.
+CENTRE_SEARCH_PX = 1.0
+#: Its tolerance (px): a centre off by delta changes a folded LSF's variance by ~2 delta R,
+#: 1e-4 of R^2 / 4 at R = 10 px for 1e-3 px.
+CENTRE_TOLERANCE_PX = 1e-3
 
 
 def energy_halfwidth(x_px, lsf, fraction: float = ENERGY_FRACTION) -> float:
@@ -49,6 +56,27 @@ def folded_lsf(x_px, lsf, sigma):
     y_m = np.interp(-x_px, x_px, lsf)
     total = w + w_m
     return (w * lsf + w_m * y_m) / total, 1.0 / np.sqrt(total)
+
+
+def symmetry_centre(x_px, lsf, sigma, guess: float = 0.0) -> float:
+    """The centre about which a sampled LSF is most nearly even: the delta minimizing the
+    mean of (y(x) - y(2 delta - x))^2 / (sigma(x)^2 + sigma(2 delta - x)^2) over the pairs
+    inside the samples, within CENTRE_SEARCH_PX of ``guess``. A circularly symmetric PSF
+    has an even LSF about its centre whatever its shape, so unlike an offset profiled
+    against a model family this one is not biased by the family's misfit; folding
+    (:func:`folded_lsf`) about a centre off by delta would change the LSF's width by ~delta."""
+    x_px, lsf, sigma = (np.asarray(v, float) for v in (x_px, lsf, sigma))
+    var = sigma**2
+
+    def odd(delta):
+        mirror = 2.0 * delta - x_px
+        inside = (mirror >= x_px[0]) & (mirror <= x_px[-1])
+        r = lsf[inside] - np.interp(mirror[inside], x_px, lsf)
+        return float(np.mean(r * r / (var[inside] + np.interp(mirror[inside], x_px, var))))
+
+    res = minimize_scalar(odd, bounds=(guess - CENTRE_SEARCH_PX, guess + CENTRE_SEARCH_PX),
+                          method="bounded", options={"xatol": CENTRE_TOLERANCE_PX})
+    return float(res.x)
 
 
 def edge_settings(lik: Likelihood) -> np.ndarray:

@@ -24,7 +24,8 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from dfdcal.fit.likelihood import Likelihood
-from dfdcal.fit.measured import MEASURED_RHO, edge_settings, folded_lsf, setting_supports
+from dfdcal.fit.measured import (CENTRE_TOLERANCE_PX, MEASURED_RHO, edge_settings,
+                                 energy_halfwidth, folded_lsf, symmetry_centre)
 from dfdcal.io.psffile import SmoothTable
 from dfdcal.optics.families import blur_radius_px, lsf_to_otf, rms_width_px
 from dfdcal.optics.surface import aperture_basis, basis, otf_from_reduced, solve_columns
@@ -48,6 +49,15 @@ VARIANCE_FLOOR = 1e-6
 #: the top of the band, where the taper is ~0, but every column needs two settings to
 #: fix the line (the penalty's null space) through them.
 BEYOND_BAND_WEIGHT = 1e-3
+#: Degree in 1/D of the correction of the family's edge offsets (:func:`edge_centres`):
+#: the misfit of a family changes slowly with defocus; three coefficients from ~50-100
+#: edges per aperture keep the correction's noise to a few hundredths of a pixel.
+CENTRE_DEGREE = 2
+#: Fraction of a setting's LSF area inside the support of its kernels (folded_supports).
+SUPPORT_ENERGY = 0.9999
+#: Sampling (px) of the common grid the folded LSFs of a setting are averaged on (the
+#: measured LSFs' 1/4 px).
+SUPPORT_STEP_PX = 0.25
 
 
 @dataclass(frozen=True)
@@ -57,6 +67,7 @@ class ReducedData:
     u: np.ndarray            # (n,) 1/D of each setting
     f_index: np.ndarray      # (n,)
     width_px: np.ndarray     # (n,) rms_width_px of the camera's blur radius
+    centre_px: np.ndarray    # (E,) each edge's centre of symmetry
     nu: np.ndarray           # (J,)
     edge_g: np.ndarray       # (E, J) each edge's OTF at rho = nu / w of its setting
     setting: np.ndarray      # (E,)
@@ -87,6 +98,32 @@ def mean_weights(edge_g, setting, n_settings) -> tuple[np.ndarray, np.ndarray]:
     return means, 1.0 / var
 
 
+def edge_centres(lik: Likelihood, setting) -> np.ndarray:
+    """Each edge's centre for folding: its offset profiled against the parametric family
+    (lik.shifts: precise, the dark side's flank locates it) plus, per aperture, a weighted
+    polynomial of degree CENTRE_DEGREE in 1/D through the edges' (centre of symmetry -
+    offset). A family that misfits the lens biases the offsets by a few tenths of a pixel,
+    smoothly with defocus; the centres of symmetry are unbiased but, limited by the noisy
+    bright side, scatter by up to 0.3 px per edge, too much to fold about (a folding centre
+    off by delta changes a blur of radius R's variance by ~2 delta / R)."""
+    ed = lik.edges
+    shift = np.asarray(lik.shifts, float)
+    gap = np.array([symmetry_centre(ed.x[e], ed.y[e], ed.sigma[e], shift[e])
+                    for e in range(ed.n_edges)]) - shift
+    u = 1.0 / np.asarray(ed.distance_m, float)
+    spread = np.array([np.std(gap[setting == s]) if np.sum(setting == s) > 1 else np.inf
+                       for s in range(setting.max() + 1)])
+    weight = 1.0 / np.maximum(spread[setting], CENTRE_TOLERANCE_PX)
+    out = shift.copy()
+    for a in (0, 1):
+        rows = np.flatnonzero(ed.f_index == a)
+        degree = min(CENTRE_DEGREE, len(np.unique(u[rows])) - 1)
+        if degree >= 0 and np.any(np.isfinite(weight[rows])):
+            w = np.where(np.isfinite(weight[rows]), weight[rows], 0.0)
+            out[rows] += np.polyval(np.polyfit(u[rows], gap[rows], degree, w=w), u[rows])
+    return out
+
+
 def reduced_data(lik: Likelihood, theta) -> ReducedData:
     """Every edge's OTF slice (eq. 74-77) on the reduced-frequency grid of its setting."""
     ed, pitch = lik.edges, lik.pitch
@@ -95,14 +132,35 @@ def reduced_data(lik: Likelihood, theta) -> ReducedData:
     nu = nu_grid(width)
     setting = edge_settings(lik)
     band = MEASURED_RHO[-1]
-    edge_g = np.array([lsf_to_otf(ed.x[e] - lik.shifts[e],
-                                  folded_lsf(ed.x[e] - lik.shifts[e], ed.y[e], ed.sigma[e])[0],
+    centre = edge_centres(lik, setting)
+    edge_g = np.array([lsf_to_otf(ed.x[e] - centre[e],
+                                  folded_lsf(ed.x[e] - centre[e], ed.y[e], ed.sigma[e])[0],
                                   nu / width[setting[e]]) for e in range(ed.n_edges)])
     means, weight = mean_weights(edge_g, setting, len(width))
     inside = nu[None, :] <= band * width[:, None]        # the LSF's 1/4-px sampling band
     beyond = BEYOND_BAND_WEIGHT * np.array([np.median(w[i]) for w, i in zip(weight, inside)])
-    return ReducedData(1.0 / lik.s_distance, lik.s_f_index.copy(), width, nu, edge_g, setting,
+    return ReducedData(1.0 / lik.s_distance, lik.s_f_index.copy(), width, centre, nu, edge_g,
+                       setting,
                        np.where(inside, means, 0.0), np.where(inside, weight, beyond[:, None]))
+
+
+def folded_supports(lik: Likelihood, data: ReducedData) -> np.ndarray:
+    """Half-width (px) of each setting's mean folded LSF holding SUPPORT_ENERGY of its
+    area (:func:`dfdcal.fit.measured.energy_halfwidth`). The folded mean's tails are as
+    quiet as the dark sides of its edges, so the bound can be tighter on energy than
+    `measured`'s per-edge 99.5 %: a kernel cropped at 99.5 % and renormalized is narrower
+    than the lens by a few tenths of a px^2 in variance, a depth bias of ~1 mm on the demo."""
+    ed = lik.edges
+    out = np.zeros(len(data.u))
+    for s in range(len(data.u)):
+        rows = np.flatnonzero(data.setting == s)
+        reach = min(float(np.max(np.abs(ed.x[e] - data.centre_px[e]))) for e in rows)
+        x = np.arange(-reach, reach + SUPPORT_STEP_PX / 2, SUPPORT_STEP_PX)
+        folded = [np.interp(x, ed.x[e] - data.centre_px[e],
+                            folded_lsf(ed.x[e] - data.centre_px[e], ed.y[e], ed.sigma[e])[0])
+                  for e in rows]
+        out[s] = energy_halfwidth(x, np.clip(np.mean(folded, axis=0), 0.0, None), SUPPORT_ENERGY)
+    return out
 
 
 class _HeldOut:
@@ -110,13 +168,13 @@ class _HeldOut:
     their whitened LSF residuals: LSF(x) = 2 int_0^band H(rho) cos(2 pi rho x) drho (the
     inverse of the projection-slice transform, eq. 74-77, trapezoid rule)."""
 
-    def __init__(self, lik: Likelihood, edges):
+    def __init__(self, lik: Likelihood, edges, centre_px):
         ed = lik.edges
         dr = np.gradient(MEASURED_RHO)
         dr[[0, -1]] *= 0.5
         rows, target, norm = [], [], 0.0
         for e in edges:
-            x = ed.x[e] - lik.shifts[e]
+            x = ed.x[e] - centre_px[e]
             rows.append(2.0 * np.cos(2.0 * np.pi * np.outer(x, MEASURED_RHO)) * dr
                         / ed.sigma[e][:, None])
             target.append(ed.y[e] / ed.sigma[e])
@@ -158,7 +216,7 @@ def cross_validate(lik: Likelihood, data: ReducedData, a: int, lambdas=LAMBDAS):
     u_range, n_seg = aperture_basis(data.u[rows])
     score = np.zeros(len(lambdas))
     for s in interior_settings(data, a):
-        held = _HeldOut(lik, np.flatnonzero(data.setting == s))
+        held = _HeldOut(lik, np.flatnonzero(data.setting == s), data.centre_px)
         score += held.chi2(_fold_predictions(data, rows, s, u_range, n_seg, lambdas))
     return score
 
@@ -173,7 +231,7 @@ def smooth_table(lik: Likelihood, theta, lambdas=LAMBDAS) -> SmoothTable:
     lam = np.array([lambdas[int(np.argmin(c))] if np.any(c) else lambdas[-1] for c in cv])
     f_eff = np.where(data.f_index == 0, theta[2], theta[3])
     return SmoothTable(lik.s_distance.copy(), data.f_index, f_eff, data.nu, MEASURED_RHO.copy(),
-                       lam, setting_supports(lik, data.setting), data.weight, data.edge_g,
+                       lam, folded_supports(lik, data), data.weight, data.edge_g,
                        data.setting, lambdas, cv)
 
 
@@ -221,7 +279,7 @@ def held_out_score(lik: Likelihood, theta, lam) -> HeldOutScore:
             a = data.f_index[s]
             rows = np.flatnonzero(data.f_index == a)
             u_range, n_seg = aperture_basis(data.u[rows])
-            held = _HeldOut(lik, np.flatnonzero(data.setting == s))
+            held = _HeldOut(lik, np.flatnonzero(data.setting == s), data.centre_px)
             chi2[i] += held.chi2(_fold_predictions(data, rows, s, u_range, n_seg, [lam[a]]))[0]
             n[i] += held.n_samples
             norm[i] += held.log_norm
