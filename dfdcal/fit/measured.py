@@ -58,21 +58,20 @@ def folded_lsf(x_px, lsf, sigma):
     return (w * lsf + w_m * y_m) / total, 1.0 / np.sqrt(total)
 
 
-def symmetry_centre(x_px, lsf, sigma, guess: float = 0.0) -> float:
-    """The centre about which a sampled LSF is most nearly even: the delta minimizing the
-    mean of (y(x) - y(2 delta - x))^2 / (sigma(x)^2 + sigma(2 delta - x)^2) over the pairs
-    inside the samples, within CENTRE_SEARCH_PX of ``guess``. A circularly symmetric PSF
-    has an even LSF about its centre whatever its shape, so unlike an offset profiled
-    against a model family this one is not biased by the family's misfit; folding
-    (:func:`folded_lsf`) about a centre off by delta would change the LSF's width by ~delta."""
-    x_px, lsf, sigma = (np.asarray(v, float) for v in (x_px, lsf, sigma))
-    var = sigma**2
+def symmetry_centre(x_px, lsf, guess: float = 0.0) -> float:
+    """The centre delta about which a sampled LSF is most nearly even: its Fourier transform
+    Y(rho) = sum_j y_j exp(-2 pi i rho x_j) dx is then |Y| exp(-2 pi i rho delta), so delta
+    minimizes sum_rho Im(Y(rho) exp(2 pi i rho delta))^2 (rho on MEASURED_RHO), searched
+    within CENTRE_SEARCH_PX of ``guess``. The transform is exact for any delta, so, unlike
+    a comparison with an interpolated mirror image, no sample grid pulls the centre. A
+    circularly symmetric PSF has an even LSF about its centre whatever its shape, so unlike
+    an offset profiled against a model family this one is not biased by the family's misfit."""
+    x_px, lsf = np.asarray(x_px, float), np.asarray(lsf, float)
+    rho = MEASURED_RHO[1:]
+    Y = np.exp(-2j * np.pi * np.outer(rho, x_px)) @ (lsf * np.gradient(x_px))
 
     def odd(delta):
-        mirror = 2.0 * delta - x_px
-        inside = (mirror >= x_px[0]) & (mirror <= x_px[-1])
-        r = lsf[inside] - np.interp(mirror[inside], x_px, lsf)
-        return float(np.mean(r * r / (var[inside] + np.interp(mirror[inside], x_px, var))))
+        return float(np.sum(np.imag(Y * np.exp(2j * np.pi * rho * delta)) ** 2))
 
     res = minimize_scalar(odd, bounds=(guess - CENTRE_SEARCH_PX, guess + CENTRE_SEARCH_PX),
                           method="bounded", options={"xatol": CENTRE_TOLERANCE_PX})

@@ -108,7 +108,7 @@ def edge_centres(lik: Likelihood, setting) -> np.ndarray:
     off by delta changes a blur of radius R's variance by ~2 delta / R)."""
     ed = lik.edges
     shift = np.asarray(lik.shifts, float)
-    gap = np.array([symmetry_centre(ed.x[e], ed.y[e], ed.sigma[e], shift[e])
+    gap = np.array([symmetry_centre(ed.x[e], ed.y[e], shift[e])
                     for e in range(ed.n_edges)]) - shift
     u = 1.0 / np.asarray(ed.distance_m, float)
     spread = np.array([np.std(gap[setting == s]) if np.sum(setting == s) > 1 else np.inf

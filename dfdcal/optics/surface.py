@@ -39,6 +39,9 @@ DEGREE = 3
 #: B-spline segments per calibration interval in u: enough freedom for the penalty, not
 #: the knot count, to set the smoothness (Eilers & Marx 1996, sec. 3).
 SEGMENTS_PER_INTERVAL = 2
+#: Relative tolerance on a distance at the ends of the calibrated range: distances are
+#: compared to 1 um at 1 m (dfdcal.fit.edges rounds them so).
+DISTANCE_RTOL = 1e-6
 
 
 def basis(u, u_range, n_segments: int) -> np.ndarray:
@@ -109,9 +112,9 @@ class OTFSurface:
         return (basis(u, self.u_range, self.n_segments) @ self.coef)[0]
 
     def contains(self, u: float) -> bool:
+        """Whether 1/D = ``u`` lies in the calibrated range, to DISTANCE_RTOL."""
         lo, hi = self.u_range
-        tol = 1e-9 * (hi - lo)           # rounding of distances written with a few digits
-        return lo - tol <= u <= hi + tol
+        return lo * (1.0 - DISTANCE_RTOL) <= u <= hi * (1.0 + DISTANCE_RTOL)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ from dfdcal.errors import InputError
 from dfdcal.fit.edges import collect_edges
 from dfdcal.fit.likelihood import Likelihood
 from dfdcal.fit.prior import Prior
-from dfdcal.fit.smooth import held_out_score, nu_grid, smooth_table
+from dfdcal.fit.measured import edge_settings, symmetry_centre
+from dfdcal.fit.smooth import edge_centres, held_out_score, nu_grid, smooth_table
 from dfdcal.io.psffile import PSFRecord, read_psf_file, write_psf_file
 from dfdcal.optics.camera import Camera, inverse_spaced
 from dfdcal.optics.families import get_family, rms_width_px
@@ -27,9 +28,9 @@ def _theta(cam):
     return np.array([cam.focal_length_m, cam.focus_distance_m, *cam.f_numbers])
 
 
-def _likelihood(lens, nominal, distances, noise, seed=0):
+def _likelihood(lens, nominal, distances, noise, seed=0, shift_sd_px=0.03):
     ms = simulate_measurements(lens, distances, nominal=nominal, edges_per_capture=3,
-                               noise=noise, seed=seed)
+                               noise=noise, shift_sd_px=shift_sd_px, seed=seed)
     family = get_family("pillbox")
     return Likelihood(collect_edges(ms), family, Prior.for_family(family, ms.camera))
 
@@ -61,6 +62,24 @@ def test_surface_through_exact_otfs_predicts_a_held_out_distance(lens):
     # surface lives on the reduced frequency
     fixed = np.array([lens.psf(d, f).transfer(rho, 0.0) for d in D[held - 1:held + 2]])
     assert np.max(np.abs(0.5 * (fixed[0] + fixed[2]) - fixed[1])) > 10 * chord
+
+
+def test_edge_centres_remove_a_smooth_bias_of_the_family_offsets():
+    # edges centred at 0 exactly; the "family" offsets biased by 0.2-0.4 px smoothly in 1/D
+    lens = RimLens(TRUE_CAM, rim_weight=0.4)
+    D = inverse_spaced(0.80, 0.95, 7)
+    lik = _likelihood(lens, NOMINAL, D, 0.002, shift_sd_px=0.0)
+    u = 1.0 / lik.edges.distance_m
+    lik.set_shifts(0.2 + 0.2 * (u - u.min()) / np.ptp(u))
+    centre = edge_centres(lik, edge_settings(lik))
+    ed = lik.edges
+    own = np.array([symmetry_centre(ed.x[e], ed.y[e]) for e in range(ed.n_edges)])
+    # a quadratic through n edges per aperture: error ~ sd(centres of symmetry) sqrt(3 / n);
+    # 4 of those, which must be well below the 0.2 px bias for the test to tell
+    n = ed.n_edges / 2
+    tolerance = 4.0 * np.std(own) * np.sqrt(3.0 / n)
+    assert tolerance < 0.1
+    assert np.max(np.abs(centre)) < tolerance
 
 
 def test_cross_validation_picks_a_larger_penalty_for_noisier_data():
