@@ -1,6 +1,7 @@
 """The `smooth` model: per aperture one penalized OTF surface over (frequency, 1/D).
 
-Every used edge's LSF, centred by its fitted offset, becomes a radial OTF slice (eq. 74-77)
+Every used edge's LSF, centred (:func:`edge_centres`) and folded about its centre by inverse
+variance (:func:`dfdcal.fit.measured.folded_lsf`), becomes a radial OTF slice (eq. 74-77)
 read at the reduced frequencies nu / w_s of its setting (dfdcal.optics.surface: w from the
 thin-lens blur radius of eq. 7 of the best parametric camera); per setting the mean over
 its edges, weighted by the inverse variance of that mean (the scatter of the edges about
@@ -24,8 +25,14 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from dfdcal.fit.likelihood import Likelihood
-from dfdcal.fit.measured import (CENTRE_TOLERANCE_PX, MEASURED_RHO, edge_settings,
-                                 energy_halfwidth, folded_lsf, symmetry_centre)
+from dfdcal.fit.measured import (
+    CENTRE_TOLERANCE_PX,
+    MEASURED_RHO,
+    edge_settings,
+    energy_halfwidth,
+    folded_lsf,
+    symmetry_centre,
+)
 from dfdcal.io.psffile import SmoothTable
 from dfdcal.optics.families import blur_radius_px, lsf_to_otf, rms_width_px
 from dfdcal.optics.surface import aperture_basis, basis, otf_from_reduced, solve_columns
@@ -67,12 +74,12 @@ class ReducedData:
     u: np.ndarray            # (n,) 1/D of each setting
     f_index: np.ndarray      # (n,)
     width_px: np.ndarray     # (n,) rms_width_px of the camera's blur radius
-    centre_px: np.ndarray    # (E,) each edge's centre of symmetry
+    centre_px: np.ndarray    # (E,) each edge's folding centre (edge_centres)
     nu: np.ndarray           # (J,)
     edge_g: np.ndarray       # (E, J) each edge's OTF at rho = nu / w of its setting
     setting: np.ndarray      # (E,)
     mean: np.ndarray         # (n, J) mean over a setting's edges
-    weight: np.ndarray       # (n, J) inverse variance of the mean; 0 beyond the band
+    weight: np.ndarray       # (n, J) inverse variance of the mean (BEYOND_BAND_WEIGHT past it)
 
 
 def nu_grid(width_px) -> np.ndarray:
@@ -104,22 +111,23 @@ def edge_centres(lik: Likelihood, setting) -> np.ndarray:
     polynomial of degree CENTRE_DEGREE in 1/D through the edges' (centre of symmetry -
     offset). A family that misfits the lens biases the offsets by a few tenths of a pixel,
     smoothly with defocus; the centres of symmetry are unbiased but, limited by the noisy
-    bright side, scatter by up to 0.3 px per edge, too much to fold about (a folding centre
+    bright side, scatter by up to 0.25 px per edge, too much to fold about (a folding centre
     off by delta changes a blur of radius R's variance by ~2 delta / R)."""
     ed = lik.edges
     shift = np.asarray(lik.shifts, float)
     gap = np.array([symmetry_centre(ed.x[e], ed.y[e], shift[e])
                     for e in range(ed.n_edges)]) - shift
     u = 1.0 / np.asarray(ed.distance_m, float)
+    # polyfit weights are 1 / sd: the scatter of a setting's gaps (a lone edge: no weight)
     spread = np.array([np.std(gap[setting == s]) if np.sum(setting == s) > 1 else np.inf
                        for s in range(setting.max() + 1)])
     weight = 1.0 / np.maximum(spread[setting], CENTRE_TOLERANCE_PX)
     out = shift.copy()
     for a in (0, 1):
         rows = np.flatnonzero(ed.f_index == a)
-        degree = min(CENTRE_DEGREE, len(np.unique(u[rows])) - 1)
-        if degree >= 0 and np.any(np.isfinite(weight[rows])):
-            w = np.where(np.isfinite(weight[rows]), weight[rows], 0.0)
+        w = weight[rows]
+        degree = min(CENTRE_DEGREE, len(np.unique(u[rows][w > 0])) - 1)
+        if degree >= 0:
             out[rows] += np.polyval(np.polyfit(u[rows], gap[rows], degree, w=w), u[rows])
     return out
 

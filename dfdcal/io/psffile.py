@@ -58,8 +58,8 @@ from dfdcal.io.atomic import atomic_path
 from dfdcal.io.format import check_content, check_version, dataset, seal, utc_now
 from dfdcal.io.h5read import H5Reader
 from dfdcal.io.settings import CaptureSettings
-from dfdcal.optics.families import MeasuredLens, family_lens, get_family
 from dfdcal.optics.camera import Camera
+from dfdcal.optics.families import MeasuredLens, family_lens, get_family
 from dfdcal.optics.surface import SmoothLens, fit_surface
 
 FORMAT = "dfdcal-psf"

@@ -90,7 +90,7 @@ def otf_from_reduced(nu, G, width_px: float, rho) -> np.ndarray:
     return H * band_taper(rho)
 
 
-def fit_surface(u, mean, weight, lam: float, nu) -> "OTFSurface":
+def fit_surface(u, mean, weight, lam: float, nu) -> OTFSurface:
     """The P-spline surface of one aperture through its settings' mean reduced OTFs
     ``mean`` (n, J) at 1/D ``u`` (n,) with weights ``weight`` (n, J)."""
     u_range, n_seg = aperture_basis(u)

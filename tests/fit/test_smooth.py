@@ -9,8 +9,8 @@ from _fit_sets import NOMINAL, TRUE_CAM
 from dfdcal.errors import InputError
 from dfdcal.fit.edges import collect_edges
 from dfdcal.fit.likelihood import Likelihood
-from dfdcal.fit.prior import Prior
 from dfdcal.fit.measured import edge_settings, symmetry_centre
+from dfdcal.fit.prior import Prior
 from dfdcal.fit.smooth import edge_centres, held_out_score, nu_grid, smooth_table
 from dfdcal.io.psffile import PSFRecord, read_psf_file, write_psf_file
 from dfdcal.optics.camera import Camera, inverse_spaced
