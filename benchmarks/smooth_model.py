@@ -60,22 +60,30 @@ def smooth_table(out: Path, seed: int) -> tuple[Path, list[str], float]:
 
 
 def score(out: Path) -> dict:
-    """rms % of distance, median signed error (mm) and IQR (mm) of every table x method."""
+    """Per table x method: DepthError, median signed error (mm), IQR (mm) and the true-PSF
+    table's rms % of distance on the same pixels (a table that reports fewer pixels is
+    compared on the pixels it reports)."""
     import tifffile
 
     scene = out / "scenes" / "slanted"
     truth = tifffile.imread(scene / "depth_true.tiff")
     near, far = REFERENCE_RANGE
+
+    def depth(name, method):
+        return run_depth(out / name, scene / "image1.png", scene / "image2.png",
+                         method=method).result.depth
+
     rows = {}
-    for tab, name in TABLES.items():
-        path = out / name
-        for method in METHODS:
-            depth = run_depth(path, scene / "image1.png", scene / "image2.png", method=method).result.depth
-            ok = np.isfinite(depth)
-            err_mm = 1e3 * (depth[ok] - truth[ok])
+    for method in METHODS:
+        oracle = depth(TABLES[ORACLE], method)
+        for tab, name in TABLES.items():
+            est = oracle if tab == ORACLE else depth(name, method)
+            ok = np.isfinite(est)
+            err_mm = 1e3 * (est[ok] - truth[ok])
             q1, q3 = np.percentile(err_mm, [25, 75])
-            rows[(tab, method)] = (depth_error(depth, truth, near, far), float(np.median(err_mm)),
-                                   float(q3 - q1))
+            same = depth_error(np.where(ok, oracle, np.nan), truth, near, far)
+            rows[(tab, method)] = (depth_error(est, truth, near, far), float(np.median(err_mm)),
+                                   float(q3 - q1), same.rms_distance_pct)
     return rows
 
 
@@ -88,12 +96,12 @@ def markdown(results: dict, seed: int, notes: dict) -> str:
              "demo's measurements.h5 and `dfdcal build-table` with the defaults. Goal (issue "
              f"11): the best table within {GOAL_RATIO}x the true-PSF table's error and at most "
              f"{GOAL_PCT} % rms of distance.\n",
-             "| lens | table | criterion | rms % of distance | median error [mm] | IQR [mm] | points |",
-             "|---|---|---|---:|---:|---:|---:|"]
+             "| lens | table | criterion | rms % of distance | true PSFs on the same pixels | ratio | median error [mm] | IQR [mm] | points |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for lens, rows in results.items():
-        for (tab, method), (e, med, iqr) in rows.items():
-            lines.append(f"| {lens} | {tab} | {method} | {e.rms_distance_pct:.3f} | "
-                         f"{med:+.2f} | {iqr:.2f} | {e.n_points} |")
+        for (tab, method), (e, med, iqr, same) in sorted(rows.items(), key=lambda r: r[0][1]):
+            lines.append(f"| {lens} | {tab} | {method} | {e.rms_distance_pct:.3f} | {same:.3f} | "
+                         f"{e.rms_distance_pct / same:.2f} | {med:+.2f} | {iqr:.2f} | {e.n_points} |")
     lines.append("")
     for lens, report in notes.items():
         lines.append(f"`{lens}`: " + "; ".join(s.strip() for s in report))
@@ -103,7 +111,7 @@ def markdown(results: dict, seed: int, notes: dict) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lens", nargs="+", default=[DEMO_LENS, "sa-1.5"])
+    ap.add_argument("--lens", nargs="+", default=[DEMO_LENS, "sa-1.5", "aberrated"])
     ap.add_argument("--work", default=None, help="demo folders (default: a temporary one)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)

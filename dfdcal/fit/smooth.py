@@ -61,7 +61,7 @@ BEYOND_BAND_WEIGHT = 1e-3
 #: edges per aperture keep the correction's noise to a few hundredths of a pixel.
 CENTRE_DEGREE = 2
 #: Fraction of a setting's LSF area inside the support of its kernels (folded_supports).
-SUPPORT_ENERGY = 0.9999
+SUPPORT_ENERGY = 0.999
 #: Sampling (px) of the common grid the folded LSFs of a setting are averaged on (the
 #: measured LSFs' 1/4 px).
 SUPPORT_STEP_PX = 0.25
@@ -167,7 +167,8 @@ def folded_supports(lik: Likelihood, data: ReducedData) -> np.ndarray:
         folded = [np.interp(x, ed.x[e] - data.centre_px[e],
                             folded_lsf(ed.x[e] - data.centre_px[e], ed.y[e], ed.sigma[e])[0])
                   for e in rows]
-        out[s] = energy_halfwidth(x, np.clip(np.mean(folded, axis=0), 0.0, None), SUPPORT_ENERGY)
+        # unclipped: the tails' noise then averages out of the area instead of adding to it
+        out[s] = energy_halfwidth(x, np.mean(folded, axis=0), SUPPORT_ENERGY)
     return out
 
 

@@ -62,7 +62,7 @@ def test_every_dataset_has_fletcher32_and_every_file_a_content_hash(chain):
         with h5py.File(path, "r") as f:
             sets = _datasets(f)
             assert sets and all(o.fletcher32 and o.chunks for o in sets), kind
-            assert f.attrs["format_version"] == "1.1"
+            assert f.attrs["format_version"] == ("1.2" if kind == "psf" else "1.1")
             assert f.attrs["content_sha256"] == runtime.content_sha256(f)
 
 
