@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import median_filter, uniform_filter1d
 
 from dfdcal.fit.likelihood import Likelihood
 from dfdcal.fit.measured import (
@@ -169,6 +169,13 @@ def folded_supports(lik: Likelihood, data: ReducedData) -> np.ndarray:
                   for e in rows]
         # unclipped: the tails' noise then averages out of the area instead of adding to it
         out[s] = energy_halfwidth(x, np.mean(folded, axis=0), SUPPORT_ENERGY)
+    # support / w changes slowly with defocus: a median of three neighbours in 1/D keeps one
+    # setting's noisy tail from doubling the kernels (and the runtime's window) of a table
+    for a in (0, 1):
+        rows = np.flatnonzero(data.f_index == a)
+        rows = rows[np.argsort(data.u[rows])]
+        scaled = median_filter(out[rows] / data.width_px[rows], size=3, mode="nearest")
+        out[rows] = scaled * data.width_px[rows]
     return out
 
 
