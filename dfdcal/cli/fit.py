@@ -18,7 +18,8 @@ from dfdcal.optics.families import MODEL_NAMES
 @click.option("--model", type=click.Choice(("auto",) + MODEL_NAMES),
               default="auto", show_default=True,
               help="PSF family; auto fits every parametric family and keeps the lowest BIC; "
-                   "measured keeps the measured LSFs (interpolated in blur radius).")
+                   "measured keeps the measured LSFs (interpolated in blur radius); smooth "
+                   "fits one penalized OTF surface over (frequency, 1/D) per aperture.")
 @click.option("--walkers", type=int, default=16, show_default=True, help="emcee walkers.")
 @click.option("--steps", type=int, default=2500, show_default=True,
               help="emcee steps per walker (0: MAP only). Converged needs >= 50 tau after burn-in.")
