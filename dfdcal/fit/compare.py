@@ -1,23 +1,86 @@
-"""Model choice between the fitted families: BIC at the MAP, WAIC from the posterior.
+"""Model choice by predictive score on held-out calibration distances (`--model auto`).
 
 The paper asks that depth from defocus not hinge on one defocus-operator model (Ens &
-Lawrence 1993, sec. I-B-2); `dfdcal fit --model auto` fits every parametric family and keeps
-the lowest BIC = k ln N - 2 ln L_max (Schwarz 1978), N the number of LSF samples. For the
-chosen family WAIC (Watanabe 2010; Gelman, Hwang & Vehtari 2014) is reported as well.
+Lawrence 1993, sec. I-B-2). A model is judged by how well it predicts the LSFs of a
+calibration distance it was not fitted to: the expected log predictive density
+
+    elpd = sum_g ln p(y_g | y_-g),
+
+g running over the calibration distances (every edge of both apertures at one distance is
+one held-out group). Neighbouring samples of one LSF are correlated (the ESF is
+differentiated and binned at 1/4 px) and the edges of one capture share its focus setting,
+so leaving out single samples (what BIC's N or a sample-wise WAIC count) overstates the
+evidence by the samples per independent datum and rewards families that fit the noise of
+a setting rather than predict the next one. The unit left out here is a whole distance:
+what a depth table interpolates between.
+
+For a parametric family ln p(y_g | y_-g) is estimated by Pareto-smoothed importance
+sampling (PSIS-LOO, Vehtari, Gelman & Gabry 2017; Vehtari et al. 2024) over draws of the
+Laplace approximation at the family's MAP (:func:`dfdcal.fit.posterior.laplace_draws`): the
+full-data importance weights posterior / proposal divided by p(y_g | theta) give the
+leave-g-out weights. Where the Pareto shape k of a group's weights exceeds PARETO_K_REFIT
+the estimate is unreliable; that group is refitted exactly (the MAP of the other distances,
+started at the full-data MAP) and scored by its plug-in density at the refit.
+
+The noise model of the score is the fit's (dfdcal.fit.likelihood): Gaussian noise s sigma_j
+on every LSF sample, the per-edge centre offsets integrated out against a flat prior
+(:meth:`~dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Any model that reports
+ln p(y_g | y_-g) per calibration distance in that noise model can join the choice: it
+enters as a :class:`Candidate` with a ``score`` callable. BIC (Schwarz 1978) over every
+sample and WAIC (Watanabe 2010) of the chosen family are kept as reported diagnostics.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+from arviz_stats.base import array_stats
+from scipy.special import logsumexp
 
+from dfdcal.fit.edges import DISTANCE_DECIMALS, EdgeSet
 from dfdcal.fit.likelihood import Likelihood
-from dfdcal.fit.optimize import MapResult
+from dfdcal.fit.optimize import MapResult, find_map
+from dfdcal.fit.posterior import laplace_draws
+from dfdcal.fit.prior import log_noise_inside
 
 #: Posterior draws WAIC is computed from (a random subset: each draw costs one model
 #: evaluation over every sample).
 WAIC_DRAWS = 200
+#: Laplace draws per family for PSIS-LOO: Pareto k is estimated from the largest
+#: min(S / 5, 3 sqrt(S)) = 60 weights (Vehtari et al. 2024), enough for a stable k; each draw
+#: costs one model evaluation (~1 ms).
+LOO_DRAWS = 400
+#: Pareto k above which the PSIS estimate of a group is unreliable and the group is refitted
+#: exactly (Vehtari et al. 2024: above 0.7 the importance-sampling error falls too slowly).
+PARETO_K_REFIT = 0.7
+#: Local nlopt algorithm of the exact refits (started at the full-data MAP).
+REFIT_ALGORITHM = "LN_BOBYQA"
+
+
+@dataclass
+class DistanceScore:
+    """ln p(y_g | y_-g) per held-out calibration distance g, and how it was estimated."""
+
+    distances_m: np.ndarray        # (G,) increasing
+    elpd: np.ndarray               # (G,) log predictive density of each distance's LSFs
+    pareto_k: np.ndarray           # (G,) PSIS shape per group; NaN where not importance sampled
+    refitted: np.ndarray           # (G,) bool: scored by an exact refit
+    method: str
+
+
+@dataclass
+class Candidate:
+    """One model in the choice: its name, parameter count, ln L at its MAP (for BIC; NaN if
+    it has none) and a callable returning its :class:`DistanceScore`."""
+
+    name: str
+    n_params: int
+    log_like: float
+    score: Callable[[], DistanceScore]
 
 
 def bic(k: int, n: int, log_like: float) -> float:
@@ -26,7 +89,8 @@ def bic(k: int, n: int, log_like: float) -> float:
 
 
 def waic(lik: Likelihood, samples, max_samples=WAIC_DRAWS, seed=0) -> float:
-    """WAIC = -2 (lppd - p_waic) from posterior samples (Watanabe; Gelman et al. 2014)."""
+    """WAIC = -2 (lppd - p_waic) from posterior samples (Watanabe; Gelman et al. 2014), sample
+    by sample: a diagnostic only (its unit ignores the correlation of LSF samples)."""
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(samples), size=min(max_samples, len(samples)), replace=False)
     ll = lik.pointwise_log_like(samples[idx, :-1], samples[idx, -1])
@@ -35,22 +99,116 @@ def waic(lik: Likelihood, samples, max_samples=WAIC_DRAWS, seed=0) -> float:
     return float(-2.0 * (lppd - np.sum(np.var(ll, axis=0, ddof=1))))
 
 
-def compare(fits: dict[str, tuple[Likelihood, MapResult]]) -> tuple[list[dict], str]:
-    """One comparison row per family (k counts the noise scale; WAIC left NaN) and the family
-    of lowest BIC."""
-    n = next(iter(fits.values()))[0].n_points
+def distance_groups(edges: EdgeSet) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(distances, edge indices of each): the held-out groups, one per calibration distance."""
+    d = np.round(edges.distance_m, DISTANCE_DECIMALS)
+    uniq = np.unique(d)
+    return uniq, [np.flatnonzero(d == u) for u in uniq]
+
+
+def subset(edges: EdgeSet, idx) -> EdgeSet:
+    """The edges ``idx`` of ``edges`` (same camera)."""
+    idx = np.asarray(idx, int)
+    pick = lambda seq: [seq[i] for i in idx]                                # noqa: E731
+    return dataclasses.replace(edges, capture=pick(edges.capture),
+                               edge_index=pick(edges.edge_index),
+                               distance_m=edges.distance_m[idx], f_index=edges.f_index[idx],
+                               angle_rad=edges.angle_rad[idx], x=pick(edges.x),
+                               y=pick(edges.y), sigma=pick(edges.sigma))
+
+
+def _marginal(lik: Likelihood, idx, near_theta) -> Likelihood:
+    """The likelihood of the edges ``idx`` with their fitted offsets integrated out."""
+    part = Likelihood(subset(lik.edges, idx), lik.family, lik.prior, near_theta=near_theta)
+    part.set_shifts(lik.shifts[idx])
+    part.marginalize_shifts()
+    return part
+
+
+def _refit_score(lik: Likelihood, mp: MapResult, held, seed) -> float:
+    """ln p(y_g | theta_-g, s_-g): the MAP without the group ``held`` (started at the
+    full-data MAP, offsets kept), its plug-in density of the held-out LSFs."""
+    train = np.setdiff1d(np.arange(lik.edges.n_edges), held)
+    part = Likelihood(subset(lik.edges, train), lik.family, lik.prior)
+    part.set_shifts(lik.shifts[train])
+    fit = find_map(part, "none", REFIT_ALGORITHM, seed, shift_rounds=0, start=mp.theta)
+    return float(_marginal(lik, held, fit.theta).log_like(fit.theta[None], fit.log_s)[0])
+
+
+def family_score(lik: Likelihood, mp: MapResult, n_draws: int = LOO_DRAWS,
+                 seed: int = 0) -> DistanceScore:
+    """Leave-one-distance-out PSIS-LOO of a parametric family (module docstring).
+
+    ``lik`` is the family's likelihood with the offsets of ``mp`` (its MAP). Draws of the
+    Laplace approximation (:func:`laplace_draws`) are weighted to the full posterior, then
+    for each distance g by 1 / p(y_g | theta) (the leave-g-out posterior) and smoothed by
+    PSIS; groups with Pareto k > PARETO_K_REFIT are refitted exactly (:func:`_refit_score`).
+    """
+    distances, groups = distance_groups(lik.edges)
+    full = _marginal(lik, np.arange(lik.edges.n_edges), mp.theta)
+    draws, log_q = laplace_draws(full, mp, n_draws, seed)
+    theta, log_s = draws[:, :-1], draws[:, -1]
+    log_prior = np.where(log_noise_inside(log_s), lik.prior.log_prob(theta), -np.inf)
+    ok = np.isfinite(log_prior) & np.isfinite(log_q)
+    theta, log_s, log_prior, log_q = theta[ok], log_s[ok], log_prior[ok], log_q[ok]
+    ll = np.column_stack([_marginal(lik, g, mp.theta).log_like(theta, log_s) for g in groups])
+    log_w = log_prior + ll.sum(axis=1) - log_q
+    elpd, k = np.empty(len(groups)), np.empty(len(groups))
+    for j in range(len(groups)):
+        lw, k[j] = array_stats.psislw(log_w - ll[:, j], r_eff=1.0)
+        elpd[j] = logsumexp(lw + ll[:, j])
+    refit = ~(k <= PARETO_K_REFIT)                   # NaN k (degenerate weights) too
+    for j in np.flatnonzero(refit):
+        elpd[j] = _refit_score(lik, mp, groups[j], seed)
+    method = (f"PSIS-LOO over {len(groups)} calibration distances ({len(theta)} Laplace draws)"
+              + (f", {int(refit.sum())} refitted (Pareto k > {PARETO_K_REFIT})"
+                 if refit.any() else ""))
+    return DistanceScore(distances, elpd, k, refit, method)
+
+
+def family_candidate(lik: Likelihood, mp: MapResult, seed: int = 0) -> Candidate:
+    """A fitted parametric family as a :class:`Candidate` (k counts the noise scale)."""
+    return Candidate(lik.family.name, len(mp.theta) + 1, mp.log_like,
+                     lambda: family_score(lik, mp, seed=seed))
+
+
+def compare(candidates: list[Candidate], n_points: int) -> tuple[list[dict], str]:
+    """One comparison row per candidate and the name of the highest elpd.
+
+    Rows carry the grouped LOO (elpd_loo, its standard error over groups se_elpd_loo,
+    delta_elpd = elpd - best, se_delta_elpd of the paired group differences as in Vehtari et
+    al. 2017 eq. 24, max_pareto_k, n_refits) and the BIC diagnostics over ``n_points``
+    samples (bic, delta_bic); waic is left NaN (filled for the chosen family). ValueError if
+    the candidates were not scored on the same distances."""
+    scores = {c.name: c.score() for c in candidates}
+    ref = next(iter(scores.values())).distances_m
+    for name, s in scores.items():
+        if not np.array_equal(s.distances_m, ref):
+            raise ValueError(f"model {name} was scored on other calibration distances")
     rows = []
-    for name, (_, mp) in fits.items():
-        k = len(mp.theta) + 1
-        rows.append({"family": name, "n_params": k, "log_likelihood": mp.log_like,
-                     "bic": bic(k, n, mp.log_like), "waic": np.nan})
+    for c in candidates:
+        s = scores[c.name]
+        rows.append({"family": c.name, "n_params": c.n_params, "log_likelihood": c.log_like,
+                     "bic": bic(c.n_params, n_points, c.log_like), "waic": np.nan,
+                     "elpd_loo": float(np.sum(s.elpd)),
+                     "se_elpd_loo": float(np.sqrt(len(s.elpd)) * np.std(s.elpd, ddof=1)),
+                     "max_pareto_k": float(np.nanmax(s.pareto_k)) if np.isfinite(s.pareto_k).any()
+                     else np.nan,
+                     "n_refits": int(np.sum(s.refitted)), "loo_method": s.method,
+                     "elpd_by_distance": s.elpd})
+    best = max(rows, key=lambda r: r["elpd_loo"])
     best_bic = min(r["bic"] for r in rows)
     for r in rows:
+        diff = r["elpd_by_distance"] - best["elpd_by_distance"]
+        r["delta_elpd"] = float(np.sum(diff))
+        r["se_delta_elpd"] = float(np.sqrt(len(diff)) * np.std(diff, ddof=1))
         r["delta_bic"] = r["bic"] - best_bic
-    return rows, min(rows, key=lambda r: r["bic"])["family"]
+    return rows, best["family"]
 
 
 def describe(rows: list[dict]) -> list[str]:
     """One report line per comparison row."""
-    return [f"{r['family']:>14}: ln L = {r['log_likelihood']:.1f}, k = {r['n_params']}, "
+    return [f"{r['family']:>14}: elpd_loo = {r['elpd_loo']:.1f} (d {r['delta_elpd']:+.1f} "
+            f"+- {r['se_delta_elpd']:.1f}), max Pareto k {r['max_pareto_k']:.2f}, "
+            f"{r['n_refits']} refits; ln L = {r['log_likelihood']:.1f}, k = {r['n_params']}, "
             f"BIC = {r['bic']:.1f} (dBIC {r['delta_bic']:+.1f})" for r in rows]

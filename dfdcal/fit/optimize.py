@@ -164,11 +164,13 @@ def _sign_starts(single, u, prior, local_algorithm, seed):
 
 
 def find_map(lik: Likelihood, global_algorithm="GN_CRS2_LM", local_algorithm="LN_BOBYQA",
-             seed=0, global_evals=None, shift_rounds=SHIFT_ROUNDS) -> MapResult:
+             seed=0, global_evals=None, shift_rounds=SHIFT_ROUNDS, start=None) -> MapResult:
     """MAP of the physical parameters (noise scale profiled), then per-edge shifts, repeated.
 
     The optimizers work in box-normalized identified coordinates (:func:`to_identified`), and
     the final polish in coordinates whitened by the Hessian (see the module docstring).
+    ``start`` (physical parameters, e.g. the MAP of a larger data set) replaces the global
+    search and its mirrored starts by local runs from that point.
     """
     p = lik.prior
     dim = len(p.center)
@@ -187,14 +189,16 @@ def find_map(lik: Likelihood, global_algorithm="GN_CRS2_LM", local_algorithm="LN
         return out
 
     single = lambda u: objective(u[None])[0]                               # noqa: E731
-    u = (to_identified(p.center) - q_lo) / span
+    u = (to_identified(p.center if start is None else start) - q_lo) / span
     evals = 0
-    if global_algorithm != "none":
-        u, n = _nlopt_run(global_algorithm, single, u, dim,
-                          global_evals or GLOBAL_EVALS_PER_DIM * (dim + 1), seed, GLOBAL_XTOL_REL)
+    if start is None:
+        if global_algorithm != "none":
+            u, n = _nlopt_run(global_algorithm, single, u, dim,
+                              global_evals or GLOBAL_EVALS_PER_DIM * (dim + 1), seed,
+                              GLOBAL_XTOL_REL)
+            evals += n
+        u, n = _sign_starts(single, u, p, local_algorithm, seed)
         evals += n
-    u, n = _sign_starts(single, u, p, local_algorithm, seed)
-    evals += n
     for _ in range(shift_rounds + 1):
         u, n = _nlopt_run(local_algorithm, single, u, dim, LOCAL_EVALS_PER_DIM * (dim + 1), seed)
         u, m = _along_ridge(single, u)

@@ -77,8 +77,9 @@ def _q_log_posterior(lik: Likelihood):
     return target
 
 
-def _laplace_start(target, centre, step, n_walkers, rng):
-    """Walkers from N(centre, inverse Hessian of -target), all with a finite target."""
+def laplace_covariance(target, centre, step):
+    """Inverse Hessian of -target at ``centre`` (the Laplace approximation), or a tight
+    diagonal ball of ``step`` when the Hessian is not positive definite."""
     try:
         cov = np.linalg.inv(hessian(lambda x: -target(x), centre, step))
         np.linalg.cholesky(cov)
@@ -86,11 +87,48 @@ def _laplace_start(target, centre, step, n_walkers, rng):
             raise np.linalg.LinAlgError("non-finite Hessian")
     except np.linalg.LinAlgError:
         cov = np.diag(step**2)   # a tight ball; the ensemble expands during burn-in
+    return cov
+
+
+def _laplace_start(target, centre, step, n_walkers, rng):
+    """Walkers from N(centre, START_COV_SCALE x the Laplace covariance), all with a finite
+    target."""
+    cov = laplace_covariance(target, centre, step)
     start = np.empty((0, len(centre)))
     while len(start) < n_walkers:
         x = rng.multivariate_normal(centre, START_COV_SCALE * cov, size=n_walkers)
         start = np.vstack([start, x[np.isfinite(target(x))]])
     return start[:n_walkers]
+
+
+def sampling_centre(lik: Likelihood, mp: MapResult):
+    """(centre, box step) of the sampled coordinates (identified q, ln s) at the MAP: a MAP on
+    a bound (e.g. no residual blur, sigma0 = 0) is moved START_INSIDE_STEPS Hessian steps
+    inside the box."""
+    q_lo, q_hi = identified_box(lik.prior)
+    lo, hi = np.append(q_lo, LOG_NOISE_BOUNDS[0]), np.append(q_hi, LOG_NOISE_BOUNDS[1])
+    step = HESSIAN_STEP * (hi - lo)
+    inside = START_INSIDE_STEPS * step
+    return np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside), step
+
+
+def laplace_draws(lik: Likelihood, mp: MapResult, n: int, seed: int = 0):
+    """``n`` draws from the Laplace approximation of the posterior at the MAP, in the sampled
+    coordinates (identified q, ln s) where it is close to Gaussian (Tierney & Kadane 1986),
+    returned as physical (theta, ln s) rows with ln q(theta, ln s), the proposal's density in
+    the physical coordinates (ln N(q) - ln |d theta / d q|): the importance weight of a draw
+    is posterior / proposal (for PSIS, dfdcal.fit.compare)."""
+    target = _q_log_posterior(lik)
+    centre, step = sampling_centre(lik, mp)
+    cov = laplace_covariance(target, centre, step)
+    rng = np.random.default_rng(seed)
+    q = rng.multivariate_normal(centre, cov, size=int(n))
+    diff = np.linalg.solve(np.linalg.cholesky(cov), (q - centre).T)
+    log_n = (-0.5 * np.sum(diff * diff, axis=0) - 0.5 * np.linalg.slogdet(2 * np.pi * cov)[1])
+    theta = from_identified(q[:, :-1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        log_q = log_n - log_jacobian(theta)
+    return np.column_stack([theta, q[:, -1]]), log_q
 
 
 def _autocorr_time(chain):
@@ -129,11 +167,7 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     target = _q_log_posterior(lik)
-    q_lo, q_hi = identified_box(lik.prior)
-    lo, hi = np.append(q_lo, LOG_NOISE_BOUNDS[0]), np.append(q_hi, LOG_NOISE_BOUNDS[1])
-    step = HESSIAN_STEP * (hi - lo)
-    inside = START_INSIDE_STEPS * step
-    centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside)
+    centre, step = sampling_centre(lik, mp)
     d = len(centre)
     n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
     p0 = _laplace_start(target, centre, step, n_walkers, rng)

@@ -6,7 +6,8 @@ The stage, in order (one module each):
 - dfdcal.fit.prior: priors from the nominal camera of the manifest;
 - dfdcal.fit.likelihood: ln L of a family over all edges (eq. 74-77, eq. 7);
 - dfdcal.fit.optimize: the MAP by nlopt in identified coordinates (dfdcal.fit.identified);
-- dfdcal.fit.compare: BIC between the families (`--model auto`), WAIC;
+- dfdcal.fit.compare: leave-one-distance-out PSIS-LOO between the families (`--model auto`),
+  BIC and WAIC as diagnostics;
 - dfdcal.fit.posterior: the emcee posterior of the chosen family;
 - dfdcal.fit.measured: the non-parametric `measured` model.
 
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dfdcal.errors import InputError
-from dfdcal.fit.compare import compare, describe, waic
+from dfdcal.fit.compare import compare, describe, distance_groups, family_candidate, waic
 from dfdcal.fit.edges import check_coverage, collect_edges
 from dfdcal.fit.likelihood import Likelihood
 from dfdcal.fit.measured import measured_table
@@ -41,6 +42,8 @@ NOISE_SCALE_OK = (0.5, 2.0)
 #: Shortest posterior run accepted (besides 0 = MAP only): fewer steps cannot hold
 #: MIN_CHAIN_TAU autocorrelation times.
 MIN_STEPS = 100
+#: How `--model auto` chooses (psf.h5 ``chosen_by``).
+CHOSEN_BY = "highest leave-one-distance-out elpd"
 
 
 @dataclass
@@ -65,6 +68,11 @@ def _check_options(model, n_steps, global_algorithm, local_algorithm):
         raise InputError(f"--steps {n_steps}: use 0 (MAP only) or at least {MIN_STEPS} (more "
                          f"than {MIN_CHAIN_TAU} autocorrelation times are needed for a converged "
                          "chain)")
+
+
+def edges_n_points(fits) -> int:
+    """LSF samples of the fitted edges (the N of BIC)."""
+    return next(iter(fits.values()))[0].n_points
 
 
 def _warnings(chosen: str, mp: MapResult) -> list[str]:
@@ -123,7 +131,6 @@ def _measured(out: FitOutput, chosen: str) -> None:
     lik, mp, rec = out.likelihood, out.map, out.record
     rec.param_names, rec.map_theta = param_names(lik.family)[:4], mp.theta[:4]
     rec.family_config = {"camera_family": chosen}
-    rec.measured = measured_table(lik, mp.theta)
     rec.diagnostics.update(sampler="bootstrap over the edges of each setting", converged=True,
                            message="non-parametric: posterior draws resample edges")
     out.report.append(f"measured model: {len(rec.measured.distances_m)} settings, blur-radius "
@@ -134,9 +141,11 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
                      n_steps: int = 2500, seed: int = 0, global_algorithm: str = "GN_CRS2_LM",
                      local_algorithm: str = "LN_BOBYQA", wavelength_m: float | None = None,
                      progress: Progress | None = None, source: str = "measurements") -> FitOutput:
-    """Fit ``model`` ('auto' = every parametric family, keep the lowest BIC) to all used edges.
+    """Fit ``model`` ('auto' = every parametric family, keep the highest elpd of the
+    leave-one-distance-out LOO) to all used edges.
 
-    MAP (global then local nlopt) for each candidate family, BIC comparison, then the emcee
+    MAP (global then local nlopt) for each candidate family, grouped PSIS-LOO comparison
+    (dfdcal.fit.compare), then the emcee
     posterior of the chosen family (skipped when n_steps == 0). For ``model='measured'`` the
     best parametric family supplies the camera for blur-radius interpolation and the measured
     LSFs become the model (posterior: bootstrap over edges). ``progress`` receives the emcee
@@ -154,22 +163,27 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
         check_coverage(edges, source, len(prior.names) + 1)
         lik = Likelihood(edges, fam, prior)
         fits[name] = (lik, find_map(lik, global_algorithm, local_algorithm, seed))
-    comparison, best = compare(fits)
+    comparison, best = compare([family_candidate(lk, m, seed) for lk, m in fits.values()],
+                               edges_n_points(fits))
     chosen = best if model in ("auto", "measured") else model
     lik, mp = fits[chosen]
     rec = PSFRecord(family="measured" if model == "measured" else chosen,
                     param_names=param_names(lik.family), map_theta=mp.theta,
                     noise_scale=math.exp(mp.log_s),
                     nominal_camera=ms.camera, family_config=lik.family.config(),
-                    chosen_by="auto: lowest BIC" if model == "auto" else "user",
+                    chosen_by=f"auto: {CHOSEN_BY}" if model == "auto" else "user",
                     log_likelihood=mp.log_like, log_posterior=mp.log_post, comparison=comparison,
                     residuals=_residuals(lik, mp), warnings=_warnings(chosen, mp),
                     capture=ms.settings, measurements_content_sha256=ms.content_sha256)
+    rec.comparison_distances_m = distance_groups(edges)[0]
     rec.diagnostics = {
         "global_algorithm": global_algorithm, "local_algorithm": local_algorithm,
         "map_evaluations": int(sum(m.evaluations for _, m in fits.values())), "seed": int(seed),
         "priors": "; ".join(lik.prior.describe() + [NOISE_PRIOR_TEXT])}
     out = FitOutput(rec, lik, mp, None, describe(comparison))
+    # the measured LSFs of every setting: the model of `measured`, the misfit evidence of a
+    # parametric family (dfdcal.table.depth_sigma)
+    rec.measured = measured_table(lik, mp.theta)
     if model == "measured":
         _measured(out, chosen)
     elif n_steps > 0:
@@ -179,7 +193,7 @@ def fit_measurements(ms: MeasurementSet, model: str = "auto", n_walkers: int = 1
                                message="no posterior sampled")
     rec.diagnostics["seconds"] = time.perf_counter() - t0
     out.report.insert(0, f"chosen family: {rec.family}"
-                      + (" (lowest BIC)" if model == "auto" else ""))
+                      + (f" ({CHOSEN_BY})" if model == "auto" else ""))
     return out
 
 

@@ -3,7 +3,7 @@
 This module is the only place that reads or writes the format. Layout (format_version 1.1)::
 
     /   attrs: format="dfdcal-psf", format_version, dfdcal_version, family,
-               chosen_by ("auto: lowest BIC" | "user"), param_names (JSON),
+               chosen_by ("auto: highest leave-one-distance-out elpd" | "user"), param_names (JSON),
                family_config (JSON, e.g. {"wavelength_m": 5.5e-07}),
                nominal_camera (JSON: focal_length_m, focus_distance_m, pixel_pitch_m, f_numbers),
                measurements_sha256, measurements_path, command_line, created_utc, warnings (JSON),
@@ -18,12 +18,18 @@ This module is the only place that reads or writes the format. Layout (format_ve
                             acceptance_fraction, converged (bool), message,
                             global_algorithm, local_algorithm, map_evaluations, seconds;
                             datasets tau (d+1,), ess (d+1,) (last entry: log noise scale)
-    /comparison             datasets family (str), n_params, log_likelihood, bic, delta_bic, waic
+    /comparison             datasets family (str), n_params, log_likelihood, bic, delta_bic, waic;
+                            (1.1, optional) elpd_loo, se_elpd_loo, delta_elpd, se_delta_elpd,
+                            max_pareto_k, n_refits per family, distances_m (G,) and
+                            elpd_by_distance (families, G): the leave-one-distance-out score
+                            (dfdcal.fit.compare); attrs loo_method (JSON list per family)
     /residuals              datasets capture (str), edge (int), distance_m, f_number, chi2,
                             n_samples, shift_px; group /residuals/normalized/<i> per-edge
                             (y - model) / (s * lsf_sigma) at the MAP
-    /measured               (family "measured" only) datasets distances_m, f_numbers, rho,
-                            otf (n, K), support_px (n,), edge_otf (E, K), edge_setting (E,)
+    /measured               datasets distances_m, f_numbers, rho, otf (n, K), support_px (n,),
+                            edge_otf (E, K), edge_setting (E,): the measured LSFs of every
+                            setting as OTFs; the model of family "measured", the misfit
+                            evidence of a parametric one (dfdcal.table.depth_sigma)
 
 For the `measured` family, ``map`` holds the camera (focal length, focus distance, f-numbers)
 used to interpolate in the blur-radius domain and posterior draws are bootstrap resamples
@@ -79,6 +85,9 @@ class MeasuredTable:
     edge_setting: np.ndarray       # (E,) setting index of each edge
 
 
+#: The per-family columns of /comparison besides ``family``.
+COMPARISON_COLUMNS = ("n_params", "log_likelihood", "bic", "delta_bic", "waic", "elpd_loo",
+                      "se_elpd_loo", "delta_elpd", "se_delta_elpd", "max_pareto_k", "n_refits")
 #: The datasets of /measured, one per MeasuredTable field.
 MEASURED_FIELDS = tuple(MeasuredTable.__dataclass_fields__)
 
@@ -104,6 +113,8 @@ class PSFRecord:
     residuals: list[dict] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     measured: MeasuredTable | None = None
+    #: the held-out calibration distances of the comparison's elpd_by_distance
+    comparison_distances_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: the settings of the captures fitted (None: unknown, e.g. from a 1.0 measurements file)
     capture: CaptureSettings | None = None
     #: content hash of the measurements.h5 fitted ("" when there is none)
@@ -145,8 +156,14 @@ def write_psf_file(path, rec: PSFRecord, measurements_path=None, command_line: s
         comp = f.create_group("comparison")
         if rec.comparison:
             dataset(comp, "family", _strings(r["family"] for r in rec.comparison))
-            for key in ("n_params", "log_likelihood", "bic", "delta_bic", "waic"):
+            for key in COMPARISON_COLUMNS:
                 dataset(comp, key, [r.get(key, np.nan) for r in rec.comparison], float)
+            if "elpd_by_distance" in rec.comparison[0]:
+                dataset(comp, "elpd_by_distance",
+                        np.array([r["elpd_by_distance"] for r in rec.comparison], float))
+                dataset(comp, "distances_m", np.asarray(rec.comparison_distances_m, float))
+                comp.attrs["loo_method"] = json.dumps([r.get("loo_method", "")
+                                                       for r in rec.comparison])
         res = f.create_group("residuals")
         if rec.residuals:
             dataset(res, "capture", _strings(r["capture"] for r in rec.residuals))
@@ -219,12 +236,24 @@ class PSFFile:
         comp = r.get(f, "comparison")
         names = r.names(comp)
         self.comparison = []
+        self.comparison_distances_m = (r.floats(comp, "distances_m", ndim=1)
+                                       if "distances_m" in names else np.zeros(0))
         if "family" in names:
-            cols = {k: r.floats(comp, k, ndim=1) for k in names if k != "family"}
+            cols = {k: r.floats(comp, k, ndim=1) for k in names
+                    if k not in ("family", "distances_m", "elpd_by_distance")}
             fams = np.atleast_1d(r.data(comp, "family", kinds="S"))
             self.comparison = [{"family": fam.decode() if isinstance(fam, bytes) else str(fam),
                                 **{k: float(v[i]) for k, v in cols.items()}}
                                for i, fam in enumerate(fams)]
+            if "elpd_by_distance" in names:
+                by = r.floats(comp, "elpd_by_distance", ndim=2)
+                methods = r.value(r.attrs(comp), "loo_method", "/comparison", "json", [])
+                if by.shape != (len(fams), len(self.comparison_distances_m)):
+                    r.fail("/comparison", f"/comparison/elpd_by_distance {by.shape} MUST be "
+                           "(families, distances_m)")
+                for i, row in enumerate(self.comparison):
+                    row["elpd_by_distance"] = by[i]
+                    row["loo_method"] = methods[i] if i < len(methods) else ""
         res = r.get(f, "residuals")
         self.residuals = {k: r.data(res, k, kinds="fiuS") for k in r.names(res)
                           if isinstance(r.get(res, k, (h5py.Dataset, h5py.Group)), h5py.Dataset)}
