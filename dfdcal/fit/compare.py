@@ -57,6 +57,10 @@ LOO_DRAWS = 400
 #: Pareto k above which the PSIS estimate of a group is unreliable and the group is refitted
 #: exactly (Vehtari et al. 2024: above 0.7 the importance-sampling error falls too slowly).
 PARETO_K_REFIT = 0.7
+#: elpd differences below this many nats are small: their normal approximation is unreliable
+#: and the models predict alike (Sivula, Magnusson, Matamoros & Vehtari 2022); among such
+#: near-ties the model with the fewest parameters is chosen.
+ELPD_TIE_NATS = 4.0
 #: Local nlopt algorithm of the exact refits (started at the full-data MAP).
 REFIT_ALGORITHM = "LN_BOBYQA"
 
@@ -173,7 +177,8 @@ def family_candidate(lik: Likelihood, mp: MapResult, seed: int = 0) -> Candidate
 
 
 def compare(candidates: list[Candidate], n_points: int) -> tuple[list[dict], str]:
-    """One comparison row per candidate and the name of the highest elpd.
+    """One comparison row per candidate and the name of the chosen one: the highest elpd, or
+    among the candidates within ELPD_TIE_NATS of it the one with the fewest parameters.
 
     Rows carry the grouped LOO (elpd_loo, its standard error over groups se_elpd_loo,
     delta_elpd = elpd - best, se_delta_elpd of the paired group differences as in Vehtari et
@@ -203,7 +208,8 @@ def compare(candidates: list[Candidate], n_points: int) -> tuple[list[dict], str
         r["delta_elpd"] = float(np.sum(diff))
         r["se_delta_elpd"] = float(np.sqrt(len(diff)) * np.std(diff, ddof=1))
         r["delta_bic"] = r["bic"] - best_bic
-    return rows, best["family"]
+    ties = [r for r in rows if r["delta_elpd"] >= -ELPD_TIE_NATS]
+    return rows, min(ties, key=lambda r: (r["n_params"], -r["elpd_loo"]))["family"]
 
 
 def describe(rows: list[dict]) -> list[str]:

@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dfdcal.errors import InputError
-from dfdcal.fit.compare import compare, describe, distance_groups, family_candidate, waic
+from dfdcal.fit.compare import (ELPD_TIE_NATS, compare, describe, distance_groups,
+                                family_candidate, waic)
 from dfdcal.fit.edges import check_coverage, collect_edges
 from dfdcal.fit.likelihood import Likelihood
 from dfdcal.fit.measured import measured_table
@@ -43,7 +44,8 @@ NOISE_SCALE_OK = (0.5, 2.0)
 #: MIN_CHAIN_TAU autocorrelation times.
 MIN_STEPS = 100
 #: How `--model auto` chooses (psf.h5 ``chosen_by``).
-CHOSEN_BY = "highest leave-one-distance-out elpd"
+CHOSEN_BY = (f"highest leave-one-distance-out elpd (within {ELPD_TIE_NATS:g} nats: fewest "
+             "parameters)")
 
 
 @dataclass

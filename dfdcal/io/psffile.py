@@ -278,6 +278,25 @@ class PSFFile:
         return MeasuredLens(Camera(F, Df, pitch, (f1, f2)), t.distances_m, t.f_numbers, t.rho,
                             t.otf, t.support_px, nominal)
 
+    def measured_lens(self, table: MeasuredTable | None = None):
+        """The measured LSFs of every calibration setting (/measured, or ``table``) as a
+        MeasuredLens with the MAP camera: what the lens did at the calibration distances,
+        against which a parametric model's misfit is judged (dfdcal.table.depth_sigma);
+        None if absent."""
+        if self.measured is None:
+            return None
+        F, Df, f1, f2 = (float(v) for v in self.map_theta[:4])
+        t = table or self.measured
+        return MeasuredLens(Camera(F, Df, self.nominal_camera.pixel_pitch_m, (f1, f2)),
+                            t.distances_m, t.f_numbers, t.rho, t.otf, t.support_px,
+                            self.nominal_camera.f_numbers)
+
+    def measured_resamples(self, m: int, seed: int = 0) -> list:
+        """``m`` bootstrap resamples of the edges of every calibration setting, as measured
+        lenses (:meth:`measured_lens`): the spread of the measured LSFs' mean."""
+        rng = np.random.default_rng(seed)
+        return [self.measured_lens(self._bootstrap(rng)) for _ in range(m)]
+
     def posterior_lenses(self, m: int, seed: int = 0) -> list:
         """``m`` lenses from the posterior: random thinned MCMC samples (parametric families),
         or bootstrap resamples of each setting's edges (`measured`). Reproducible by ``seed``."""

@@ -3,7 +3,8 @@
 ``build_table`` samples h1/h2 for each depth (dfdcal.table.sampling), solves eq. (81) with
 the chosen solver (dfdcal.table.solvers), checks it by eq. (82), optionally chooses
 lambda_smooth by the L-curve (dfdcal.table.regularization) and propagates PSF posterior
-samples to /depth_sigma_m (dfdcal.table.depth_sigma). It returns a dfdcal.io.table.TableData;
+samples and the model's misfit to the measured LSFs to /depth_sigma_m
+(dfdcal.table.depth_sigma). It returns a dfdcal.io.table.TableData;
 ``dfdcal.table.request.build_table_file`` is the `dfdcal build-table` recipe around it.
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 from dfdcal.io.table import TableData
 from dfdcal.optics.camera import inverse_spaced
 from dfdcal.progress import Progress, report
-from dfdcal.table.depth_sigma import depth_sigma
+from dfdcal.table.depth_sigma import depth_sigma, misfit_sigma
 from dfdcal.table.lcurve import choose_lambda_lcurve
 from dfdcal.table.regularization import Regularization
 from dfdcal.table.sampling import psf_pair, psf_size
@@ -80,7 +81,8 @@ def ratio_entry(lens, depth_m: float, k: int, reg: Regularization, m: int) -> En
 def build_table(lens, near_m: float, far_m: float, entries: int = DEFAULT_ENTRIES,
                 spacing: str = DEFAULT_SPACING, kernel_size: int | None = None,
                 reg: Regularization = Regularization(), auto_lambda: bool = False,
-                posterior_lenses=None, source_sha256: str | None = None,
+                posterior_lenses=None, measured_lens=None, measured_resamples=(),
+                source_sha256: str | None = None,
                 provenance: dict | None = None, progress: Progress | None = None) -> TableData:
     """The h3 table of section II-B-3 for ``lens`` over [near, far].
 
@@ -101,6 +103,11 @@ def build_table(lens, near_m: float, far_m: float, entries: int = DEFAULT_ENTRIE
         ``reg``'s tail settings); its explanation is stored in /regularization ``auto``.
     posterior_lenses : sequence of Lens, optional
         PSF posterior samples; adds /depth_sigma_m (``depth_sigma``).
+    measured_lens : Lens, optional
+        The measured LSFs of the calibration distances (psf.h5 /measured); with
+        ``posterior_lenses`` the misfit term (``misfit_sigma``) is added in quadrature.
+    measured_resamples : sequence of Lens
+        Bootstrap resamples of ``measured_lens`` (their spread is removed from the misfit).
     source_sha256 : str, optional
         sha256 of the psf.h5 the lens came from; default: sha256 of the lens description.
     provenance : dict, optional
@@ -119,13 +126,21 @@ def build_table(lens, near_m: float, far_m: float, entries: int = DEFAULT_ENTRIE
         ents.append(ratio_entry(lens, d, k, reg, m))
         report(progress, len(ents), len(depths), f"{d:.4f} m")
     profiles = np.stack([e.profile for e in ents])
-    sigma = depth_sigma(lens, list(posterior_lenses), depths, profiles, m) if posterior_lenses else None
+    sigma, misfit = None, None
+    if posterior_lenses:
+        sigma = depth_sigma(lens, list(posterior_lenses), depths, profiles, m)
+        if measured_lens is not None:
+            misfit = misfit_sigma(lens, measured_lens, depths, profiles, m,
+                                  list(measured_resamples))
+    if misfit is not None:
+        sigma = np.hypot(sigma, misfit)
     reg_attrs = reg.attrs() | {"kernel_size": int(k),
                                "auto": auto.explain() if auto else "no (explicit lambdas)"}
     prov = {"family": str(getattr(lens, "family", type(lens).__name__)),
             "parameters": json.dumps({"near_m": near_m, "far_m": far_m, "entries": entries,
                                       "spacing": spacing, "psf_size": m,
-                                      "posterior_samples": len(posterior_lenses or ())}),
+                                      "posterior_samples": len(posterior_lenses or ()),
+                                      "depth_sigma_misfit": misfit is not None}),
             "command_line": ""} | (provenance or {})
     return TableData(
         depth_m=depths, h3=np.stack([e.h3 for e in ents]).astype(np.float32),

@@ -1,8 +1,15 @@
-"""Depth uncertainty of a table propagated from PSF posterior samples (/depth_sigma_m).
+"""Depth uncertainty of a table (/depth_sigma_m): PSF posterior and model misfit.
 
 The table is searched for a point scene as the runtime searches it: the entry minimizing
 the 1-D eq.-(72) cost, refined to a fractional entry by a parabola and converted to depth
 linearly in 1/D. (The runtime's own search, dfdcal.depth.runtime, refines the same way.)
+Two independent terms are added in quadrature by dfdcal.table.build:
+
+- the posterior term (:func:`depth_sigma`): how far the depth moves over PSF posterior
+  draws -- the uncertainty of the parameters *if the family were right*;
+- the misfit term (:func:`misfit_sigma`): the depth error the table makes on the measured
+  LSFs of each calibration distance -- the bias of a family that cannot represent the
+  lens, which the posterior of that family does not see (it narrows with more data).
 """
 
 from __future__ import annotations
@@ -13,14 +20,31 @@ from dfdcal.depth.runtime import parabola_offset
 from dfdcal.table.sampling import lsf_pair
 from dfdcal.table.solvers import convolution_matrix
 
+#: Calibration distances within this relative tolerance of the table's ends count as inside
+#: its range (float rounding of two ranges written separately).
+RANGE_TOL = 1e-6
+
+
+def found_depths(lens, at_m, depths_m, profiles, m: int) -> np.ndarray:
+    """Depth the table (``depths_m``, ``profiles``) reports for a point scene at each depth of
+    ``at_m`` imaged by ``lens``: the entry minimizing the 1-D cost ||h1y (x) h3y_e - h2y||^2
+    (eq. 72 for an impulse), refined by a parabola through the minimum and its neighbours and
+    converted to depth by interpolation in 1/D (as dfdcal.depth.runtime refines)."""
+    x = np.arange(m) - m // 2
+    out = np.zeros(len(at_m))
+    for e, d in enumerate(at_m):
+        h1y, h2y = lsf_pair(lens, d, x)
+        pred = convolution_matrix(h1y, profiles.shape[1]) @ profiles.T      # [m+k-1, K]
+        cost = ((pred - np.pad(h2y, profiles.shape[1] // 2)[:, None]) ** 2).sum(axis=0)
+        out[e] = _index_to_depth(_subentry(cost), depths_m)
+    return out
+
 
 def depth_sigma(lens, lens_samples, depths_m, profiles, m: int) -> np.ndarray:
     """Depth uncertainty per entry propagated from PSF posterior samples.
 
     For a lens and each entry depth D_e, the table is searched as the runtime would for a
-    point scene: the entry minimizing the 1-D cost ||h1y (x) h3y_e' - h2y||^2 (eq. 72 for an
-    impulse), refined by a parabola through the minimum and its neighbours and converted to
-    depth by interpolation in 1/D. sigma_e is the rms over the posterior lenses of
+    point scene (:func:`found_depths`). sigma_e is the rms over the posterior lenses of
     (D_j - D_MAP), D_MAP the depth the same search gives for the MAP ``lens`` (this removes
     the small bias of the parabola refinement, which is not posterior uncertainty). At the
     two end entries the search can extrapolate by at most one entry, so sigma is a lower
@@ -40,21 +64,50 @@ def depth_sigma(lens, lens_samples, depths_m, profiles, m: int) -> np.ndarray:
         Length of the sampled LSFs (the table's h1/h2 size).
     """
     depths_m = np.asarray(depths_m, float)
-    x = np.arange(m) - m // 2
-
-    def found(ln):
-        """Depth the table reports for a point at each entry depth, imaged by lens ``ln``."""
-        out = np.zeros(len(depths_m))
-        for e, d in enumerate(depths_m):
-            h1y, h2y = lsf_pair(ln, d, x)
-            pred = convolution_matrix(h1y, profiles.shape[1]) @ profiles.T      # [m+k-1, K]
-            cost = ((pred - np.pad(h2y, profiles.shape[1] // 2)[:, None]) ** 2).sum(axis=0)
-            out[e] = _index_to_depth(_subentry(cost), depths_m)
-        return out
-
-    ref = found(lens)
-    err = np.stack([found(ln) - ref for ln in lens_samples])
+    ref = found_depths(lens, depths_m, depths_m, profiles, m)
+    err = np.stack([found_depths(ln, depths_m, depths_m, profiles, m) - ref
+                    for ln in lens_samples])
     return np.sqrt((err**2).mean(axis=0))
+
+
+def misfit_errors(lens, measured, depths_m, profiles, m: int, resamples=()):
+    """(calibration distances inside the table's range, depth error there, its noise
+    variance) of the model's misfit.
+
+    At each calibration distance D_c the table is searched for a point imaged by the
+    *measured* LSFs of D_c (``measured``, dfdcal.optics.families.MeasuredLens) and by the
+    model ``lens`` the table was built from (:func:`found_depths`); the difference is the
+    depth error the runtime makes on the real lens where the model cannot represent it.
+    (Subtracting the model's own result removes the parabola refinement's bias, as in
+    :func:`depth_sigma`.) The measured LSFs are a mean over the edges of a setting and carry
+    its noise: the variance of the error over bootstrap ``resamples`` of those edges (lenses
+    like ``measured``) estimates it (0 without resamples)."""
+    depths_m = np.asarray(depths_m, float)
+    cal = np.unique(np.asarray(measured.distances_m, float))
+    cal = cal[(cal >= depths_m[0] * (1 - RANGE_TOL)) & (cal <= depths_m[-1] * (1 + RANGE_TOL))]
+    if cal.size == 0:
+        return cal, cal, cal
+    seen = found_depths(measured, cal, depths_m, profiles, m)
+    var = (np.var([found_depths(r, cal, depths_m, profiles, m) for r in resamples], axis=0,
+                  ddof=1) if len(resamples) > 1 else np.zeros(cal.size))
+    return cal, seen - found_depths(lens, cal, depths_m, profiles, m), var
+
+
+def misfit_sigma(lens, measured, depths_m, profiles, m: int, resamples=()) -> np.ndarray | None:
+    """Misfit depth uncertainty per entry: the squared bias at each calibration distance,
+    err^2 - var (the noise of the measured mean removed, floored at 0; err, var from
+    :func:`misfit_errors`), interpolated linearly in 1/D (along which blur is affine, eq. 7)
+    over the entries and held constant beyond the outermost calibration distances; None
+    without a calibration distance inside the table's range. Interpolating the square (not
+    the signed error) keeps a bias that changes sign between two distances from vanishing
+    between them."""
+    cal, err, var = misfit_errors(lens, measured, depths_m, profiles, m, resamples)
+    if cal.size == 0:
+        return None
+    inv = 1.0 / cal
+    order = np.argsort(inv)
+    bias2 = np.maximum(err**2 - var, 0.0)
+    return np.sqrt(np.interp(1.0 / np.asarray(depths_m, float), inv[order], bias2[order]))
 
 
 def _subentry(cost: np.ndarray) -> float:

@@ -154,6 +154,9 @@ def build_table_file(request: TableRequest, progress: Progress | None = None,
         table = build_table(src.lens, request.near_m, request.far_m, request.entries,
                             request.spacing, request.kernel_size, reg,
                             auto_lambda=request.auto_lambda, posterior_lenses=post,
+                            measured_lens=src.measured,
+                            measured_resamples=(src.measured_resamples(n_post, request.seed)
+                                                if post and src.measured_resamples else ()),
                             source_sha256=src.source_sha256, provenance={"family": src.family},
                             progress=progress)
     except ValueError as e:

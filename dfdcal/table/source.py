@@ -33,6 +33,8 @@ class Source:
     content_sha256: str = ""      # the psf.h5's content hash ("" for a built-in lens)
     capture: object = None        # its capture settings (dfdcal.io.settings), or None
     calibrated_m: tuple[float, float] | None = None   # measured distances' range; None: none
+    measured: object = None       # the measured LSFs of the calibration settings as a lens
+    measured_resamples: object = None   # callable (m, seed) -> bootstrap lenses, or None
 
 
 def describe_sha256(lens) -> str:
@@ -56,4 +58,5 @@ def open_source(source: str) -> Source:
     calibrated = ((float(np.min(distances)), float(np.max(distances)))
                   if distances is not None and len(distances) else None)
     return Source(p.lens, p.family, p.source_sha256, p.posterior_lenses, p.content_sha256,
-                  p.capture, calibrated)
+                  p.capture, calibrated, p.measured_lens(),
+                  p.measured_resamples if p.measured is not None else None)
