@@ -43,7 +43,7 @@ from dfdcal.optics.camera import REFERENCE_CAMERA, REFERENCE_RANGE  # noqa: E402
 from dfdcal.optics.plan import plan_range  # noqa: E402
 from dfdcal.simulate.lenses import simulated_lens  # noqa: E402
 from dfdcal.simulate.measurements import simulate_measurements  # noqa: E402
-from dfdcal.table.depth_sigma import misfit_sigma  # noqa: E402
+from dfdcal.table.depth_sigma import depth_sigma  # noqa: E402
 from dfdcal.table.request import TableRequest, build_table_file  # noqa: E402
 from lens_models import SCENES as ALL_SCENES, VIGNETTING, binned_median, scene  # noqa: E402
 
@@ -55,12 +55,26 @@ SCENES = tuple(s for s in ALL_SCENES if s in ("slanted", "texture"))
 EDGES, STEPS, POSTERIOR_SAMPLES, ENTRIES = 16, 400, 16, 64
 #: Depth bins of the bias coverage.
 BIAS_BINS = 10
+#: Robust sd of a Gaussian from its median absolute deviation.
+MAD_TO_SD = 1.4826
 #: The interval checked: 2 sigma (95 % for a Gaussian error).
 K_SIGMA = 2.0
 
 
+def _bin_scatter(truth, err, edges):
+    """Per pixel, the robust sd (1.4826 MAD) of the errors about their median in its depth
+    bin: the per-pixel noise of the runtime (texture, window), which the sigma map lacks."""
+    idx = np.clip(np.digitize(truth, edges) - 1, 0, len(edges) - 2)
+    out = np.zeros(len(err))
+    for i in np.unique(idx):
+        e = err[idx == i]
+        out[idx == i] = MAD_TO_SD * np.median(np.abs(e - np.median(e)))
+    return out
+
+
 def score(variant: str, seed: int = 0):
-    """Rows (variant, family, scene, rms %, coverage full, coverage posterior, bias coverage)."""
+    """Rows (variant, family, scene, rms %, coverage full, coverage posterior, bias coverage,
+    coverage with the per-bin scatter added, median sigma full / posterior (mm), seconds)."""
     lens = simulated_lens(REFERENCE_CAMERA, variant)
     plan = plan_range(REFERENCE_CAMERA, NEAR, FAR)
     ms = simulate_measurements(lens, plan.calibration_distances_m, edges_per_capture=EDGES,
@@ -82,10 +96,11 @@ def score(variant: str, seed: int = 0):
             data = build_table_file(TableRequest(str(psf), str(tab_path), NEAR, FAR, ENTRIES,
                                                  posterior_samples=POSTERIOR_SAMPLES, seed=seed))
             p = read_psf_file(psf)
-            mis = misfit_sigma(p.lens, p.measured_lens(), data.depth_m,
-                               data.h3_profile.astype(float), data.h1.shape[-1])
+            # the posterior term alone, from the same draws build-table used
+            post_only = depth_sigma(p.lens, p.posterior_lenses(POSTERIOR_SAMPLES, seed),
+                                    data.depth_m, data.h3_profile.astype(float),
+                                    data.h1.shape[-1])
             table = runtime.load_table(tab_path)
-            post_only = np.sqrt(np.maximum(data.depth_sigma_m ** 2 - mis ** 2, 0.0))
             seconds = time.perf_counter() - t
             for kind, ((i1, i2), truth) in rendered.items():
                 r = runtime.estimate_depth(table, i1, i2)
@@ -98,11 +113,13 @@ def score(variant: str, seed: int = 0):
                 _, med = binned_median(truth[ok], err, edges)
                 _, med_sig = binned_median(truth[ok], sig[ok], edges)
                 good = np.isfinite(med)
+                scatter = _bin_scatter(truth[ok], err, edges)
                 rows.append((variant, fam, kind,
                              100 * float(np.sqrt(np.mean((err / truth[ok]) ** 2))),
                              float(np.mean(np.abs(err) <= K_SIGMA * sig[ok])),
                              float(np.mean(np.abs(err) <= K_SIGMA * sig_post)),
                              float(np.mean(np.abs(med[good]) <= K_SIGMA * med_sig[good])),
+                             float(np.mean(np.abs(err) <= K_SIGMA * np.hypot(sig[ok], scatter))),
                              1e3 * float(np.median(sig[ok])), 1e3 * float(np.median(sig_post)),
                              seconds))
                 print(*rows[-1], file=sys.stderr, flush=True)
@@ -125,13 +142,16 @@ def report(rows, seconds: float) -> str:
              "(target ~95 %) with /depth_sigma_m = posterior (+) misfit, and with the posterior "
              "term alone (before this change); **bias cover** = fraction of 10 depth bins whose "
              "median error is within 2 x the median sigma (the calibration's bias, per-pixel "
-             "noise averaged out); median sigma (mm), full and posterior-only.", "",
+             "noise averaged out); **cover + scatter** = the pixel coverage when the robust sd "
+             "of the errors within their depth bin (the runtime's per-pixel noise from texture "
+             "and window, which the sigma map does not carry; measured from the truth, so an "
+             "oracle) is added in quadrature; median sigma (mm), full and posterior-only.", "",
              "| lens | family | scene | rms % | cover | cover (posterior only) | bias cover | "
-             "sigma mm | sigma mm (posterior) |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
-    for v, f, s, rms, cov, cov_p, bias, sg, sgp, _ in rows:
+             "cover + scatter | sigma mm | sigma mm (posterior) |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for v, f, s, rms, cov, cov_p, bias, cov_s, sg, sgp, _ in rows:
         lines.append(f"| {v} | {f} | {s} | {rms:.3f} | {100 * cov:.0f} % | {100 * cov_p:.0f} % | "
-                     f"{100 * bias:.0f} % | {sg:.2f} | {sgp:.3f} |")
+                     f"{100 * bias:.0f} % | {100 * cov_s:.0f} % | {sg:.2f} | {sgp:.3f} |")
     lines += ["", f"Total run time {seconds / 60:.1f} min (2-core machine shared with other jobs)."]
     return "\n".join(lines) + "\n"
 
