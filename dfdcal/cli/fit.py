@@ -17,7 +17,8 @@ from dfdcal.optics.families import MODEL_NAMES
               help="psf.h5 to write (atomically).")
 @click.option("--model", type=click.Choice(("auto",) + MODEL_NAMES),
               default="auto", show_default=True,
-              help="PSF family; auto fits every parametric family and keeps the lowest BIC; "
+              help="PSF family; auto fits every parametric family and keeps the one that best "
+                   "predicts held-out calibration distances (leave-one-distance-out LOO); "
                    "measured keeps the measured LSFs (interpolated in blur radius).")
 @click.option("--walkers", type=int, default=16, show_default=True, help="emcee walkers.")
 @click.option("--steps", type=int, default=2500, show_default=True,
@@ -39,7 +40,7 @@ def fit(measurements, output, model, walkers, steps, seed, global_opt, local_opt
 
     One parameter set (focal length, focus distance, both effective f-numbers, shape) per
     family is fitted to every used edge at once: MAP by nlopt, posterior by emcee, families
-    compared by BIC. Priors come from the nominal camera in the measurements file.
+    compared by how well they predict a calibration distance left out. Priors come from the nominal camera in the measurements file.
     """
     from dfdcal.fit.run import fit_file
 
