@@ -156,7 +156,8 @@ def family_score(lik: Likelihood, mp: MapResult, n_draws: int = LOO_DRAWS,
     ok = np.isfinite(log_prior) & np.isfinite(log_q)
     theta, log_s, log_prior, log_q = theta[ok], log_s[ok], log_prior[ok], log_q[ok]
     ll = np.column_stack([_marginal(lik, g, mp.theta).log_like(theta, log_s) for g in groups])
-    log_w = log_prior + ll.sum(axis=1) - log_q
+    fin = np.isfinite(ll).all(axis=1)
+    ll, log_w = ll[fin], (log_prior + ll.sum(axis=1) - log_q)[fin]
     elpd, k = np.empty(len(groups)), np.empty(len(groups))
     for j in range(len(groups)):
         lw, k[j] = array_stats.psislw(log_w - ll[:, j], r_eff=1.0)
@@ -164,7 +165,7 @@ def family_score(lik: Likelihood, mp: MapResult, n_draws: int = LOO_DRAWS,
     refit = ~(k <= PARETO_K_REFIT)                   # NaN k (degenerate weights) too
     for j in np.flatnonzero(refit):
         elpd[j] = _refit_score(lik, mp, groups[j], seed)
-    method = (f"PSIS-LOO over {len(groups)} calibration distances ({len(theta)} Laplace draws)"
+    method = (f"PSIS-LOO over {len(groups)} calibration distances ({len(ll)} Laplace draws)"
               + (f", {int(refit.sum())} refitted (Pareto k > {PARETO_K_REFIT})"
                  if refit.any() else ""))
     return DistanceScore(distances, elpd, k, refit, method)
