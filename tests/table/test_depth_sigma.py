@@ -85,9 +85,8 @@ def test_sigma_grows_when_the_family_cannot_represent_the_lens(tmp_path):
     lens = simulated_lens(REFERENCE_CAMERA, "sa+1.5")
     ms = simulate_measurements(lens, inverse_spaced(0.80, 0.95, 5), edges_per_capture=3)
     write_psf_file(tmp_path / "psf.h5", fit_measurements(ms, "pillbox", n_steps=100).record)
-    req = dict(source=str(tmp_path / "psf.h5"), near_m=0.80, far_m=0.95, entries=16,
-               posterior_samples=8)
-    full = build_table_file(TableRequest(output=str(tmp_path / "t.h5"), **req))
+    full = build_table_file(TableRequest(str(tmp_path / "psf.h5"), str(tmp_path / "t.h5"), 0.80,
+                                         0.95, entries=16, posterior_samples=8))
     psf = read_psf_file(tmp_path / "psf.h5")
     posterior = build_table(psf.lens, 0.80, 0.95, entries=16,
                             posterior_lenses=psf.posterior_lenses(8, 0)).depth_sigma_m
