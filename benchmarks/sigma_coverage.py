@@ -16,7 +16,8 @@ Reported per variant x family: rms % of distance; the fraction of pixels with
 of depth bins whose *median* error (the calibration bias, per-pixel noise averaged out) is
 within 2 sigma. Writes docs/sigma-coverage.md.
 
-    nice python benchmarks/sigma_coverage.py [--variants sa+0.5,sa-1.5,lca] [--jobs 2]
+    nice python benchmarks/sigma_coverage.py [--variants sa+0.5,sa-1.5,lca]
+        [--families pillbox,wavefront] [--jobs 2]
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def _bin_scatter(truth, err, edges):
     return out
 
 
-def score(variant: str, seed: int = 0):
+def score(variant: str, families=FAMILIES, seed: int = 0):
     """Rows (variant, family, scene, rms %, coverage full, coverage posterior, bias coverage,
     coverage with the per-bin scatter added, median sigma full / posterior (mm), seconds)."""
     lens = simulated_lens(REFERENCE_CAMERA, variant)
@@ -87,7 +88,7 @@ def score(variant: str, seed: int = 0):
                                                  VIGNETTING), truth)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for fam in FAMILIES:
+        for fam in families:
             t = time.perf_counter()
             out = fit_measurements(ms, model=fam, n_steps=STEPS, seed=seed)
             psf = Path(tmp) / f"{fam}.h5"
@@ -160,13 +161,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "sigma-coverage.md")
+    ap.add_argument("--families", default=",".join(FAMILIES))
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     names = args.variants.split(",")
     rows = {}
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        for name, rs in zip(names, pool.map(score, names)):
+        families = [args.families.split(",")] * len(names)
+        for name, rs in zip(names, pool.map(score, names, families)):
             rows[name] = rs       # the page is rewritten as each variant finishes
             args.out.write_text(report([r for n in names if n in rows for r in rows[n]],
                                        time.perf_counter() - t0))

@@ -8,16 +8,19 @@ Two independent terms are added in quadrature by dfdcal.table.build:
 - the posterior term (:func:`depth_sigma`): how far the depth moves over PSF posterior
   draws -- the uncertainty of the parameters *if the family were right*;
 - the misfit term (:func:`misfit_sigma`): the depth error the table makes on the measured
-  LSFs of each calibration distance -- the bias of a family that cannot represent the
-  lens, which the posterior of that family does not see (it narrows with more data).
+  PSFs of each calibration distance, searched with its 2-D kernels -- the bias of a family
+  that cannot represent the lens, which the posterior of that family does not see (it
+  narrows with more data).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from scipy.signal import fftconvolve
+
 from dfdcal.depth.runtime import parabola_offset
-from dfdcal.table.sampling import lsf_pair
+from dfdcal.table.sampling import lsf_pair, psf_pair
 from dfdcal.table.solvers import convolution_matrix
 
 #: Calibration distances within this relative tolerance of the table's ends count as inside
@@ -70,30 +73,51 @@ def depth_sigma(lens, lens_samples, depths_m, profiles, m: int) -> np.ndarray:
     return np.sqrt((err**2).mean(axis=0))
 
 
-def misfit_errors(lens, measured, depths_m, profiles, m: int, resamples=()):
+def found_depths_2d(lens, at_m, depths_m, kernels, m: int) -> np.ndarray:
+    """Depth the table reports for a point scene at each depth of ``at_m`` imaged by
+    ``lens``, searched with the 2-D kernels h3 [K, k, k] as the runtime convolves them: the
+    entry minimizing ||h1 (x) h3_e - h2||^2 over the plane (eq. 72 for an impulse), refined
+    by a parabola and converted to depth in 1/D. In 2-D every spatial frequency rho counts
+    with the circumference 2 pi rho of its ring, in the 1-D search of :func:`found_depths`
+    once: a lens whose OTF departs from the model at high frequencies (a bright rim) shows
+    its misfit in 2-D (the scenes' depth errors) far more than in its LSFs."""
+    k = kernels.shape[-1]
+    out = np.zeros(len(at_m))
+    for e, d in enumerate(at_m):
+        h1, h2 = psf_pair(lens, d, m)
+        pred = fftconvolve(h1[None], kernels, axes=(1, 2))                 # [K, m+k-1, ...]
+        cost = ((pred - np.pad(h2, k // 2)[None]) ** 2).sum(axis=(1, 2))
+        out[e] = _index_to_depth(_subentry(cost), depths_m)
+    return out
+
+
+def misfit_errors(lens, measured, depths_m, kernels, m: int, resamples=()):
     """(calibration distances inside the table's range, depth error there, its noise
     variance) of the model's misfit.
 
-    At each calibration distance D_c the table is searched for a point imaged by the
-    *measured* LSFs of D_c (``measured``, dfdcal.optics.families.MeasuredLens) and by the
-    model ``lens`` the table was built from (:func:`found_depths`); the difference is the
-    depth error the runtime makes on the real lens where the model cannot represent it.
-    (Subtracting the model's own result removes the parabola refinement's bias, as in
-    :func:`depth_sigma`.) The measured LSFs are a mean over the edges of a setting and carry
-    its noise: the variance of the error over bootstrap ``resamples`` of those edges (lenses
-    like ``measured``) estimates it (0 without resamples)."""
+    At each calibration distance D_c the table (its 2-D kernels h3, [K, k, k]) is searched
+    for a point imaged by the *measured* LSFs of D_c (``measured``,
+    dfdcal.optics.families.MeasuredLens, whose OTFs are radial slices of the 2-D OTF by the
+    projection-slice theorem) and by the model ``lens`` the table was built from
+    (:func:`found_depths_2d`); the difference is the depth error the runtime makes on the
+    real lens where the model cannot represent it. (Subtracting the model's own result
+    removes the parabola refinement's bias, as in :func:`depth_sigma`.) The measured LSFs
+    are a mean over the edges of a setting and carry its noise: the variance of the error
+    over bootstrap ``resamples`` of those edges (lenses like ``measured``) estimates it (0
+    without resamples)."""
     depths_m = np.asarray(depths_m, float)
+    kernels = np.asarray(kernels, float)
     cal = np.unique(np.asarray(measured.distances_m, float))
     cal = cal[(cal >= depths_m[0] * (1 - RANGE_TOL)) & (cal <= depths_m[-1] * (1 + RANGE_TOL))]
     if cal.size == 0:
         return cal, cal, cal
-    seen = found_depths(measured, cal, depths_m, profiles, m)
-    var = (np.var([found_depths(r, cal, depths_m, profiles, m) for r in resamples], axis=0,
+    seen = found_depths_2d(measured, cal, depths_m, kernels, m)
+    var = (np.var([found_depths_2d(r, cal, depths_m, kernels, m) for r in resamples], axis=0,
                   ddof=1) if len(resamples) > 1 else np.zeros(cal.size))
-    return cal, seen - found_depths(lens, cal, depths_m, profiles, m), var
+    return cal, seen - found_depths_2d(lens, cal, depths_m, kernels, m), var
 
 
-def misfit_sigma(lens, measured, depths_m, profiles, m: int, resamples=()) -> np.ndarray | None:
+def misfit_sigma(lens, measured, depths_m, kernels, m: int, resamples=()) -> np.ndarray | None:
     """Misfit depth uncertainty per entry: the squared bias at each calibration distance,
     err^2 - var (the noise of the measured mean removed, floored at 0; err, var from
     :func:`misfit_errors`), interpolated linearly in 1/D (along which blur is affine, eq. 7)
@@ -101,7 +125,7 @@ def misfit_sigma(lens, measured, depths_m, profiles, m: int, resamples=()) -> np
     without a calibration distance inside the table's range. Interpolating the square (not
     the signed error) keeps a bias that changes sign between two distances from vanishing
     between them."""
-    cal, err, var = misfit_errors(lens, measured, depths_m, profiles, m, resamples)
+    cal, err, var = misfit_errors(lens, measured, depths_m, kernels, m, resamples)
     if cal.size == 0:
         return None
     inv = 1.0 / cal
