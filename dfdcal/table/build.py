@@ -130,8 +130,8 @@ def build_table(lens, near_m: float, far_m: float, entries: int = DEFAULT_ENTRIE
     if posterior_lenses:
         sigma = depth_sigma(lens, list(posterior_lenses), depths, profiles, m)
         if measured_lens is not None:
-            misfit = misfit_sigma(lens, measured_lens, depths, np.stack([e.h3 for e in ents]),
-                                  m, list(measured_resamples))
+            misfit = misfit_sigma(lens, measured_lens, depths, profiles,
+                                  np.stack([e.h3 for e in ents]), m, list(measured_resamples))
     if misfit is not None:
         sigma = np.hypot(sigma, misfit)
     reg_attrs = reg.attrs() | {"kernel_size": int(k),

@@ -91,46 +91,53 @@ def found_depths_2d(lens, at_m, depths_m, kernels, m: int) -> np.ndarray:
     return out
 
 
-def misfit_errors(lens, measured, depths_m, kernels, m: int, resamples=()):
-    """(calibration distances inside the table's range, depth error there, its noise
-    variance) of the model's misfit.
+def misfit_errors(lens, measured, depths_m, profiles, kernels, m: int, resamples=()):
+    """(calibration distances inside the table's range, depth errors there [2, C], their
+    noise variances [2, C]) of the model's misfit, row 0 by the 1-D search of the LSFs
+    (:func:`found_depths`, ``profiles``), row 1 by the 2-D search with the kernels
+    (:func:`found_depths_2d`, ``kernels``).
 
-    At each calibration distance D_c the table (its 2-D kernels h3, [K, k, k]) is searched
-    for a point imaged by the *measured* LSFs of D_c (``measured``,
-    dfdcal.optics.families.MeasuredLens, whose OTFs are radial slices of the 2-D OTF by the
-    projection-slice theorem) and by the model ``lens`` the table was built from
-    (:func:`found_depths_2d`); the difference is the depth error the runtime makes on the
+    At each calibration distance D_c the table is searched for a point imaged by the
+    *measured* LSFs of D_c (``measured``, dfdcal.optics.families.MeasuredLens, whose OTFs are
+    radial slices of the 2-D OTF by the projection-slice theorem) and by the model ``lens``
+    the table was built from; the difference is the depth error the runtime makes on the
     real lens where the model cannot represent it. (Subtracting the model's own result
-    removes the parabola refinement's bias, as in :func:`depth_sigma`.) The measured LSFs
-    are a mean over the edges of a setting and carry its noise: the variance of the error
-    over bootstrap ``resamples`` of those edges (lenses like ``measured``) estimates it (0
-    without resamples)."""
+    removes the parabola refinement's bias, as in :func:`depth_sigma`.) The two searches
+    weight spatial frequencies as two kinds of scene would: the 2-D one as a white scene
+    (each frequency with its ring), the 1-D one as a scene whose power falls as 1/rho (a
+    natural image falls as 1/rho^2): a lens whose OTF departs from the model at high
+    frequencies (a bright rim) shows its misfit in 2-D, one that departs at low frequencies
+    (strong spherical aberration) in 1-D. The measured LSFs are a mean over the edges of a
+    setting and carry its noise: the variance of the error over bootstrap ``resamples`` of
+    those edges (lenses like ``measured``) estimates it (0 without resamples)."""
     depths_m = np.asarray(depths_m, float)
-    kernels = np.asarray(kernels, float)
     cal = np.unique(np.asarray(measured.distances_m, float))
     cal = cal[(cal >= depths_m[0] * (1 - RANGE_TOL)) & (cal <= depths_m[-1] * (1 + RANGE_TOL))]
     if cal.size == 0:
-        return cal, cal, cal
-    seen = found_depths_2d(measured, cal, depths_m, kernels, m)
-    var = (np.var([found_depths_2d(r, cal, depths_m, kernels, m) for r in resamples], axis=0,
-                  ddof=1) if len(resamples) > 1 else np.zeros(cal.size))
-    return cal, seen - found_depths_2d(lens, cal, depths_m, kernels, m), var
+        return cal, np.zeros((2, 0)), np.zeros((2, 0))
+    searches = (lambda ln: found_depths(ln, cal, depths_m, np.asarray(profiles, float), m),
+                lambda ln: found_depths_2d(ln, cal, depths_m, np.asarray(kernels, float), m))
+    err = np.array([f(measured) - f(lens) for f in searches])
+    var = np.array([np.var([f(r) for r in resamples], axis=0, ddof=1) if len(resamples) > 1
+                    else np.zeros(cal.size) for f in searches])
+    return cal, err, var
 
 
-def misfit_sigma(lens, measured, depths_m, kernels, m: int, resamples=()) -> np.ndarray | None:
-    """Misfit depth uncertainty per entry: the squared bias at each calibration distance,
-    err^2 - var (the noise of the measured mean removed, floored at 0; err, var from
-    :func:`misfit_errors`), interpolated linearly in 1/D (along which blur is affine, eq. 7)
-    over the entries and held constant beyond the outermost calibration distances; None
-    without a calibration distance inside the table's range. Interpolating the square (not
-    the signed error) keeps a bias that changes sign between two distances from vanishing
-    between them."""
-    cal, err, var = misfit_errors(lens, measured, depths_m, kernels, m, resamples)
+def misfit_sigma(lens, measured, depths_m, profiles, kernels, m: int,
+                 resamples=()) -> np.ndarray | None:
+    """Misfit depth uncertainty per entry: at each calibration distance the squared bias of
+    the search that sees it more (1-D or 2-D, :func:`misfit_errors`: the scene is unknown
+    when the table is built), err^2 - var (the noise of the measured mean removed, floored
+    at 0), interpolated linearly in 1/D (along which blur is affine, eq. 7) over the entries
+    and held constant beyond the outermost calibration distances; None without a calibration
+    distance inside the table's range. Interpolating the square (not the signed error) keeps
+    a bias that changes sign between two distances from vanishing between them."""
+    cal, err, var = misfit_errors(lens, measured, depths_m, profiles, kernels, m, resamples)
     if cal.size == 0:
         return None
     inv = 1.0 / cal
     order = np.argsort(inv)
-    bias2 = np.maximum(err**2 - var, 0.0)
+    bias2 = np.maximum(err**2 - var, 0.0).max(axis=0)
     return np.sqrt(np.interp(1.0 / np.asarray(depths_m, float), inv[order], bias2[order]))
 
 

@@ -69,13 +69,14 @@ def test_the_noise_of_the_measured_mean_is_removed_from_the_misfit():
     sqrt(delta^2 - 2 eps^2) D^2 / D_f^2."""
     delta, eps = 0.01, 0.005
     t = build_table(LENS, 0.86, 0.92, entries=13, kernel_size=15, posterior_lenses=[LENS])
-    h3, m = t.h3.astype(float), t.h1.shape[-1]
+    prof, h3, m = t.h3_profile.astype(float), t.h3.astype(float), t.h1.shape[-1]
     resamples = [_Calibrated(_focused(delta + s), CAL) for s in (-eps, eps)]
-    sigma = misfit_sigma(LENS, _Calibrated(_focused(delta), CAL), t.depth_m, h3, m, resamples)
+    sigma = misfit_sigma(LENS, _Calibrated(_focused(delta), CAL), t.depth_m, prof, h3, m,
+                         resamples)
     inner = slice(2, -2)
     expected = t.depth_m**2 * np.sqrt(delta**2 - 2 * eps**2)
     assert np.allclose(sigma[inner], expected[inner], rtol=0.25)
-    assert misfit_sigma(LENS, _Calibrated(LENS, [1.2]), t.depth_m, h3, m) is None  # outside
+    assert misfit_sigma(LENS, _Calibrated(LENS, [1.2]), t.depth_m, prof, h3, m) is None
 
 
 def test_sigma_grows_when_the_family_cannot_represent_the_lens(tmp_path):
