@@ -115,16 +115,25 @@ class Likelihood:
         g_n = self.s_n[self.g_setting]
         self.g_offset = np.concatenate([[0], np.cumsum(g_n)[:-1]])
         self.size = int(np.sum(g_n))
-        # one bucket per grid size: settings and groups that share one batched irfft
-        self.buckets = []
+        # one bucket per grid size: settings and groups that share one batched irfft. The
+        # OTF of every bucket is evaluated in one call on the concatenated (setting, rho)
+        # points; the aperture carries the irfft's 1 / h and (-1)^k, which centres x = 0 at
+        # n // 2 (a shift by half the even period n), instead of an fftshift
+        self.buckets, rho_all, setting_all = [], [], []
         for n in np.unique(g_n):
             groups = np.flatnonzero(g_n == n)
             s_in = np.unique(self.g_setting[groups])
             rho = np.fft.rfftfreq(int(n), d=self.h)
             ang = np.radians([uniq[g][1] for g in groups])
             aperture = np.sinc(rho * np.cos(ang)[:, None]) * np.sinc(rho * np.sin(ang)[:, None])
-            self.buckets.append((int(n), rho, s_in, np.searchsorted(s_in, self.g_setting[groups]),
-                                 aperture))
+            aperture *= np.where(np.arange(rho.size) % 2, -1.0, 1.0) / self.h
+            start = sum(r.size for r in rho_all)
+            self.buckets.append((int(n), slice(start, start + s_in.size * rho.size), s_in.size,
+                                 np.searchsorted(s_in, self.g_setting[groups]), aperture))
+            rho_all.append(np.tile(rho, s_in.size))
+            setting_all.append(np.repeat(s_in, rho.size))
+        self._rho = np.concatenate(rho_all)
+        self._rho_setting = np.concatenate(setting_all)
         self.n_points = int(sum(x.size for x in edges.x))
         self.log_norm = -float(sum(np.sum(np.log(np.sqrt(2 * np.pi) * s)) for s in edges.sigma))
         self._marginal_shifts = False
@@ -187,14 +196,15 @@ class Likelihood:
         [g_offset[g], g_offset[g] + n) with x = 0 at offset + n // 2 (eq. 74-77: the inverse
         FT of the radial OTF times the pixel aperture along the edge normal)."""
         theta = np.atleast_2d(np.asarray(theta, float))
-        R, f = self.radii(theta), self.f_numbers(theta)
-        shape = tuple(theta[:, 4 + i][:, None, None] for i in range(len(self.family.shape_params)))
+        W = len(theta)
+        k = self._rho_setting
+        shape = tuple(theta[:, 4 + i][:, None] for i in range(len(self.family.shape_params)))
+        H = self.family.otf(self._rho[None, :], self.radii(theta)[:, k], self.f_numbers(theta)[:, k],
+                            shape, self.pitch)
         parts = []
-        for n, rho, s_in, g_s, aperture in self.buckets:
-            H = self.family.otf(rho[None, None, :], R[:, s_in, None], f[:, s_in, None], shape,
-                                self.pitch)
-            line = sfft.irfft(H[:, g_s] * aperture[None], n=n, axis=-1) / self.h
-            parts.append(np.fft.fftshift(line, axes=-1).reshape(len(theta), -1))
+        for n, points, n_settings, g_s, aperture in self.buckets:
+            Hb = H[:, points].reshape(W, n_settings, -1)
+            parts.append(sfft.irfft(Hb[:, g_s] * aperture, n=n, axis=-1).reshape(W, -1))
         return np.concatenate(parts, axis=1)
 
     def chi2(self, theta, L=None):
@@ -260,9 +270,9 @@ class Likelihood:
     def log_posterior(self, full, chunk=POSTERIOR_CHUNK):
         """emcee target: full = (W, d + 1) with ln s last; vectorized in chunks of a few walkers."""
         full = np.atleast_2d(full)
-        if len(full) > chunk:
-            return np.concatenate([self.log_posterior(full[i:i + chunk], chunk)
-                                   for i in range(0, len(full), chunk)])
+        if len(full) > chunk:               # equal chunks: 9 walkers as 5 + 4, not 8 + 1
+            parts = np.array_split(full, -(-len(full) // chunk))
+            return np.concatenate([self.log_posterior(part, chunk) for part in parts])
         theta, log_s = full[:, :-1], full[:, -1]
         lp = np.where(log_noise_inside(log_s), self.prior.log_prob(theta), -np.inf)
         out = np.full(len(full), -np.inf)

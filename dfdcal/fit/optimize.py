@@ -57,7 +57,14 @@ SHIFT_MAX_PX = 1.0
 RIDGE_XATOL = 1e-7
 #: Central-difference step of the Hessian, in box units.
 HESSIAN_STEP = 1e-5
-#: Eigenvalues of the Hessian are floored at this fraction of the largest before whitening.
+#: The Laplace covariance (:func:`laplace_covariance`) differentiates first with steps this
+#: many times HESSIAN_STEP, then with LAPLACE_STEP_SD posterior sd per direction: the model
+#: is interpolated linearly in its tables, so over steps much smaller than the posterior
+#: width the curvature is that of the interpolation's kinks, not of the posterior.
+LAPLACE_COARSE_STEPS = 100
+LAPLACE_STEP_SD = 0.5
+#: Eigenvalues of the Laplace covariance are floored at this fraction of the largest before
+#: whitening.
 EIGEN_FLOOR_REL = 1e-9
 #: A MAP within this fraction of its prior range from a bound is reported at the bound.
 AT_BOUND_REL = 1e-3
@@ -110,6 +117,49 @@ def hessian(fun, centre, step):
     return 0.5 * (H + H.T)
 
 
+def laplace_covariance(fun, centre, step, lo, hi):
+    """Covariance of the Laplace approximation of p = exp(-fun) at ``centre`` (``fun``
+    vectorized over rows): the inverse Hessian, differentiated over about half a posterior sd
+    per direction (a first pass at LAPLACE_COARSE_STEPS x ``step`` estimates the sd), never
+    past the box (lo, hi). A direction without positive curvature (a width parameter at its
+    bound 0, where p depends on it only through its square) is decoupled, with the sd at which
+    ``fun`` has risen by 1/2 towards the roomier side (:func:`_half_unit_scale`). Raises
+    numpy.linalg.LinAlgError if the result is not positive definite."""
+    centre = np.asarray(centre, float)
+    lo, hi = np.broadcast_to(lo, centre.shape), np.broadcast_to(hi, centre.shape)
+    room = np.maximum(np.minimum(centre - lo, hi - centre) / 2.0, step)
+    coarse = np.clip(LAPLACE_COARSE_STEPS * step, step, room)
+    d = np.diag(hessian(fun, centre, coarse))
+    curved = np.isfinite(d) & (d > 0)
+    h = np.clip(LAPLACE_STEP_SD / np.sqrt(np.where(curved, d, 1.0)), step, room)
+    H = hessian(fun, centre, np.where(curved, h, coarse))
+    curved &= np.diag(H) > 0
+    H[~curved, :] = 0.0
+    H[:, ~curved] = 0.0
+    for i in np.flatnonzero(~curved):
+        H[i, i] = 1.0 / _half_unit_scale(fun, centre, i, coarse[i], lo, hi) ** 2
+    cov = np.linalg.inv(H)
+    if not np.all(np.isfinite(cov)):
+        raise np.linalg.LinAlgError("non-finite Hessian")
+    np.linalg.cholesky(cov)
+    return cov
+
+
+def _half_unit_scale(fun, centre, i, start, lo, hi):
+    """Distance along coordinate i (towards the farther bound) at which ``fun`` has risen by
+    1/2 (one sd of a Gaussian), by growing ``start`` fourfold (at most to that bound)."""
+    sign = 1.0 if hi[i] - centre[i] >= centre[i] - lo[i] else -1.0
+    limit = max(hi[i] - centre[i], centre[i] - lo[i])
+    f0, t = float(fun(centre[None])[0]), float(start)
+    while t < limit:
+        x = centre.copy()
+        x[i] += sign * t
+        if not float(fun(x[None])[0]) - f0 < 0.5:
+            break
+        t *= 4.0
+    return min(t, limit)
+
+
 def _along_ridge(single, u):
     """Exact 1-D minimization over ln F at fixed identified q: the blur radii do not move,
     only the prior does, a direction too flat for the local methods to follow."""
@@ -124,16 +174,18 @@ def _along_ridge(single, u):
 
 
 def _whitened_polish(objective, single, u, local_algorithm, seed):
-    """Local run in z with u = u0 + W z, W W^T = H^-1: the identified combinations are ~1e4
-    times sharper than the prior-only ln F direction, a conditioning on which derivative-free
-    local methods otherwise stop early. Returns (u, evaluations)."""
+    """Local run in z with u = u0 + W z, W W^T = H^-1 (the Laplace covariance,
+    :func:`laplace_covariance`): the identified combinations are ~1e4 times sharper than
+    the prior-only ln F direction, a conditioning on which derivative-free local methods
+    otherwise stop early. Returns (u, evaluations)."""
     dim = len(u)
-    H = hessian(objective, u, np.full(dim, HESSIAN_STEP))
-    evals = 4 * dim * dim
-    if not np.all(np.isfinite(H)):               # on a prior bound
+    evals = 8 * dim * dim                        # two Hessians
+    try:
+        cov = laplace_covariance(objective, u, np.full(dim, HESSIAN_STEP), 0.0, 1.0)
+    except np.linalg.LinAlgError:                # on a prior bound
         return u, evals
-    lam, V = np.linalg.eigh(H)
-    W = V / np.sqrt(np.clip(lam, EIGEN_FLOOR_REL * max(lam.max(), 1e-300), None))
+    lam, V = np.linalg.eigh(cov)
+    W = V * np.sqrt(np.clip(lam, EIGEN_FLOOR_REL * max(lam.max(), 1e-300), None))
     z, n = _nlopt_run(local_algorithm, lambda z: single(u + W @ z), np.zeros(dim), dim,
                       LOCAL_EVALS_PER_DIM * (dim + 1), seed,
                       bounds=(-WHITENED_BOUND, WHITENED_BOUND), initial_step=WHITENED_INITIAL_STEP)

@@ -1,12 +1,17 @@
 """The posterior of a family by emcee (Foreman-Mackey et al. 2013, affine-invariant ensemble).
 
 Sampled in the identified coordinates of dfdcal.fit.identified plus ln s, with the per-edge
-offsets integrated out (:meth:`dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Moves:
-differential evolution (DEMove 0.8, ter Braak 2006) and its snooker update (DESnookerMove
-0.2, ter Braak & Vrugt 2008). Walkers start from the Laplace approximation at the MAP; the
-sampler is seeded (emcee's own RandomState); the first fifth is burn-in. The chain counts as
-converged only if its kept part is at least MIN_CHAIN_TAU integrated autocorrelation times
-long (Sokal 1997; the emcee documentation recommends 50).
+offsets integrated out (:meth:`dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Walkers
+start from the Laplace approximation at the MAP (:func:`dfdcal.fit.optimize.laplace_covariance`).
+Burn-in (the first fifth, at most WARMUP_STEPS): differential evolution (DEMove 0.8, ter Braak
+2006) and its snooker update (DESnookerMove 0.2, ter Braak & Vrugt 2008). After it, most moves
+are independence proposals from a Student t fitted to the burn-in's second half
+(dfdcal.fit.moves.LaplaceMove, 0.8), the rest DEMove (0.2): a two-stage adaptive sampler whose
+proposal is fixed once sampling starts, so the kept chain is a valid Markov chain. The sampler
+is seeded (emcee's own RandomState). The chain counts as converged only if its kept part is at
+least MIN_CHAIN_TAU integrated autocorrelation times long (Sokal 1997; the emcee
+documentation recommends 50); the rule is checked every CHECK_EVERY steps and the chain stops
+as soon as it holds (``n_steps`` is the most it runs).
 """
 
 from __future__ import annotations
@@ -21,14 +26,20 @@ import numpy as np
 
 from dfdcal.fit.identified import from_identified, identified_box, log_jacobian, to_identified
 from dfdcal.fit.likelihood import Likelihood
-from dfdcal.fit.optimize import HESSIAN_STEP, MapResult, hessian
+from dfdcal.fit.moves import LaplaceMove
+from dfdcal.fit.optimize import HESSIAN_STEP, MapResult, laplace_covariance
 from dfdcal.fit.prior import LOG_NOISE_BOUNDS
 from dfdcal.progress import Progress, report
 
 #: A chain shorter than this many autocorrelation times (after burn-in) is not converged.
 MIN_CHAIN_TAU = 50
-#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in.
+#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in, at most WARMUP_STEPS (from the
+#: Laplace start DE reaches the bulk within ~100 steps; its second half fits the proposal).
 BURN_IN_DIVISOR = 5
+WARMUP_STEPS = 200
+#: Convergence is checked every CHECK_EVERY steps after burn-in (each check is one
+#: autocorrelation estimate, cheap beside the steps).
+CHECK_EVERY = 100
 #: Kept samples per autocorrelation time (thinning by tau / 2: nearly independent draws).
 SAMPLES_PER_TAU = 2
 #: The advice for an unconverged chain asks for this much more than 50 tau (tau estimates
@@ -39,11 +50,14 @@ STEPS_ROUNDING = 100.0
 START_COV_SCALE = 0.25
 #: A MAP on a bound (e.g. no residual blur, sigma0 = 0) starts this many Hessian steps inside.
 START_INSIDE_STEPS = 3
-#: emcee moves and their weights: DE explores the correlated ridge, the snooker update
-#: jumps along it.
+#: emcee moves and their weights during burn-in: DE explores the correlated ridge, the
+#: snooker update jumps along it; after burn-in: the independence proposal and DE (which
+#: keeps the chain moving where the t proposal fits the posterior poorly).
 MOVE_WEIGHTS = (("DEMove", 0.8), ("DESnookerMove", 0.2))
+SAMPLE_MOVE_WEIGHTS = (("LaplaceMove", 0.8), ("DEMove", 0.2))
 #: How the sampler is described in psf.h5.
-SAMPLER = "emcee " + " + ".join(f"{m} {w:g}" for m, w in MOVE_WEIGHTS)
+SAMPLER = ("emcee " + " + ".join(f"{m} {w:g}" for m, w in MOVE_WEIGHTS) + " (burn-in), then "
+           + " + ".join(f"{m} {w:g}" for m, w in SAMPLE_MOVE_WEIGHTS))
 
 
 @dataclass
@@ -77,13 +91,10 @@ def _q_log_posterior(lik: Likelihood):
     return target
 
 
-def _laplace_start(target, centre, step, n_walkers, rng):
-    """Walkers from N(centre, inverse Hessian of -target), all with a finite target."""
+def _laplace_start(target, centre, step, lo, hi, n_walkers, rng):
+    """Walkers from N(centre, Laplace covariance of target), all with a finite target."""
     try:
-        cov = np.linalg.inv(hessian(lambda x: -target(x), centre, step))
-        np.linalg.cholesky(cov)
-        if not np.all(np.isfinite(cov)):
-            raise np.linalg.LinAlgError("non-finite Hessian")
+        cov = laplace_covariance(lambda x: -target(x), centre, step, lo, hi)
     except np.linalg.LinAlgError:
         cov = np.diag(step**2)   # a tight ball; the ensemble expands during burn-in
     start = np.empty((0, len(centre)))
@@ -110,8 +121,7 @@ def _convergence(kept: int, tau_max: float) -> tuple[bool, str]:
     if kept >= MIN_CHAIN_TAU * tau_max:
         return True, (f"converged: {kept} steps after burn-in = {kept / tau_max:.0f} x the largest "
                       f"autocorrelation time ({tau_max:.1f} steps)")
-    kept_fraction = 1 - 1 / BURN_IN_DIVISOR
-    need = int(math.ceil(MIN_CHAIN_TAU * tau_max * TAU_GROWTH_MARGIN / kept_fraction
+    need = int(math.ceil((MIN_CHAIN_TAU * tau_max * TAU_GROWTH_MARGIN + WARMUP_STEPS)
                          / STEPS_ROUNDING) * STEPS_ROUNDING)
     return False, (f"NOT converged: {kept} steps after burn-in is only {kept / tau_max:.1f} "
                    f"autocorrelation times (tau = {tau_max:.1f} steps, need {MIN_CHAIN_TAU}); "
@@ -136,22 +146,41 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside)
     d = len(centre)
     n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
-    p0 = _laplace_start(target, centre, step, n_walkers, rng)
-    moves = [(getattr(emcee.moves, m)(), w) for m, w in MOVE_WEIGHTS]
-    sampler = emcee.EnsembleSampler(n_walkers, d, target, vectorize=True, moves=moves)
-    sampler.random_state = np.random.RandomState(seed).get_state()
+    p0 = _laplace_start(target, centre, step, lo, hi, n_walkers, rng)
+    burn = max(1, min(n_steps // BURN_IN_DIVISOR, WARMUP_STEPS))
+    warm = _sampler(n_walkers, d, target, MOVE_WEIGHTS, None, seed)
     what = f"emcee {lik.family.name}"
-    for k, _ in enumerate(sampler.sample(p0, iterations=n_steps), 1):
+    for k, _ in enumerate(warm.sample(p0, iterations=burn), 1):
         report(progress, k, n_steps, what)
-    burn = n_steps // BURN_IN_DIVISOR
-    tau = _autocorr_time(sampler.get_chain()[burn:])
-    kept = n_steps - burn
+    second_half = warm.get_chain(discard=burn // 2, flat=True)
+    sampler = _sampler(n_walkers, d, target, SAMPLE_MOVE_WEIGHTS,
+                       (np.mean(second_half, axis=0), np.cov(second_half.T)), seed + 1)
+    kept = 0
+    for kept, _ in enumerate(sampler.sample(warm.get_last_sample(), iterations=n_steps - burn), 1):
+        report(progress, burn + kept, n_steps, what)
+        if kept % CHECK_EVERY == 0 or kept == n_steps - burn:
+            tau = _autocorr_time(sampler.get_chain())
+            converged, message = _convergence(kept, float(np.max(tau)))
+            if converged:
+                break
     tau_max = float(np.max(tau))
     ess = n_walkers * kept / tau
-    converged, message = _convergence(kept, tau_max)
     thin = max(1, int(tau_max / SAMPLES_PER_TAU))
-    flat = sampler.get_chain(discard=burn, thin=thin, flat=True)
+    flat = sampler.get_chain(thin=thin, flat=True)
     flat[:, :-1] = from_identified(flat[:, :-1])
-    lp = sampler.get_log_prob(discard=burn, thin=thin, flat=True) - log_jacobian(flat[:, :-1])
+    lp = sampler.get_log_prob(thin=thin, flat=True) - log_jacobian(flat[:, :-1])
     return Posterior(flat, lp, float(np.mean(sampler.acceptance_fraction)), tau, ess, n_walkers,
-                     n_steps, burn, thin, converged, message, time.perf_counter() - t0)
+                     burn + kept, burn, thin, converged, message, time.perf_counter() - t0)
+
+
+def _sampler(n_walkers, d, target, weights, proposal, seed):
+    """A seeded emcee ensemble with the named moves; ``proposal`` = (mean, cov) of LaplaceMove
+    (the burn-in moves instead if that covariance is singular: walkers that never moved)."""
+    try:
+        moves = [(LaplaceMove(*proposal) if m == "LaplaceMove" else getattr(emcee.moves, m)(), w)
+                 for m, w in weights]
+    except np.linalg.LinAlgError:
+        moves = [(getattr(emcee.moves, m)(), w) for m, w in MOVE_WEIGHTS]
+    sampler = emcee.EnsembleSampler(n_walkers, d, target, vectorize=True, moves=moves)
+    sampler.random_state = np.random.RandomState(seed).get_state()
+    return sampler

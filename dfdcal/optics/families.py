@@ -255,16 +255,26 @@ class WavefrontFamily(Family):
         return w40, np.asarray(chroma, float) * lam0 * ratio**2 / (span if span > 0 else 1.0)
 
     def otf(self, rho, radius_px, f_number, shape, pixel_pitch_m):
-        rho, R, f = (np.asarray(v, float) for v in (rho, radius_px, f_number))
+        """The weighted sum of :func:`monochromatic_otf` over the spectrum times the sensor
+        Gaussian, computed in float32 (the table's precision), returned as float64."""
+        R, f = (np.asarray(v, float) for v in (radius_px, f_number))
+        rho = np.abs(np.asarray(rho, np.float32))
         w40, dw20 = self._aberrations(f, shape)
         lam0 = self.central_wavelength_m
-        out = 0.0
+        rf = rho * (2.0 * f / pixel_pitch_m).astype(np.float32)      # 2 rho f / p
+        out = np.float32(0.0)
         for lam, wl in zip(self.wavelengths_m, np.divide(self.weights, np.sum(self.weights))):
-            s = 2.0 * rho * lam * f / pixel_pitch_m           # units of half the cutoff p/(lam f)
-            sa = s * np.clip(1.0 - s / 2.0, 0.0, None)
+            s = rf * np.float32(lam)                   # units of half the cutoff p / (lam f)
+            sa = np.maximum(np.float32(1.0) - np.float32(0.5) * s, np.float32(0.0))
+            sa *= s
             w20 = -R * pixel_pitch_m / (4.0 * f) + dw20 * (lam - lam0)   # W020 = -R / (4 f)
-            out = out + wl * monochromatic_otf(s, sa * w20 / lam, sa * w40 / lam)
-        return out * np.exp(-2.0 * np.pi**2 * np.square(shape[2]) * rho**2)
+            h = monochromatic_otf(s, sa * (w20 / lam).astype(np.float32),
+                                  sa * (w40 / lam).astype(np.float32))
+            h *= np.float32(wl)
+            out = out + h
+        sigma2 = np.asarray(np.square(shape[2]), np.float32)
+        out *= np.exp(np.float32(-2.0 * np.pi**2) * sigma2 * rho * rho)
+        return out.astype(float)
 
     def support_px(self, radius_px, f_number, shape, pixel_pitch_m):
         """|R| + the ray aberrations 2 f dW/du at u = 1 of W040 and colour + Airy rings."""

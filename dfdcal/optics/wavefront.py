@@ -66,6 +66,9 @@ XI_SAMPLES = 512
 FFT_BATCH = 64
 #: Table extents are rounded up to these quanta so a few tables serve every call.
 S_QUANTUM, V_QUANTUM, B_QUANTUM = 0.25, 8.0, 0.5
+#: An axis that must grow grows to at least this factor times its old extent: a global
+#: search widens the extents step by step, and geometric growth bounds the rebuilds to a few.
+TABLE_GROWTH = 1.5
 
 
 def _fresnel_y(Y, B):
@@ -108,20 +111,28 @@ def _build_table(s_max, v_max, b_max):
     return table
 
 
-#: The one table in use, (s_max, v_max, b_max, table): it only grows, so a fit that asks for
-#: slightly different extents per call builds it once or twice, never per call.
+#: The one table in use, (s_max, v_max, b_max, pairs): it only grows, so a fit that asks for
+#: slightly different extents per call builds it a few times, never per call. ``pairs`` holds
+#: H and its forward difference along V as one complex64 (real H[k], imaginary
+#: H[k + 1] - H[k]): one gather fetches both V neighbours.
 _TABLE: list = []
 
 
 def otf_table(s_need: float, v_need: float, b_need: float):
-    """A table covering s <= s_need, |V| <= v_need, |b| <= b_need: (s_max, b_max, table)."""
+    """A table covering s <= s_need, |V| <= v_need, |b| <= b_need: (s_max, b_max, pairs)."""
     if _TABLE and all(have >= need for have, need in zip(_TABLE[:3], (s_need, v_need, b_need))):
         return _TABLE[0], _TABLE[2], _TABLE[3]
     old = _TABLE[:3] if _TABLE else (0.0, 0.0, 0.0)
-    ext = (min(2.0, _ceil_to(max(old[0], s_need), S_QUANTUM)),
-           _ceil_to(max(old[1], v_need), V_QUANTUM), _ceil_to(max(old[2], b_need), B_QUANTUM))
-    _TABLE[:] = [*ext, _build_table(*ext)]
-    return ext[0], ext[2], _TABLE[3]
+    grown = [max(o, n if n <= o else max(n, TABLE_GROWTH * o))
+             for o, n in zip(old, (s_need, v_need, b_need))]
+    ext = (min(2.0, _ceil_to(grown[0], S_QUANTUM)), _ceil_to(grown[1], V_QUANTUM),
+           _ceil_to(grown[2], B_QUANTUM))
+    table = _build_table(*ext)
+    pairs = np.zeros(table.shape, np.complex64)
+    pairs.real = table
+    pairs.imag[..., :-1] = np.diff(table, axis=-1)
+    _TABLE[:] = [*ext, pairs]
+    return ext[0], ext[2], pairs
 
 
 def _ceil_to(x, q):
@@ -132,29 +143,40 @@ def monochromatic_otf(s, V, b):
     """H(s, V, b) of the module docstring by trilinear lookup in float32 (the fit evaluates it
     ~1e9 times; float32 rounding, 6e-8, is far below the table's interpolation error).
     H = 0 for s >= 2: the table's last row (s = 2, no pupil overlap) is zero and s is clipped."""
-    sign = np.where(np.asarray(V) < 0, -1.0, 1.0)
-    s, V, b = np.broadcast_arrays(np.asarray(s, float), np.asarray(V, float) * sign,
-                                  np.asarray(b, float) * sign)
-    s_max, b_max, table = otf_table(min(2.0, np.max(s, initial=0.0)), np.max(V, initial=0.0),
-                                    np.max(np.abs(b), initial=0.0))
-    ns, nb, nv = table.shape
-    fs = (np.minimum(s, s_max) * (1.0 / S_STEP)).astype(np.float32)
-    fb = ((b + b_max) * (1.0 / B_STEP)).astype(np.float32)
-    fv = (V * (1.0 / V_STEP)).astype(np.float32)
-    i = np.minimum(fs.astype(np.int32), ns - 2)
-    j = np.minimum(fb.astype(np.int32), nb - 2)
-    k = np.minimum(fv.astype(np.int32), nv - 2)
-    ts, tb, tv = fs - i, fb - j, fv - k
-    flat = table.reshape(-1)
-    base = (i.astype(np.int64) * nb + j) * nv + k
-    planes = []
+    s, V, b = (np.asarray(v, np.float32) for v in np.broadcast_arrays(s, V, b))
+    fb = np.where(V < 0, -b, b)                      # H(s, -V, -b) = H(s, V, b)
+    fv = np.abs(V)
+    s_max, b_max, pairs = otf_table(min(2.0, float(np.max(s, initial=0.0))),
+                                    float(np.max(fv, initial=0.0)),
+                                    float(np.max(np.abs(fb), initial=0.0)))
+    ns, nb, nv = pairs.shape
+    fs = np.minimum(s, np.float32(s_max))
+    fs *= np.float32(1.0 / S_STEP)
+    fb += np.float32(b_max)
+    fb *= np.float32(1.0 / B_STEP)
+    fv *= np.float32(1.0 / V_STEP)
+    index = np.int32 if 2 * pairs.size < 2**31 else np.int64     # base + offsets stay in range
+    i = np.minimum(fs.astype(index), ns - 2)
+    j = np.minimum(fb.astype(index), nb - 2)
+    k = np.minimum(fv.astype(index), nv - 2)
+    fs -= i                                          # the fractional parts
+    fb -= j
+    fv -= k
+    flat = pairs.reshape(-1)
+    base = (i * nb + j) * nv + k
+    out = None
     for o in (base, base + nb * nv):                 # the two s rows
-        lo = flat[o]
-        lo += tv * (flat[o + 1] - lo)                # b row j, interpolated in V
-        hi = flat[o + nv]
-        hi += tv * (flat[o + nv + 1] - hi)           # b row j + 1
-        lo += tb * (hi - lo)
-        planes.append(lo)
-    out = planes[0]
-    out += ts * (planes[1] - out)
+        c = flat[o]                                  # b row j: H and its V difference
+        lo = c.real + fv * c.imag
+        c = flat[o + nv]                             # b row j + 1
+        hi = c.real + fv * c.imag
+        hi -= lo
+        hi *= fb
+        lo += hi                                     # interpolated in b
+        if out is None:
+            out = lo
+        else:
+            lo -= out
+            lo *= fs
+            out += lo                                # interpolated in s
     return out
