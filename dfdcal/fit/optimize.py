@@ -121,8 +121,9 @@ def laplace_covariance(fun, centre, step, lo, hi):
     """Covariance of the Laplace approximation of p = exp(-fun) at ``centre`` (``fun``
     vectorized over rows): the inverse Hessian, differentiated over about half a posterior sd
     per direction (a first pass at LAPLACE_COARSE_STEPS x ``step`` estimates the sd), never
-    past the box (lo, hi). A direction without positive curvature (a width parameter at its
-    bound 0, where p depends on it only through its square) is decoupled, with the sd at which
+    past the box (lo, hi). A direction without positive curvature, or too close to a bound
+    for half an sd (a width parameter at its bound 0, where p depends on it only through its
+    square: not Gaussian there), is decoupled, with the sd at which
     ``fun`` has risen by 1/2 towards the roomier side (:func:`_half_unit_scale`). Raises
     numpy.linalg.LinAlgError if the result is not positive definite."""
     centre = np.asarray(centre, float)
@@ -131,8 +132,9 @@ def laplace_covariance(fun, centre, step, lo, hi):
     coarse = np.clip(LAPLACE_COARSE_STEPS * step, step, room)
     d = np.diag(hessian(fun, centre, coarse))
     curved = np.isfinite(d) & (d > 0)
-    h = np.clip(LAPLACE_STEP_SD / np.sqrt(np.where(curved, d, 1.0)), step, room)
-    H = hessian(fun, centre, np.where(curved, h, coarse))
+    h = LAPLACE_STEP_SD / np.sqrt(np.where(curved, d, 1.0))
+    curved &= h <= room                      # half an sd must fit inside the box
+    H = hessian(fun, centre, np.where(curved, np.maximum(h, step), coarse))
     curved &= np.diag(H) > 0
     H[~curved, :] = 0.0
     H[:, ~curved] = 0.0

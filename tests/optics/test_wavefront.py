@@ -137,3 +137,24 @@ def test_family_is_registered_and_round_trips_its_config():
     # unit-area LSF: the diffraction tails fall as 1 / x^2, so 4 supports hold all but ~1e-3
     x = np.arange(-4 * psf.support_px(), 4 * psf.support_px(), 0.25)
     assert np.sum(psf.lsf(x, 0.1)) * 0.25 == pytest.approx(1.0, abs=1e-3)
+
+
+def test_float32_lookup_is_the_trilinear_interpolation_of_the_table():
+    # the lookup runs in float32: at V = 60 the cell coordinate V / V_STEP = 3000 keeps
+    # 2^-24 * 3000 ~ 2e-4 of a cell, and H changes by at most |dH/dV| V_STEP <= 4 pi 0.02 =
+    # 0.25 per cell (the phase 4 pi xi V, xi <= 1): 5e-5 per axis; 2e-4 allows all three
+    from scipy.interpolate import RegularGridInterpolator
+
+    from dfdcal.optics import wavefront
+
+    rng = np.random.default_rng(0)
+    s, V, b = rng.uniform(0, 1.2, 2000), rng.uniform(-60, 60, 2000), rng.uniform(-2, 2, 2000)
+    fast = monochromatic_otf(s, V, b)
+    s_max, b_max, pairs = wavefront.otf_table(1.2, 60.0, 2.0)
+    ns, nb, nv = pairs.shape
+    exact = RegularGridInterpolator((np.arange(ns) * wavefront.S_STEP,
+                                     np.arange(nb) * wavefront.B_STEP - b_max,
+                                     np.arange(nv) * wavefront.V_STEP),
+                                    pairs.real.astype(float))
+    sign = np.where(V < 0, -1.0, 1.0)
+    np.testing.assert_allclose(fast, exact(np.column_stack([s, sign * b, sign * V])), atol=2e-4)
