@@ -47,6 +47,10 @@ METHODS = (("measured", "equalize"), ("measured", "ratio"), ("parametric", "equa
 DEMO_FOLDERS = ("plots", "scenes")
 #: Points per edge in the various-edges scene, as in the paper's Tables II-III.
 EDGE_POINTS = 11
+#: Corner fall-off of the demo's images (aperture-dependent in the renderer).
+VIGNETTING = 0.08
+#: Chart design for the reference camera: 100 x 75 mm, 5 mm edges, 300 dpi.
+CHART_SIZE_MM, CHART_EDGE_MM, CHART_DPI = (100.0, 75.0), 5.0, 300
 
 
 @dataclass
@@ -128,8 +132,6 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     from dfdcal.io.depthmaps import map_metadata, write_map
     from dfdcal.io.measurements import write_measurements
     from dfdcal.measure.capture import measure_manifest
-    from dfdcal.measure.chart import design_for_camera, write_chart
-    from dfdcal.plots.chart import write_chart_pdf
     from dfdcal.plots.demo import plot_depth_vs_expected
     from dfdcal.plots.depth import write_preview
     from dfdcal.plots.fit import write_plots
@@ -142,7 +144,6 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     cam, (near, far) = REFERENCE_CAMERA, REFERENCE_RANGE
     lens_name, lens = lens, simulated_lens(cam, lens)
     sensor = Sensor()
-    vignetting = 0.08
     t = time.perf_counter()
     report = DemoReport(out, family="")
 
@@ -150,14 +151,8 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
         f"{cam.focus_distance_m:g} m, f/{cam.f_numbers[0]:g} and f/{cam.f_numbers[1]:g}, "
         f"range {near}-{far} m; simulated lens: {lens_name} (rendered by a path that "
         "shares no code with the fitted families)")
-    chart = write_chart(out / "chart", design_for_camera(cam, near, far, 100.0, 75.0, 5.0, 300))
-    write_chart_pdf(out / "chart" / chart["pdf"], chart)
-    plan = plan_range(cam, near, far)
     with bar("simulate captures", "capture") as (progress, _):
-        manifest = simulate_calibration(
-            out / "captures", out / "chart" / "chart.yaml", lens, plan.calibration_distances_m,
-            sensor=sensor, n_frames=4, seed=seed, image_shape=image_shape, vignetting=vignetting,
-            progress=progress)
+        manifest = simulate_chart_captures(out, lens, sensor, seed, image_shape, progress)
     t = _stage(report, "simulate calibration", log, t)
 
     with bar("measure captures", "capture") as (progress, notes):
@@ -195,7 +190,7 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     bands = edges_scene(image_shape, near, far, seed)[4]
     for scene in ("slanted", "edges"):
         paths = simulate_scene(out / "scenes" / scene, scene, lens, sensor, scene_frames, seed,
-                               image_shape, vignetting, near, far)
+                               image_shape, VIGNETTING, near, far)
         truth = tifffile.imread(paths["depth_true"])
         report.truth[scene] = truth
         for tab, method in METHODS:
@@ -225,6 +220,28 @@ def run_demo(out_dir, seed: int = 0, log=print, bar=silent_bar,
     log(report.table())
     log(f"total {sum(report.timings.values()):.1f} s; artifacts in {out}")
     return report
+
+
+def simulate_chart_captures(out_dir, lens, sensor, seed: int = 0, image_shape=(480, 640),
+                            progress=None, near_m: float = REFERENCE_RANGE[0],
+                            far_m: float = REFERENCE_RANGE[1], vignetting: float = VIGNETTING) -> Path:
+    """The demo's calibration path up to the photographs: a chart for the lens's camera
+    (``dfdcal target``) in ``out_dir/chart``, rendered through ``lens`` at the plan's
+    calibration distances for both f-numbers, 4 noisy frames each, into
+    ``out_dir/captures``. Returns the manifest (the input of ``dfdcal measure``)."""
+    from dfdcal.measure.chart import design_for_camera, write_chart
+    from dfdcal.plots.chart import write_chart_pdf
+
+    out = Path(out_dir)
+    cam = lens.camera
+    chart = write_chart(out / "chart", design_for_camera(cam, near_m, far_m, *CHART_SIZE_MM,
+                                                          CHART_EDGE_MM, CHART_DPI))
+    write_chart_pdf(out / "chart" / chart["pdf"], chart)
+    plan = plan_range(cam, near_m, far_m)
+    return simulate_calibration(out / "captures", out / "chart" / "chart.yaml", lens,
+                                plan.calibration_distances_m, sensor=sensor, n_frames=4,
+                                seed=seed, image_shape=image_shape, vignetting=vignetting,
+                                progress=progress)
 
 
 def write_oracle_table(lens, psf_path, out_path, near_m: float, far_m: float, progress=None):

@@ -3,7 +3,7 @@
 Sampled in the identified coordinates of dfdcal.fit.identified plus ln s, with the per-edge
 offsets integrated out (:meth:`dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Walkers
 start from the Laplace approximation at the MAP (:func:`dfdcal.fit.optimize.laplace_covariance`).
-Burn-in (the first fifth, at most WARMUP_STEPS): differential evolution (DEMove 0.8, ter Braak
+Burn-in (the first fifth): differential evolution (DEMove 0.8, ter Braak
 2006) and its snooker update (DESnookerMove 0.2, ter Braak & Vrugt 2008). After it, most moves
 are independence proposals from a Student t fitted to the burn-in's second half
 (dfdcal.fit.moves.LaplaceMove, 0.8), the rest DEMove (0.2): a two-stage adaptive sampler whose
@@ -33,10 +33,8 @@ from dfdcal.progress import Progress, report
 
 #: A chain shorter than this many autocorrelation times (after burn-in) is not converged.
 MIN_CHAIN_TAU = 50
-#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in, at most WARMUP_STEPS (from the
-#: Laplace start DE reaches the bulk within ~100 steps; its second half fits the proposal).
+#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in (its second half fits the proposal).
 BURN_IN_DIVISOR = 5
-WARMUP_STEPS = 200
 #: Convergence is checked every CHECK_EVERY steps after burn-in (each check is one
 #: autocorrelation estimate, cheap beside the steps).
 CHECK_EVERY = 100
@@ -48,6 +46,9 @@ TAU_GROWTH_MARGIN = 1.1
 STEPS_ROUNDING = 100.0
 #: Walkers start from N(centre, START_COV_SCALE x the Laplace covariance): inside the bulk.
 START_COV_SCALE = 0.25
+#: The Laplace start is used only if its draws drop ln p by less than this many times what a
+#: Gaussian would (mean START_COV_SCALE d / 2); within it the walkers are in the bulk.
+START_MISMATCH = 10.0
 #: A MAP on a bound (e.g. no residual blur, sigma0 = 0) starts this many Hessian steps inside.
 START_INSIDE_STEPS = 3
 #: emcee moves and their weights during burn-in: DE explores the correlated ridge, the
@@ -92,11 +93,21 @@ def _q_log_posterior(lik: Likelihood):
 
 
 def _laplace_start(target, centre, step, lo, hi, n_walkers, rng):
-    """Walkers from N(centre, Laplace covariance of target), all with a finite target."""
+    """Walkers from N(centre, START_COV_SCALE x the Laplace covariance of target), all with a
+    finite target; a tight ball of Hessian steps instead where that approximation does not
+    hold at the centre (the draws fall START_MISMATCH x further in ln p than a Gaussian's
+    START_COV_SCALE d / 2: a misfit family whose offset-marginalized mode is far from the
+    profiled MAP). The ensemble then expands during burn-in."""
     try:
         cov = laplace_covariance(lambda x: -target(x), centre, step, lo, hi)
     except np.linalg.LinAlgError:
-        cov = np.diag(step**2)   # a tight ball; the ensemble expands during burn-in
+        cov = None
+    if cov is not None:
+        x = rng.multivariate_normal(centre, START_COV_SCALE * cov, size=n_walkers)
+        drop = target(centre[None])[0] - target(x)
+        if not np.mean(drop[np.isfinite(drop)]) < START_MISMATCH * START_COV_SCALE * len(centre) / 2:
+            cov = None
+    cov = np.diag(step**2) if cov is None else cov
     start = np.empty((0, len(centre)))
     while len(start) < n_walkers:
         x = rng.multivariate_normal(centre, START_COV_SCALE * cov, size=n_walkers)
@@ -111,9 +122,11 @@ def _autocorr_time(chain):
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        return np.asarray(emcee.autocorr.integrated_time(chain, quiet=True), float)
+        tau = np.asarray(emcee.autocorr.integrated_time(chain, quiet=True), float)
     finally:
         log.setLevel(level)
+    # a walker that never moved has no autocorrelation (0 / 0): no independent draw at all
+    return np.where(np.isfinite(tau), tau, float(len(chain)))
 
 
 def _convergence(kept: int, tau_max: float) -> tuple[bool, str]:
@@ -121,7 +134,8 @@ def _convergence(kept: int, tau_max: float) -> tuple[bool, str]:
     if kept >= MIN_CHAIN_TAU * tau_max:
         return True, (f"converged: {kept} steps after burn-in = {kept / tau_max:.0f} x the largest "
                       f"autocorrelation time ({tau_max:.1f} steps)")
-    need = int(math.ceil((MIN_CHAIN_TAU * tau_max * TAU_GROWTH_MARGIN + WARMUP_STEPS)
+    kept_fraction = 1 - 1 / BURN_IN_DIVISOR
+    need = int(math.ceil(MIN_CHAIN_TAU * tau_max * TAU_GROWTH_MARGIN / kept_fraction
                          / STEPS_ROUNDING) * STEPS_ROUNDING)
     return False, (f"NOT converged: {kept} steps after burn-in is only {kept / tau_max:.1f} "
                    f"autocorrelation times (tau = {tau_max:.1f} steps, need {MIN_CHAIN_TAU}); "
@@ -147,7 +161,7 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     d = len(centre)
     n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
     p0 = _laplace_start(target, centre, step, lo, hi, n_walkers, rng)
-    burn = max(1, min(n_steps // BURN_IN_DIVISOR, WARMUP_STEPS))
+    burn = max(1, n_steps // BURN_IN_DIVISOR)
     warm = _sampler(n_walkers, d, target, MOVE_WEIGHTS, None, seed)
     what = f"emcee {lik.family.name}"
     for k, _ in enumerate(warm.sample(p0, iterations=burn), 1):
