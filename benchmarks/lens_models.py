@@ -20,7 +20,7 @@ estimate, coverage, and the fraction of depth errors within 2 sigma of the runti
 map (dfdcal.depth.maps.sigma_map). Writes docs/lens-models.md and docs/img/lens-models-*.png.
 
     python benchmarks/lens_models.py [--variants sa+1.5,rim] [--families wavefront,measured]
-                                     [--entries 64] [--jobs 2] [--cache DIR]
+                                     [--entries 64] [--jobs 2] [--cache DIR] [--report-only]
 
 Variants are independent and run in ``--jobs`` worker processes (default 2, one per core).
 Everything slow is cached under ``--cache`` (per variant: the measurements, each family's
@@ -361,6 +361,8 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "lens-models.md")
     ap.add_argument("--cache", type=Path, default=ROOT / "benchmarks" / ".cache" / "lens_models")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite the page and figures from the cache, run nothing")
     args = ap.parse_args(argv)
     names, families = args.variants.split(","), tuple(args.families.split(","))
     for bad in [v for v in names if v not in VARIANTS] + [m for m in families if m not in MODEL_NAMES]:
@@ -373,6 +375,9 @@ def main(argv=None):
         args.out.write_text(report(results, args.entries, time.perf_counter() - t0))
         print(f"wrote {args.out} ({', '.join(results)})", file=sys.stderr, flush=True)
 
+    if args.report_only:
+        publish()
+        return
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         jobs = [pool.submit(score_variant, n, families, args.entries, args.seed, args.cache)
                 for n in names]

@@ -2,9 +2,10 @@
 
 Sampled in the identified coordinates of dfdcal.fit.identified plus ln s, with the per-edge
 offsets integrated out (:meth:`dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Walkers
-start from the Laplace approximation at the MAP (:func:`dfdcal.fit.optimize.laplace_covariance`).
-Burn-in (the first fifth): differential evolution (DEMove 0.8, ter Braak
-2006) and its snooker update (DESnookerMove 0.2, ter Braak & Vrugt 2008). After it, most moves
+start from the Laplace approximation at the MAP (:func:`dfdcal.fit.optimize.laplace_covariance`)
+where it holds. Burn-in (the first fifth, at most WARMUP_STEPS after a Laplace start):
+differential evolution (DEMove 0.8, ter Braak 2006) and its snooker update (DESnookerMove
+0.2, ter Braak & Vrugt 2008). After it, most moves
 are independence proposals from a Student t fitted to the burn-in's second half
 (dfdcal.fit.moves.LaplaceMove, 0.8), the rest DEMove (0.2): a two-stage adaptive sampler whose
 proposal is fixed once sampling starts, so the kept chain is a valid Markov chain. The sampler
@@ -33,8 +34,11 @@ from dfdcal.progress import Progress, report
 
 #: A chain shorter than this many autocorrelation times (after burn-in) is not converged.
 MIN_CHAIN_TAU = 50
-#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in (its second half fits the proposal).
+#: The first 1 / BURN_IN_DIVISOR of the chain is burn-in (its second half fits the
+#: proposal); at most WARMUP_STEPS when the walkers start in the bulk (a Laplace start that
+#: held: DE equilibrates within ~100 steps of it).
 BURN_IN_DIVISOR = 5
+WARMUP_STEPS = 200
 #: Convergence is checked every CHECK_EVERY steps after burn-in (each check is one
 #: autocorrelation estimate, cheap beside the steps).
 CHECK_EVERY = 100
@@ -97,7 +101,8 @@ def _laplace_start(target, centre, step, lo, hi, n_walkers, rng):
     finite target; a tight ball of Hessian steps instead where that approximation does not
     hold at the centre (the draws fall START_MISMATCH x further in ln p than a Gaussian's
     START_COV_SCALE d / 2: a misfit family whose offset-marginalized mode is far from the
-    profiled MAP). The ensemble then expands during burn-in."""
+    profiled MAP). The ensemble then expands during burn-in. Returns (walkers, whether the
+    Laplace start held)."""
     try:
         cov = laplace_covariance(lambda x: -target(x), centre, step, lo, hi)
     except np.linalg.LinAlgError:
@@ -107,12 +112,13 @@ def _laplace_start(target, centre, step, lo, hi, n_walkers, rng):
         drop = target(centre[None])[0] - target(x)
         if not np.mean(drop[np.isfinite(drop)]) < START_MISMATCH * START_COV_SCALE * len(centre) / 2:
             cov = None
-    cov = np.diag(step**2) if cov is None else cov
+    held = cov is not None
+    cov = cov if held else np.diag(step**2)
     start = np.empty((0, len(centre)))
     while len(start) < n_walkers:
         x = rng.multivariate_normal(centre, START_COV_SCALE * cov, size=n_walkers)
         start = np.vstack([start, x[np.isfinite(target(x))]])
-    return start[:n_walkers]
+    return start[:n_walkers], held
 
 
 def _autocorr_time(chain):
@@ -122,7 +128,8 @@ def _autocorr_time(chain):
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        tau = np.asarray(emcee.autocorr.integrated_time(chain, quiet=True), float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tau = np.asarray(emcee.autocorr.integrated_time(chain, quiet=True), float)
     finally:
         log.setLevel(level)
     # a walker that never moved has no autocorrelation (0 / 0): no independent draw at all
@@ -160,8 +167,9 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside)
     d = len(centre)
     n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
-    p0 = _laplace_start(target, centre, step, lo, hi, n_walkers, rng)
+    p0, held = _laplace_start(target, centre, step, lo, hi, n_walkers, rng)
     burn = max(1, n_steps // BURN_IN_DIVISOR)
+    burn = min(burn, WARMUP_STEPS) if held else burn
     warm = _sampler(n_walkers, d, target, MOVE_WEIGHTS, None, seed)
     what = f"emcee {lik.family.name}"
     for k, _ in enumerate(warm.sample(p0, iterations=burn), 1):
