@@ -42,6 +42,8 @@ LOCAL_INITIAL_STEP = 0.02
 #: The whitened polish searches z in [-50, 50]^d (Hessian sd units), first step one sd.
 WHITENED_BOUND = 50.0
 WHITENED_INITIAL_STEP = 1.0
+#: Whitened polishes of :func:`local_mode`: the second starts near the minimum.
+MODE_ROUNDS = 2
 #: Objective outside the prior box: a large finite value keeps the bounded local methods stable.
 OUTSIDE_BOX = 1e30
 #: Rounds of (local polish, offset refinement) after the first.
@@ -175,17 +177,23 @@ def _along_ridge(single, u):
     return (v if r.fun < single(u) else u), r.nfev
 
 
-def _whitened_polish(objective, single, u, local_algorithm, seed):
+def _whitened_polish(objective, single, u, local_algorithm, seed, indefinite=False):
     """Local run in z with u = u0 + W z, W W^T = H^-1 (the Laplace covariance,
     :func:`laplace_covariance`): the identified combinations are ~1e4 times sharper than
     the prior-only ln F direction, a conditioning on which derivative-free local methods
-    otherwise stop early. Returns (u, evaluations)."""
+    otherwise stop early. Where H is not positive definite (on a prior bound, or far from
+    the minimum) u is returned unchanged, or with ``indefinite`` whitened by the diagonal
+    |H_ii| alone. Returns (u, evaluations)."""
     dim = len(u)
     evals = 8 * dim * dim                        # two Hessians
+    step = np.full(dim, HESSIAN_STEP)
     try:
-        cov = laplace_covariance(objective, u, np.full(dim, HESSIAN_STEP), 0.0, 1.0)
-    except np.linalg.LinAlgError:                # on a prior bound
-        return u, evals
+        cov = laplace_covariance(objective, u, step, 0.0, 1.0)
+    except np.linalg.LinAlgError:
+        if not indefinite:
+            return u, evals
+        d = np.abs(np.diag(hessian(objective, u, LAPLACE_COARSE_STEPS * step)))
+        cov = np.diag(1.0 / np.clip(d, 1e-300, None))
     lam, V = np.linalg.eigh(cov)
     W = V * np.sqrt(np.clip(lam, EIGEN_FLOOR_REL * max(lam.max(), 1e-300), None))
     z, n = _nlopt_run(local_algorithm, lambda z: single(u + W @ z), np.zeros(dim), dim,
@@ -194,6 +202,23 @@ def _whitened_polish(objective, single, u, local_algorithm, seed):
     if single(u + W @ z) < single(u):
         return u + W @ z, evals + n
     return u, evals + n
+
+
+def local_mode(fun, x0, lo, hi, seed=0, local_algorithm="LN_BOBYQA", rounds=MODE_ROUNDS):
+    """A local minimum of ``fun`` (vectorized over rows, may be inf outside the box) near x0
+    inside the box (lo, hi): ``rounds`` whitened polishes in box units (each whitened by the
+    Laplace covariance at its start, the first being far from the minimum)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    span = hi - lo
+
+    def objective(U):
+        return np.minimum(fun(lo + np.atleast_2d(U) * span), OUTSIDE_BOX)
+
+    single = lambda u: objective(u[None])[0]                               # noqa: E731
+    u = (np.asarray(x0, float) - lo) / span
+    for _ in range(rounds):
+        u = _whitened_polish(objective, single, u, local_algorithm, seed, indefinite=True)[0]
+    return lo + u * span
 
 
 def _sign_starts(single, u, prior, local_algorithm, seed):

@@ -2,7 +2,8 @@
 
 Sampled in the identified coordinates of dfdcal.fit.identified plus ln s, with the per-edge
 offsets integrated out (:meth:`dfdcal.fit.likelihood.Likelihood.marginalize_shifts`). Walkers
-start from the Laplace approximation at the MAP (:func:`dfdcal.fit.optimize.laplace_covariance`)
+start from the Laplace approximation (:func:`dfdcal.fit.optimize.laplace_covariance`) at the
+mode of the sampled density, found from the MAP (:func:`dfdcal.fit.optimize.local_mode`),
 where it holds. Burn-in (the first fifth, at most WARMUP_STEPS after a Laplace start):
 differential evolution (DEMove 0.8, ter Braak 2006) and its snooker update (DESnookerMove
 0.2, ter Braak & Vrugt 2008). After it, most moves
@@ -28,7 +29,7 @@ import numpy as np
 from dfdcal.fit.identified import from_identified, identified_box, log_jacobian, to_identified
 from dfdcal.fit.likelihood import Likelihood
 from dfdcal.fit.moves import LaplaceMove
-from dfdcal.fit.optimize import HESSIAN_STEP, MapResult, laplace_covariance
+from dfdcal.fit.optimize import HESSIAN_STEP, MapResult, laplace_covariance, local_mode
 from dfdcal.fit.prior import LOG_NOISE_BOUNDS
 from dfdcal.progress import Progress, report
 
@@ -165,6 +166,10 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     step = HESSIAN_STEP * (hi - lo)
     inside = START_INSIDE_STEPS * step
     centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside)
+    # the mode of the sampled (offset-marginalized) density: next to the profiled MAP when the
+    # family fits, far from it when it does not (the offsets then absorb part of the misfit)
+    centre = np.clip(local_mode(lambda x: -target(x), centre, lo, hi, seed), lo + inside,
+                     hi - inside)
     d = len(centre)
     n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
     p0, held = _laplace_start(target, centre, step, lo, hi, n_walkers, rng)
