@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import emcee
 import numpy as np
+from scipy.stats import chi2
 
 from dfdcal.fit.identified import from_identified, identified_box, log_jacobian, to_identified
 from dfdcal.fit.likelihood import Likelihood
@@ -54,6 +55,11 @@ START_COV_SCALE = 0.25
 #: The Laplace start is used only if its draws drop ln p by less than this many times what a
 #: Gaussian would (mean START_COV_SCALE d / 2); within it the walkers are in the bulk.
 START_MISMATCH = 10.0
+#: Walkers start at the mode of the sampled density instead of the MAP only if the MAP lies
+#: outside the mode's MODE_LEVEL region under a Gaussian (ln p lower by chi2_d(level) / 2):
+#: within it the MAP is as good a start, and a polish along a flat, prior-bounded direction
+#: would only push the start to a bound.
+MODE_LEVEL = 0.95
 #: A MAP on a bound (e.g. no residual blur, sigma0 = 0) starts this many Hessian steps inside.
 START_INSIDE_STEPS = 3
 #: emcee moves and their weights during burn-in: DE explores the correlated ridge, the
@@ -168,9 +174,12 @@ def sample_posterior(lik: Likelihood, mp: MapResult, n_walkers=16, n_steps=2500,
     centre = np.clip(np.append(to_identified(mp.theta), mp.log_s), lo + inside, hi - inside)
     # the mode of the sampled (offset-marginalized) density: next to the profiled MAP when the
     # family fits, far from it when it does not (the offsets then absorb part of the misfit)
-    centre = np.clip(local_mode(lambda x: -target(x), centre, lo, hi, seed), lo + inside,
-                     hi - inside)
+    mode = np.clip(local_mode(lambda x: -target(x), centre, lo, hi, seed), lo + inside,
+                   hi - inside)
+    gain = np.diff(target(np.array([centre, mode])))[0]
     d = len(centre)
+    if gain > 0.5 * chi2.ppf(MODE_LEVEL, d):     # the MAP lies outside the mode's bulk
+        centre = mode
     n_walkers = max(int(n_walkers), 2 * d + 2)      # emcee's ensemble moves want > 2 d walkers
     p0, held = _laplace_start(target, centre, step, lo, hi, n_walkers, rng)
     burn = max(1, n_steps // BURN_IN_DIVISOR)
