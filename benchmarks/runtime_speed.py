@@ -275,8 +275,10 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         f"a time on both threads takes {1e3 * fast_cpu:.0f} ms of CPU and "
         f"{1e3 * rows['fast'][0]:.0f} ms of wall time here (latency). The throughput figure "
         f"is the one that "
-        f"{'meets' if 2 / batch_cpu >= target else 'does NOT meet'} the target; the wall "
-        f"times of this run are inflated by the other jobs (load above 2).",
+        f"{'meets' if 2 / batch_cpu >= target else 'does NOT meet'} the target"
+        + (("; the wall times of this run are inflated by the other jobs (load above 2)."
+           if max(r[-1] for r in rows.values() if len(r) > 3) > 2 else
+           " (the machine was otherwise idle: load at most 2).")),
         "",
         f"Speed-up of the fast mode (one map): **{rows['exact'][0] / rows['fast'][0]:.1f}x** "
         f"over the exact mode, **{rows['plain'][0] / rows['fast'][0]:.1f}x** over the plain "
