@@ -328,6 +328,19 @@ def _commands(kind: str, path: str, deep: bool = False) -> list:
     return cmds
 
 
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process image (MiB): VmHWM of /proc/self/status where
+    there is one -- getrusage's ru_maxrss is carried over fork and exec from the parent (a
+    test session that grew large would make every worker look large) -- else ru_maxrss."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def worker() -> None:
     """Read cases (JSON lines: kind, path) from stdin, print one JSON result line each."""
     import dfdcal.cli  # noqa: F401 - imported once, before the first case
@@ -344,8 +357,7 @@ def worker() -> None:
             if "MemoryError" in msg:
                 outcome = "memory"
             results.append({"command": label, "outcome": outcome, "message": msg[:1000]})
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(json.dumps({"results": results, "max_rss_mb": rss}), flush=True)
+        print(json.dumps({"results": results, "max_rss_mb": _peak_rss_mb()}), flush=True)
 
 
 # --------------------------------------------------------------------------- runner

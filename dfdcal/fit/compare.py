@@ -160,8 +160,9 @@ def family_score(lik: Likelihood, mp: MapResult, n_draws: int = LOO_DRAWS,
     ll, log_w = ll[fin], (log_prior + ll.sum(axis=1) - log_q)[fin]
     elpd, k = np.empty(len(groups)), np.empty(len(groups))
     for j in range(len(groups)):
-        try:
-            lw, k[j] = array_stats.psislw(log_w - ll[:, j], r_eff=1.0)
+        try:    # degenerate weights give NaN k (refitted below), quietly
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                lw, k[j] = array_stats.psislw(log_w - ll[:, j], r_eff=1.0)
             elpd[j] = logsumexp(lw + ll[:, j])
         except ValueError:      # too few finite draws to fit the Pareto tail: refit it
             k[j] = elpd[j] = np.nan
