@@ -188,8 +188,10 @@ def compare(candidates: list[Candidate], n_points: int) -> tuple[list[dict], str
     Rows carry the grouped LOO (elpd_loo, its standard error over groups se_elpd_loo,
     delta_elpd = elpd - best, se_delta_elpd of the paired group differences as in Vehtari et
     al. 2017 eq. 24, max_pareto_k, n_refits) and the BIC diagnostics over ``n_points``
-    samples (bic, delta_bic); waic is left NaN (filled for the chosen family). ValueError if
-    the candidates were not scored on the same distances."""
+    samples (bic, delta_bic); waic is left NaN (filled for the chosen family). A candidate
+    whose score is NaN (its held-out density could not be evaluated) ranks last; if none has
+    a score, the lowest BIC is chosen. ValueError if the candidates were not scored on the
+    same distances."""
     scores = {c.name: c.score() for c in candidates}
     ref = next(iter(scores.values())).distances_m
     for name, s in scores.items():
@@ -206,13 +208,16 @@ def compare(candidates: list[Candidate], n_points: int) -> tuple[list[dict], str
                      else np.nan,
                      "n_refits": int(np.sum(s.refitted)), "loo_method": s.method,
                      "elpd_by_distance": s.elpd})
-    best = max(rows, key=lambda r: r["elpd_loo"])
+    # a model whose held-out density could not be evaluated (NaN) ranks last
+    best = max(rows, key=lambda r: r["elpd_loo"] if np.isfinite(r["elpd_loo"]) else -np.inf)
     best_bic = min(r["bic"] for r in rows)
     for r in rows:
         diff = r["elpd_by_distance"] - best["elpd_by_distance"]
         r["delta_elpd"] = float(np.sum(diff))
         r["se_delta_elpd"] = float(np.sqrt(len(diff)) * np.std(diff, ddof=1))
         r["delta_bic"] = r["bic"] - best_bic
+    if not np.isfinite(best["elpd_loo"]):     # none could be scored: the BIC decides
+        return rows, min(rows, key=lambda r: r["bic"])["family"]
     ties = [r for r in rows if r["delta_elpd"] >= -ELPD_TIE_NATS]
     return rows, min(ties, key=lambda r: (r["n_params"], -r["elpd_loo"]))["family"]
 

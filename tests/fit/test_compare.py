@@ -1,6 +1,8 @@
 """Model choice (dfdcal.fit.compare): the leave-one-distance-out LOO picks the generating
 family, its PSIS estimate agrees with exact refits, and any scored model can join."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from _fit_sets import DISTANCES, TRUE_CAM, small_set
@@ -71,3 +73,13 @@ def test_any_model_with_a_per_distance_score_joins_the_choice():
     assert best == "a"
     with pytest.raises(ValueError, match="other calibration distances"):
         compare([_fixed("a", 5, 0.0), _fixed("b", 5, 0.0, DISTANCES[:-1])], n_points=1000)
+
+
+def test_a_model_without_a_held_out_score_ranks_last():
+    """A NaN held-out density (a refit that failed) never wins and never empties the choice;
+    a lone unscored model is still returned (a user-chosen family must fit)."""
+    rows, best = compare([_fixed("a", 5, np.nan), _fixed("b", 7, -3.0)], n_points=1000)
+    assert best == "b"
+    unscored = dataclasses.replace(_fixed("a", 5, np.nan), log_like=-10.0)
+    _, best = compare([unscored], n_points=1000)
+    assert best == "a"
