@@ -277,7 +277,7 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         f"is the one that "
         f"{'meets' if 2 / batch_cpu >= target else 'does NOT meet'} the target"
         + (("; the wall times of this run are inflated by the other jobs (load above 2)."
-           if max(r[-1] for r in rows.values() if len(r) > 3) > 2 else
+           if max(r[3] for r in rows.values()) > 2 else
            " (the machine was otherwise idle: load at most 2).")),
         "",
         f"Speed-up of the fast mode (one map): **{rows['exact'][0] / rows['fast'][0]:.1f}x** "
