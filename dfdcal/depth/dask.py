@@ -28,7 +28,7 @@ import dask.array as da
 import dask.bag as db
 import numpy as np
 
-from dfdcal.depth import runtime
+from dfdcal.depth import placement, runtime
 from dfdcal.depth.batch import INVERSE_FILTER, EstimatorCache, Outputs, process_pair
 from dfdcal.depth.run import FrameReader, frame_reader
 
@@ -42,15 +42,17 @@ TASK_THREADS = 1
 
 
 def overlap_depth(table, method: str | None = None, window: int | None = None,
-                  recentre: bool = True) -> int:
+                  recentre: bool = True, place: bool = True) -> int:
     """Overlap in pixels on each inner tile side: N // 2 + k (half the window N, plus the
     support k of the kernels the method convolves image 1 with), plus, with ``recentre``,
-    half the extrapolation base b N of ``runtime.recentre_index``: a border pixel's depth
-    is extrapolated from the estimate up to ~ N / 2 + b N pixels in, which an edge tile
-    (its chunk and its overlap, each >= this depth) then holds with its whole window."""
+    half the extrapolation base b N of ``runtime.recentre_index`` (a border pixel's depth
+    is extrapolated from the estimate up to ~ N / 2 + b N pixels in, which an edge tile,
+    its chunk and its overlap each >= this depth, then holds with its whole window), plus,
+    with ``place``, the reach of the placement's gradients (``placement.reach``)."""
     method = method or runtime.DEFAULT_COST_METHOD
     n = int(window if window is not None else runtime.default_window(table, method))
     extra = int(np.ceil(runtime.RECENTRE_BASE_PER_WINDOW * n / 2)) if recentre else 0
+    extra += placement.reach(n) if place else 0
     return n // 2 + table.kernels(method)[0].shape[-1] + extra
 
 
@@ -77,7 +79,7 @@ def _block(b1, b2, cache: EstimatorCache, fields, dtype, field, starts, depth,
     loc = block_info[0]["chunk-location"]
     r0, c0 = (s[i] - (depth if i > 0 else 0) for s, i in zip(starts, loc))
     tile = field.at(slice(r0, r0 + b1.shape[0]), slice(c0, c0 + b1.shape[1]))
-    r = _limited(lambda: cache.estimate(b1, b2, gain_field=tile))
+    r = _limited(lambda: cache.estimate(b1, b2, gain_field=tile, origin=(r0, c0)))
     return np.stack([np.asarray(getattr(r, f), dtype=dtype) for f in fields])
 
 
@@ -117,7 +119,8 @@ def depth_map_dask(table, image1, image2, chunks=DEFAULT_CHUNK, method: str | No
               for i in (image1, image2))
     if a1.ndim != 2 or a1.shape != a2.shape:
         raise ValueError(f"images must be 2-D and of the same shape, got {a1.shape} and {a2.shape}")
-    d = overlap_depth(table, method, window, options.get("recentre", True))
+    d = overlap_depth(table, method, window, options.get("recentre", True),
+                      options.get("place", True))
     grid = tuple(da.overlap.ensure_minimum_chunksize(d, c) for c in a1.chunks)
     a1, a2 = a1.rechunk(grid), a2.rechunk(grid)
     depth = {0: d, 1: d}

@@ -1681,14 +1681,19 @@ def _fft_kw(threads: int | None, overwrite: bool = False) -> dict:
     return {"workers": threads or -1, **({"overwrite_x": True} if overwrite else {})}
 
 
-def _fast_module():
-    """dfdcal/depth/fast.py, or fast.py beside a vendored copy of this file."""
-    name = f"{__package__}.fast" if __package__ else "fast"   # vendored: fast.py beside it
+def _sibling(module: str, needed_for: str):
+    """dfdcal/depth/<module>.py, or <module>.py beside a vendored copy of this file."""
+    name = f"{__package__}.{module}" if __package__ else module   # vendored: beside it
     try:
         return importlib.import_module(name)
     except ImportError as e:
-        raise ImportError("mode='fast' needs fast.py (dfdcal/depth/fast.py) beside this "
-                          "file; copy it too, or use mode='exact'") from e
+        raise ImportError(f"{needed_for} needs {module}.py (dfdcal/depth/{module}.py) beside "
+                          "this file; copy it too") from e
+
+
+def _fast_module():
+    """dfdcal/depth/fast.py (mode='fast')."""
+    return _sibling("fast", "mode='fast'")
 
 
 class DepthEstimator:
@@ -1714,6 +1719,9 @@ class DepthEstimator:
         DEFAULT_GAIN_DEGREE; 0 = the per-window gain alone.
     recentre : bool
         Depth of partial windows moved to their pixels (``recentre_index``); default True.
+    place : bool
+        Each window's estimate moved from the sensitivity-weighted centre of its region to
+        the region's centre (dfdcal/depth/placement.py); default True.
     """
 
     def __init__(self, table: Table, shape, method: str | None = None, window: int | None = None,
@@ -1722,7 +1730,7 @@ class DepthEstimator:
                  tile: int | None = None, threads: int | None = None,
                  rank_tol: float | None = None, stride: int | None = None,
                  basis_tol: float | None = None, gain_degree: int = DEFAULT_GAIN_DEGREE,
-                 recentre: bool = True):
+                 recentre: bool = True, place: bool = True):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         self.table, self.mode = table, mode
@@ -1739,6 +1747,11 @@ class DepthEstimator:
         # a partial window's index variance is 1 / share times a whole one's (``_estimate``)
         self._sd_scale = 1.0 / np.sqrt(self._fraction)
         self._recentring = Recentring(self.shape, n, k) if self.recentre else None
+        self.place = bool(place)
+        self._placements = {}               # cell offset -> Placement (``_placement``)
+        self._placement_lock = threading.Lock()
+        if self.place:
+            self._placement((0, 0))
         self._noise = residual_noise(table.h1, table.h2, kern1, kern2,
                                      table.camera.expected_gain)
         if mode == "fast":
@@ -1765,17 +1778,35 @@ class DepthEstimator:
         self._conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
         self._conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
 
-    def estimate(self, image1, image2, progress=None, gain_field=None) -> DepthResult:
+    def estimate(self, image1, image2, progress=None, gain_field=None,
+                 origin=(0, 0)) -> DepthResult:
         """The DepthResult of one pair (``estimate_depth``); progress(done, total, "tiles")
-        after each tile (exact mode). ``gain_field``: the pair's brightness ratio [H, W]
-        (``GainField.at``) when it is known from a larger image (a tile); default fitted
-        to the pair (``fit_gain_field`` of degree ``gain_degree``)."""
+        after each tile (exact mode). For a tile of a larger image: ``gain_field``, the
+        pair's brightness ratio [H, W] (``GainField.at``) known from the whole image
+        (default: fitted to the pair, ``fit_gain_field`` of degree ``gain_degree``), and
+        ``origin``, the tile's first (row, column) in it, to which the placement's cells
+        are aligned (placement.py), so that tiles agree with the whole map."""
+        args = (image1, image2, progress, self._threads, gain_field, origin)
         if self.mode != "fast":
-            return self._estimate(image1, image2, progress, self._threads, gain_field)
+            return self._estimate(*args)
         # the whole map, not only the cost volume: the brightness field's and the outputs'
         # small matrix products would wake a multi-threaded BLAS too (_OneBlasThread)
         with _OneBlasThread():
-            return self._estimate(image1, image2, progress, self._threads, gain_field)
+            return self._estimate(*args)
+
+    def _placement(self, origin):
+        """The Placement (placement.py) whose cells are those of the image the pair is a tile
+        of, its first pixel at ``origin``: built once per cell offset."""
+        module = _sibling("placement", "place=True")
+        offset = tuple(-int(o) % module.CELL for o in origin)
+        with self._placement_lock:
+            if offset not in self._placements:
+                kern1, kern2 = self.table.kernels(self.method)
+                self._placements[offset] = module.Placement(
+                    kern1, kern2, self.shape, self.window, self._bounds,
+                    lambda x, s: _fft.rfft2(x, s, axes=(-2, -1)),
+                    lambda x, s: _fft.irfft2(x, s, axes=(-2, -1)), _fast_len, offset)
+            return self._placements[offset]
 
     def estimate_many(self, pairs, progress=None, total: int | None = None):
         """Yield the DepthResult of every (image1, image2) of ``pairs`` (any iterable, read
@@ -1804,7 +1835,8 @@ class DepthEstimator:
             while pending:
                 yield pending.popleft().result()
 
-    def _estimate(self, image1, image2, progress, threads: int, field=None) -> DepthResult:
+    def _estimate(self, image1, image2, progress, threads: int, field=None,
+                  origin=(0, 0)) -> DepthResult:
         i1, i2 = _check_images(image1, image2)
         if i1.shape != self.shape:
             raise ValueError(f"images are {i1.shape[1]}x{i1.shape[0]} pixels but this "
@@ -1828,6 +1860,10 @@ class DepthEstimator:
         # the share `fraction` of its samples, so its variance is 1 / fraction times larger.
         index_sd = np.multiply(out["index_sd"], self._sd_scale, out=out["index_sd"])
         index, index_sd = out["index"], np.minimum(index_sd, _max_index_sd(K), out=index_sd)
+        if self.place:
+            # each estimate moved to its region's centre (placement.py)
+            shift = self._placement(origin).shift(i1, i2, index, at_end)
+            index = np.where(at_end, index, np.clip(index - shift, 0.0, K - 1.0))
         if self._recentring is not None:
             # at a table end the index is saturated, not affine in position: kept as is
             index = np.where(at_end, index,
@@ -1919,7 +1955,7 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
                    tile: int | None = None, threads: int | None = None,
                    rank_tol: float | None = None, progress=None,
                    mode: str = "exact", gain_degree: int = DEFAULT_GAIN_DEGREE,
-                   recentre: bool = True) -> DepthResult:
+                   recentre: bool = True, place: bool = True) -> DepthResult:
     """Depth from two linear images by searching the table for the minimum of eq. (72).
 
     One pair: ``DepthEstimator(table, image1.shape, method, window, mode, ...).estimate``.
@@ -1959,13 +1995,16 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         Degree of the brightness-ratio field (``GainField``); 0 = per-window gain only.
     recentre : bool
         Move partial windows' depth to their pixels (``recentre_index``).
+    place : bool
+        Move each window's estimate to its region's centre (placement.py).
     """
     shape = np.shape(image1)
     if len(shape) != 2 or np.shape(image2) != shape:
         _check_images(image1, image2)
     est = DepthEstimator(table, shape, method, window, mode, threshold=threshold,
                          contrast=contrast, sharpness=sharpness, tile=tile, threads=threads,
-                         rank_tol=rank_tol, gain_degree=gain_degree, recentre=recentre)
+                         rank_tol=rank_tol, gain_degree=gain_degree, recentre=recentre,
+                         place=place)
     return est.estimate(image1, image2, progress)
 
 

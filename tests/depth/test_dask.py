@@ -9,6 +9,7 @@ import pytest
 dask = pytest.importorskip("dask")
 
 import dfdcal.depth.batch as batch  # noqa: E402
+import dfdcal.depth.placement as placement  # noqa: E402
 import dfdcal.depth.runtime as runtime  # noqa: E402
 from dfdcal.depth.dask import depth_bag, depth_map_dask, overlap_depth  # noqa: E402
 from dfdcal.io.depthmaps import read_map  # noqa: E402
@@ -30,7 +31,7 @@ def table(tmp_path_factory):
 def pair():
     # a realistic simulated pair (textured slanted sheet, sensor noise, vignetting), larger
     # than several tiles so every tile has inner edges
-    return T.slanted_pair(shape=(200, 260), seed=3)
+    return T.slanted_pair(shape=(240, 300), seed=3)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def other_camera(tmp_path_factory):
     lens = ThinLens(Camera(0.025, 0.6, 4e-6, (2.8, 1.8)), sigma_px=0.5)
     path = tmp_path_factory.mktemp("t2") / "table.h5"
     tableio.write_table(path, h3.build_table(lens, 0.555, 0.58, entries=12))
-    shape = (150, 260)
+    shape = (200, 300)
     depth = simulate.slanted_plane_depth(shape, 0.577, 0.558)
     tex = simulate.text_texture(shape, seed=5, letter_px=20)
     i1, i2 = simulate.simulate_pair(tex, depth, lens, simulate.Sensor(), np.random.default_rng(5),
@@ -55,9 +56,9 @@ def other_camera(tmp_path_factory):
 
 
 @pytest.mark.parametrize("camera,scheduler,method,window,chunks", [
-    ("reference", "synchronous", "equalize", None, (100, 80)),  # default window 1.5 m
+    ("reference", "synchronous", "equalize", None, (120, 110)),  # default window 1.5 m
     ("reference", "threads", "ratio", 44, (70, 96)),   # even window: centred half a pixel up-left
-    ("other", "threads", "equalize", None, (40, 57)),  # chunks < the 58 px overlap: merged
+    ("other", "threads", "equalize", None, (45, 57)),  # chunks < the overlap: merged
 ])
 def test_tiles_agree_with_the_untiled_map(request, camera, scheduler, method, window, chunks):
     if camera == "reference":
@@ -79,12 +80,15 @@ def test_tiles_agree_with_the_untiled_map(request, camera, scheduler, method, wi
 
 
 def test_overlap_is_half_the_window_plus_the_kernel(table):
-    """... plus half the border extrapolation's base (N) when partial windows are re-centred."""
+    """... plus half the border extrapolation's base (N) when partial windows are re-centred,
+    plus the reach of the placement's gradients when estimates are placed."""
     k3, m = table.h3.shape[-1], table.h1.shape[-1]
-    assert overlap_depth(table, "ratio", 44, recentre=False) == 22 + k3
-    assert overlap_depth(table, "ratio", 44) == 22 + k3 + 22
+    bare = dict(recentre=False, place=False)
+    assert overlap_depth(table, "ratio", 44, **bare) == 22 + k3
+    assert overlap_depth(table, "ratio", 44, place=False) == 22 + k3 + 22
+    assert overlap_depth(table, "ratio", 44) == 22 + k3 + 22 + placement.reach(44)
     n = runtime.default_window(table, "equalize")
-    assert overlap_depth(table, "equalize", recentre=False) == n // 2 + m
+    assert overlap_depth(table, "equalize", **bare) == n // 2 + m
 
 
 def test_tasks_run_with_one_thread_each(table, pair, monkeypatch):
@@ -106,7 +110,7 @@ def test_tasks_run_with_one_thread_each(table, pair, monkeypatch):
     monkeypatch.setattr(batch, "make_estimator", Recorder)
     i1, i2, _ = pair
     with dask.config.set(scheduler="threads", num_workers=2):
-        depth_map_dask(table, i1, i2, chunks=(100, 130))["depth"].compute()
+        depth_map_dask(table, i1, i2, chunks=(120, 150))["depth"].compute()
     assert len(seen) == 4
     assert all(threads == 1 for threads, _ in seen)
     assert all(pools and max(pools) == 1 for _, pools in seen), seen

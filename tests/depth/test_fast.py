@@ -103,13 +103,15 @@ def test_estimator_is_reusable_and_checks_the_image_size(reference_table):
 
 
 def test_fast_mode_works_vendored_with_fast_py(tmp_path):
-    """runtime.py and fast.py copied out of the package run the fast mode without dfdcal;
-    runtime.py alone says what is missing."""
+    """runtime.py, placement.py and fast.py copied out of the package run the fast mode
+    without dfdcal; without fast.py the runtime says what is missing."""
     import shutil
     import subprocess
     import sys
+    from pathlib import Path
     table = T.write(tmp_path / "table.h5")
     shutil.copy(runtime.__file__, tmp_path / "dfd_runtime.py")
+    shutil.copy(Path(runtime.__file__).parent / "placement.py", tmp_path / "placement.py")
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import numpy as np, dfd_runtime as r; "
             "t = r.load_table(sys.argv[2]); rng = np.random.default_rng(0); "
             "i = rng.random((60, 70)); "

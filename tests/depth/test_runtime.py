@@ -75,8 +75,9 @@ def test_runtime_without_scipy_gives_the_same_depth(tmp_path, table_path, slante
     i1, i2, _ = slanted
     np.save(tmp_path / "i1.npy", i1[:60, :80])
     np.save(tmp_path / "i2.npy", i2[:60, :80])
+    for module in ("fast.py", "placement.py"):
+        shutil.copy(RUNTIME_PY.parent / module, tmp_path / module)
     shutil.copy(RUNTIME_PY, tmp_path / "dfd_runtime.py")
-    shutil.copy(RUNTIME_PY.parent / "fast.py", tmp_path / "fast.py")
     code = ("import sys; sys.modules['scipy'] = sys.modules['threadpoolctl'] = None; "
             "sys.path.insert(0, sys.argv[1]); "
             "import numpy as np, dfd_runtime as r; assert r._fft is np.fft; "
@@ -437,8 +438,10 @@ def test_recentre_removes_the_off_centre_bias_of_border_windows(table):
     cy, cx = (np.rint((lo + hi - 1) / 2 + k // 2).astype(int) for lo, hi in ((ly, hy), (lx, hx)))
     at_centre = truth[np.ix_(cy, cx)]
     rms = lambda d, t, m: np.sqrt(np.mean(((d - t) / t)[m] ** 2))  # noqa: E731
-    plain = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, recentre=False)
-    moved = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    # the re-centring alone (the placement's moves, tested in test_placement.py, are not
+    # among the windows' own errors that the bound amplifies)
+    plain = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, recentre=False, place=False)
+    moved = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, place=False)
     kept = plain.partial & np.isfinite(plain.depth)
     own = rms(plain.depth, at_centre, kept)
     assert rms(moved.depth, truth, kept) < 1.5 * own < rms(plain.depth, truth, kept)

@@ -1,0 +1,268 @@
+"""Where a window measures depth: the sensitivity-weighted centre of its compared region.
+
+Stand-alone (numpy only; the FFT functions are passed in), used by ``runtime.DepthEstimator``
+in both modes; vendor it beside runtime.py.
+
+A window's estimate is the entry at which its cost (Ens & Lawrence 1993, eq. 72, and its
+blur-equalization form) is least. The cost is the window sum of the squared residual
+r_e(x) = (i1 (x) kern1_e)(x) - g (i2 (x) kern2_e)(x) (g the window's gain). On a surface whose
+entry e(x) varies across the window, r_e(x) ~ J_e(x) (e - e(x)) to first order, with
+J_e = d r_e / d e the residual's sensitivity to the entry (Gauss-Newton; Nocedal & Wright,
+Numerical Optimization, 2nd ed., sec. 10.3), so the window's least-squares estimate is the
+sensitivity-weighted mean
+
+    e_hat(p) = sum_x w(x) e(x) / sum_x w(x),   w = J_e^2,
+
+which for e(x) affine across the window is e at the weighted centre
+c(p) = sum_x w(x) x / sum_x w(x). Texture of uneven contrast (an alphabet, a natural scene)
+puts c(p) pixels away from the region's centre c_0(p), and on a slant the estimate belongs
+to c(p), not to p. ``Placement.shift`` returns the move grad e . (c(p) - c_0(p)) that takes
+each estimate back to c_0(p); runtime's ``Recentring`` then takes a partial window's c_0(p)
+to its pixel. Measured on the true-PSF tables of the lens variants (docs/runtime-accuracy.md):
+the whole windows' rms on a slanted 1/f texture falls from ~0.12 to ~0.02 % of distance.
+
+The weights are needed only as sums over regions, so they are computed on cells of
+``CELL`` x ``CELL`` pixels: the images' cell means convolved with the cell sums of the
+derivative kernels (d kern / d e by central differences of the table's entries), at every
+``ENTRY_SPACING``-th entry, their region sums read from cumulative sums, linear in the entry
+between those, at the cell centres. The gradient of the index map is taken over
+``GRADIENT_BASELINE_PER_WINDOW`` N with the minmod limiter (the one-sided difference of
+smaller magnitude, zero where they disagree in sign; Roe 1986, Ann. Rev. Fluid Mech. 18,
+337): on a smooth surface the slope, across an occlusion the flat side's, so a window that
+straddles a step is not moved along it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Cell side (pixels) of the weights' sums. The sensitivity J lies in the band where the
+#: kernels change with depth, below ~1 / (blur diameter); the cell means keep it for blurs
+#: down to a few pixels, and the centres move by less than a cell between neighbouring
+#: pixels (a window sheds one column of N per pixel).
+CELL = 3
+#: Entries between the ones whose weights are computed (linear between them): the
+#: kernels' band moves smoothly with depth. Measured (lens sa+0.5, 64 entries, whole
+#: windows): spacings of 8 / 16 / 32 gave 0.015 / 0.015 / 0.039 % rms on the slanted sheet.
+ENTRY_SPACING = 12
+#: Baseline of the index map's gradient over the window side N: the map is an average over
+#: N x N windows, smooth on that scale, and its noise divided by the baseline stays small.
+GRADIENT_BASELINE_PER_WINDOW = 0.25
+#: Passes of the gradient: the first is taken from the estimates as placed by the windows
+#: (their slope includes that of c(p) - c_0(p)), the second from the estimates moved by the
+#: first, which removes most of that (measured: 0.031 -> 0.023 % rms on a 1/f texture).
+GRADIENT_PASSES = 2
+#: Node spacing in cells of the moves (linear between nodes): c(p) - c_0(p) changes by a
+#: few columns of N per node.
+NODE_CELLS = 1
+
+
+def _base(window: int) -> int:
+    """The gradient's baseline in nodes for the window side N."""
+    return max(1, int(round(GRADIENT_BASELINE_PER_WINDOW * window / (CELL * NODE_CELLS))))
+
+
+def reach(window: int) -> int:
+    """Pixels beyond a pixel's compared region whose estimates its move depends on: the
+    gradient passes' baselines, the interpolation between nodes and the cell alignment."""
+    return (GRADIENT_PASSES * _base(window) + 2) * CELL * NODE_CELLS
+
+
+def _padded_side(k: int) -> int:
+    """The smallest odd multiple of CELL >= k: a kernel padded to it has its centre pixel at
+    the centre of its middle cell (the cell grid's centres are pixels CELL m + CELL // 2)."""
+    m = -(-k // CELL)
+    return CELL * (m + (m % 2 == 0))
+
+
+def _cell_sums(a: np.ndarray, cells: tuple[int, int]) -> np.ndarray:
+    """Sums of a [..., rows, cols] over CELL x CELL blocks from pixel 0 (the last partial
+    cells dropped): down the rows first (contiguous), then along them."""
+    ny, nx = cells
+    a = a[..., :ny * CELL, :nx * CELL]
+    rows = a.reshape(a.shape[:-2] + (ny, CELL, nx * CELL)).sum(axis=-2)
+    return rows.reshape(rows.shape[:-1] + (nx, CELL)).sum(axis=-1)
+
+
+def _derivatives(kern: np.ndarray, entries: np.ndarray) -> np.ndarray:
+    """d kern / d e [len(entries), k, k] by central differences (one-sided at the ends)."""
+    K = kern.shape[0]
+    lo, hi = np.maximum(entries - 1, 0), np.minimum(entries + 1, K - 1)
+    return (kern[hi] - kern[lo]) / (hi - lo)[:, None, None]
+
+
+def _region_rows(c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Sums over the rows [lo, hi) (image rows, fractional) of per-cell values ``c`` [n, ...]
+    (rows of cells, each uniform over its CELL rows): the cumulative sum at the cell
+    boundaries, read linearly between them."""
+    n = c.shape[0]
+    cum = np.concatenate([np.zeros((1,) + c.shape[1:]), np.cumsum(c, axis=0)])
+
+    def at(y):
+        b = np.clip(y / CELL, 0.0, n)
+        j = np.minimum(b.astype(np.intp), n - 1)
+        t = (b - j).reshape((-1,) + (1,) * (c.ndim - 1))
+        return cum[j] * (1.0 - t) + cum[j + 1] * t
+
+    return at(hi) - at(lo)
+
+
+def limited_gradient(v: np.ndarray, x: np.ndarray, base: int, axis: int) -> np.ndarray:
+    """Slope of v along ``axis`` (samples at the positions ``x``) over ``base`` samples: the
+    central difference, limited to twice each one-sided difference and zero where they
+    disagree in sign (monotonized central limiter, module docstring); one-sided within
+    ``base`` of the ends and beside NaN."""
+    v = np.moveaxis(np.asarray(v, dtype=float), axis, 0)
+    n = v.shape[0]
+    b = max(1, min(int(base), n - 1)) if n > 1 else 0
+    if b == 0:
+        return np.zeros_like(np.moveaxis(v, 0, axis))
+    x = np.asarray(x, dtype=float).reshape((-1,) + (1,) * (v.ndim - 1))
+    d = (v[b:] - v[:-b]) / (x[b:] - x[:-b])      # the slope over samples [i, i + b]
+    fwd = np.full_like(v, np.nan)
+    bwd = np.full_like(v, np.nan)
+    fwd[:-b], bwd[b:] = d, d
+    both = np.isfinite(fwd) & np.isfinite(bwd)
+    central = 0.5 * (fwd + bwd)
+    bound = 2.0 * np.minimum(np.abs(fwd), np.abs(bwd))
+    limited = np.where(fwd * bwd > 0, np.sign(central) * np.minimum(np.abs(central), bound), 0.0)
+    g = np.where(both, limited, np.where(np.isfinite(fwd), fwd, bwd))
+    return np.moveaxis(np.nan_to_num(g), 0, axis)
+
+
+class Placement:
+    """The sensitivity weights' region sums for one table, image shape, window N and kernel
+    side k (module docstring), computed once: the derivative kernels' spectra on the cell
+    grid, the nodes (every NODE_CELLS-th cell centre) and their compared regions in cells.
+
+    Parameters
+    ----------
+    kern1, kern2 : [K, k, k] arrays, kern2 None for ``ratio``
+        The kernels applied to image 1 and image 2 (runtime.Table.kernels).
+    shape : (H, W); window : N
+    bounds : ((lo, hi) rows, (lo, hi) cols)
+        Every pixel's compared region in convolution-domain rows (runtime.window_bounds).
+    rfft2, irfft2 : callables (x, shape): the 2-D real FFTs over the last two axes.
+    fast_len : callable n -> an FFT length >= n that is fast (default n).
+    offset : (row, column) of the first cell's first pixel (< CELL): a tile's cells aligned
+        to those of the image it is part of.
+    """
+
+    def __init__(self, kern1, kern2, shape, window: int, bounds, rfft2, irfft2,
+                 fast_len=lambda n: n, offset=(0, 0)):
+        K, k = kern1.shape[0], kern1.shape[-1]
+        self.K, self.shape = K, tuple(shape)
+        self.rfft2, self.irfft2 = rfft2, irfft2
+        self.offset = tuple(int(o) for o in offset)
+        self.cells = tuple(max(0, v - o) // CELL for v, o in zip(self.shape, self.offset))
+        self.entries = np.unique(np.append(np.arange(0, K, ENTRY_SPACING), K - 1))
+        side = _padded_side(k)
+        self.reach = side // CELL // 2              # cells of kernel support on each side
+        self.fft_shape = tuple(fast_len(c + 2 * self.reach) for c in self.cells)
+        pad = (side - k) // 2
+        self.spectra = [None if kern is None else rfft2(_cell_sums(
+            np.pad(_derivatives(kern, self.entries), ((0, 0), (pad, pad), (pad, pad))),
+            (side // CELL, side // CELL)), self.fft_shape)
+            for kern in (kern1, kern2)]
+        # Cell centres (pixel CELL m + CELL // 2); cells whose centre lies in the convolution
+        # domain hold a residual (window_bounds).
+        centres = [o + CELL * np.arange(c) + CELL // 2 for c, o in zip(self.cells, self.offset)]
+        self.coords = [c.astype(float) for c in centres]
+        self.domain = np.outer(*[((c >= k // 2) & (c < v - k // 2)) for c, v in
+                                 zip(centres, self.shape)]).astype(float)
+        # The nodes, their pixels and their regions in whole cells (rounded consistently for
+        # c and c_0, so the rounding cancels in c - c_0).
+        picks = [np.unique(np.append(np.arange(0, c, NODE_CELLS), c - 1)) for c in self.cells]
+        self.nodes = [c[p] for c, p in zip(centres, picks)]
+        self.regions = [tuple(np.clip(np.rint((b[n] + k // 2 - o) / CELL).astype(np.intp),
+                                      0, c) for b in (lo, hi))
+                        for (lo, hi), n, c, o in zip(bounds, self.nodes, self.cells,
+                                                     self.offset)]
+        self.base = _base(window)
+        ones = self._moments(self.domain[None])[0]                         # w = 1: c_0
+        self.area = ones[0]
+        self.centre0 = [_ratio(m, ones[0]) for m in ones[1:]]
+
+    def _weights(self, i1, i2) -> np.ndarray:
+        """w = J_e^2 [entries, cells] on the domain's cells, zero elsewhere."""
+        r = self.reach
+        spec = None
+        for image, kern in zip((i1, i2), self.spectra):
+            if kern is not None:
+                cells = _cell_sums(image[self.offset[0]:, self.offset[1]:], self.cells)
+                f = kern * self.rfft2(cells, self.fft_shape)
+                spec = f if spec is None else spec - f
+        J = self.irfft2(spec, self.fft_shape)[:, r:r + self.cells[0], r:r + self.cells[1]]
+        return J * J * self.domain
+
+    def _moments(self, w: np.ndarray) -> np.ndarray:
+        """Sums [entries, 3, ny, nx] of w, w y, w x (y, x the cells' centres in image pixels)
+        over the nodes' compared regions, separably: w and w x summed along the rows over
+        the nodes' column bounds, then those and y times the first down the columns over
+        their row bounds, each from cumulative sums (float64: a tile's sums round as the
+        whole image's)."""
+        cy, cx = self.coords
+        (ay, by), (ax, bx) = self.regions
+
+        def sums(m, axis, lo, hi):
+            shape = list(m.shape)
+            shape[axis] += 1
+            c = np.zeros(shape)
+            np.cumsum(m, axis=axis, out=c[(slice(None),) * axis + (slice(1, None),)])
+            return np.take(c, hi, axis=axis) - np.take(c, lo, axis=axis)
+
+        s, sx = (sums(m, 2, ax, bx) for m in (w, w * cx))               # [E, cells y, nx]
+        return np.stack([sums(m, 1, ay, by) for m in (s, s * cy[:, None], sx)], axis=1)
+
+    def centres_moved(self, i1, i2, index_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dy, dx) [nodes]: c(p) - c_0(p) in pixels at the nodes, for the windows' entries
+        ``index_nodes`` (fractional); 0 where a region holds no weight. ``i2`` is image 2
+        divided by the brightness field (runtime.GainField), as the cost sees it."""
+        m = self._moments(self._weights(i1, i2))                        # [E, 3, ny, nx]
+        e = np.clip(index_nodes, 0.0, self.K - 1.0)
+        j = np.clip(np.searchsorted(self.entries, e, side="right") - 1, 0,
+                    len(self.entries) - 2)
+        t = (e - self.entries[j]) / (self.entries[j + 1] - self.entries[j])
+        pick = lambda a: (np.take_along_axis(a, j[None], 0)[0] * (1.0 - t)  # noqa: E731
+                          + np.take_along_axis(a, (j + 1)[None], 0)[0] * t)
+        s, sy, sx = (pick(m[:, q]) for q in range(3))
+        ok = (s > 0) & (self.area > 0)
+        return tuple(np.where(ok, _ratio(a, s) - c0, 0.0)
+                     for a, c0 in ((sy, self.centre0[0]), (sx, self.centre0[1])))
+
+    def shift(self, i1, i2, index: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+        """[H, W] grad e . (c(p) - c_0(p)) in entries: subtracted from ``index`` it moves each
+        window's estimate to its region's centre c_0(p). ``fixed`` [H, W] (the table ends,
+        where the index is saturated, not affine in position) are neither moved nor used
+        for the gradient."""
+        ny, nx = self.nodes
+        if min(len(ny), len(nx), len(self.entries)) < 2:   # no slope to take
+            return np.zeros(self.shape)
+        e = index[np.ix_(ny, nx)]
+        dy, dx = self.centres_moved(i1, i2, e)
+        e = np.where(fixed[np.ix_(ny, nx)], np.nan, e)
+        move = np.zeros_like(e)
+        for _ in range(GRADIENT_PASSES):
+            at = e - move       # the estimates placed at the regions' centres so far
+            move = (limited_gradient(at, ny, self.base, 0) * dy
+                    + limited_gradient(at, nx, self.base, 1) * dx)
+        move = np.where(np.isfinite(e), move, 0.0)
+        return _to_pixels(move, self.nodes, self.shape)
+
+
+def _ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a / b where b > 0, else 0."""
+    ok = b > 0
+    return np.where(ok, a / np.where(ok, b, 1.0), 0.0)
+
+
+def _to_pixels(v: np.ndarray, centres, shape) -> np.ndarray:
+    """Values [cy, cx] at the cell centres -> [H, W] at every pixel (separable linear
+    interpolation, constant beyond the outermost centres)."""
+    for axis, (c, n) in enumerate(zip(centres, shape)):
+        p = np.arange(n, dtype=float)
+        j = np.clip(np.searchsorted(c, p, side="right") - 1, 0, len(c) - 2)
+        t = np.clip((p - c[j]) / (c[j + 1] - c[j]), 0.0, 1.0)
+        t = t[:, None] if axis == 0 else t[None, :]
+        v = np.take(v, j, axis=axis) * (1.0 - t) + np.take(v, j + 1, axis=axis) * t
+    return v
