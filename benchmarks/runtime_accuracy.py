@@ -21,7 +21,8 @@ largest window or its kernel support reaches across the step, is not scored):
 - the runtime at windows N = k + 2, 1.25 k, 1.5 k and 2 k (the compared region is the whole
   window): its pixels with a whole window (``full``), and every pixel with confidence >= t
   for t = 0.1, 0.15, 0.2, 0.3 (partial windows at the border included, their confidence scaled
-  by the share of the window they compare).
+  by the share of the window they compare); ``unplaced``: at the default threshold, each
+  window's estimate left where the texture puts it (``place=False``, dfdcal/depth/placement.py).
 
 Writes docs/runtime-accuracy.md.
 
@@ -116,13 +117,15 @@ def score_variant(name: str, entries: int = 64, seed: int = 0):
             r = runtime.estimate_depth(table, i1, i2, window=n, threshold=0.0)
             if n == k + 2:
                 o = runtime.estimate_depth(table, i1, i2, window=n, threshold=0.0,
-                                           gain_degree=0, recentre=False)
+                                           gain_degree=0, recentre=False, place=False)
                 rows.append((name, kind, "old", n, err(
                     np.where(old_valid & (o.confidence >= OLD_THRESHOLD), o.depth, np.nan))))
             rows.append((name, kind, "full", n, err(np.where(r.partial, np.nan, r.depth))))
             for t in THRESHOLDS:
                 rows.append((name, kind, f"t{t}", n,
                              err(np.where(r.confidence >= t, r.depth, np.nan))))
+            u = runtime.estimate_depth(table, i1, i2, window=n, place=False)
+            rows.append((name, kind, "unplaced", n, err(u.depth)))
             rows.append((name, kind, "plain", n, err(plain_depth(table, i1, i2, n))))
             print(name, kind, n, file=sys.stderr, flush=True)
     return rows, k
@@ -140,8 +143,10 @@ def report(results, seconds: float) -> str:
              "`plain` = a literal full-window cost (image 2 divided by the runtime's "
              "brightness field), whole windows only, no confidence; `full` = the runtime's "
              "pixels with a whole window; `t` = every pixel with confidence >= t, partial "
-             "windows at the border included.", ""]
-    labels = ["old", "plain", "full"] + [f"t{t}" for t in THRESHOLDS]
+             "windows at the border included; `unplaced` = the runtime at the default "
+             f"threshold {runtime.DEFAULT_THRESHOLD} without the placement of each window's "
+             "estimate at its region's centre (dfdcal/depth/placement.py).", ""]
+    labels = ["old", "plain", "unplaced", "full"] + [f"t{t}" for t in THRESHOLDS]
     for rows, k in results:
         name = rows[0][0]
         lines += [f"## {name} (h1/h2 {k}x{k})", "",

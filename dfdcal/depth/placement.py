@@ -52,20 +52,17 @@ GRADIENT_BASELINE_PER_WINDOW = 0.25
 #: (their slope includes that of c(p) - c_0(p)), the second from the estimates moved by the
 #: first, which removes most of that (measured: 0.031 -> 0.023 % rms on a 1/f texture).
 GRADIENT_PASSES = 2
-#: Node spacing in cells of the moves (linear between nodes): c(p) - c_0(p) changes by a
-#: few columns of N per node.
-NODE_CELLS = 1
 
 
 def _base(window: int) -> int:
-    """The gradient's baseline in nodes for the window side N."""
-    return max(1, int(round(GRADIENT_BASELINE_PER_WINDOW * window / (CELL * NODE_CELLS))))
+    """The gradient's baseline in cells for the window side N."""
+    return max(1, int(round(GRADIENT_BASELINE_PER_WINDOW * window / CELL)))
 
 
 def reach(window: int) -> int:
     """Pixels beyond a pixel's compared region whose estimates its move depends on: the
     gradient passes' baselines, the interpolation between nodes and the cell alignment."""
-    return (GRADIENT_PASSES * _base(window) + 2) * CELL * NODE_CELLS
+    return (GRADIENT_PASSES * _base(window) + 2) * CELL
 
 
 def _padded_side(k: int) -> int:
@@ -133,22 +130,20 @@ def limited_gradient(v: np.ndarray, x: np.ndarray, base: int, axis: int) -> np.n
 class Placement:
     """The sensitivity weights' region sums for one table, image shape, window N and kernel
     side k (module docstring), computed once: the derivative kernels' spectra on the cell
-    grid, the nodes (every NODE_CELLS-th cell centre) and their compared regions in cells.
+    grid, the cells' centres and their compared regions in cells.
 
     Parameters
     ----------
     kern1, kern2 : [K, k, k] arrays, kern2 None for ``ratio``
         The kernels applied to image 1 and image 2 (runtime.Table.kernels).
     shape : (H, W); window : N
-    bounds : ((lo, hi) rows, (lo, hi) cols)
-        Every pixel's compared region in convolution-domain rows (runtime.window_bounds).
     rfft2, irfft2 : callables (x, shape): the 2-D real FFTs over the last two axes.
     fast_len : callable n -> an FFT length >= n that is fast (default n).
     offset : (row, column) of the first cell's first pixel (< CELL): a tile's cells aligned
         to those of the image it is part of.
     """
 
-    def __init__(self, kern1, kern2, shape, window: int, bounds, rfft2, irfft2,
+    def __init__(self, kern1, kern2, shape, window: int, rfft2, irfft2,
                  fast_len=lambda n: n, offset=(0, 0)):
         K, k = kern1.shape[0], kern1.shape[-1]
         self.K, self.shape = K, tuple(shape)
@@ -170,14 +165,11 @@ class Placement:
         self.coords = [c.astype(float) for c in centres]
         self.domain = np.outer(*[((c >= k // 2) & (c < v - k // 2)) for c, v in
                                  zip(centres, self.shape)]).astype(float)
-        # The nodes, their pixels and their regions in whole cells (rounded consistently for
-        # c and c_0, so the rounding cancels in c - c_0).
-        picks = [np.unique(np.append(np.arange(0, c, NODE_CELLS), c - 1)) for c in self.cells]
-        self.nodes = [c[p] for c, p in zip(centres, picks)]
-        self.regions = [tuple(np.clip(np.rint((b[n] + k // 2 - o) / CELL).astype(np.intp),
-                                      0, c) for b in (lo, hi))
-                        for (lo, hi), n, c, o in zip(bounds, self.nodes, self.cells,
-                                                     self.offset)]
+        self.nodes = centres
+        # A cell centre's window in cells, [i + a, i + b) (the same for every cell; the
+        # domain's mask clips it as window_bounds does), rounded alike for c and c_0.
+        a = int(np.rint((CELL // 2 - window // 2) / CELL))
+        self.span = (a, int(np.rint((CELL // 2 - window // 2 + window) / CELL)))
         self.base = _base(window)
         ones = self._moments(self.domain[None])[0]                         # w = 1: c_0
         self.area = ones[0]
@@ -196,23 +188,13 @@ class Placement:
         return J * J * self.domain
 
     def _moments(self, w: np.ndarray) -> np.ndarray:
-        """Sums [entries, 3, ny, nx] of w, w y, w x (y, x the cells' centres in image pixels)
-        over the nodes' compared regions, separably: w and w x summed along the rows over
-        the nodes' column bounds, then those and y times the first down the columns over
-        their row bounds, each from cumulative sums (float64: a tile's sums round as the
-        whole image's)."""
+        """Sums [entries, 3, cy, cx] of w, w y, w x (y, x the cells' centres in image pixels)
+        over the cells' compared regions, separably: w and w x summed along the rows, then
+        those and y times the first down the columns, each a box sum from a cumulative sum
+        (float64: a tile's sums round as the whole image's)."""
         cy, cx = self.coords
-        (ay, by), (ax, bx) = self.regions
-
-        def sums(m, axis, lo, hi):
-            shape = list(m.shape)
-            shape[axis] += 1
-            c = np.zeros(shape)
-            np.cumsum(m, axis=axis, out=c[(slice(None),) * axis + (slice(1, None),)])
-            return np.take(c, hi, axis=axis) - np.take(c, lo, axis=axis)
-
-        s, sx = (sums(m, 2, ax, bx) for m in (w, w * cx))               # [E, cells y, nx]
-        return np.stack([sums(m, 1, ay, by) for m in (s, s * cy[:, None], sx)], axis=1)
+        s, sx = (_box(m, 2, self.span) for m in (w, w * cx))
+        return np.stack([_box(m, 1, self.span) for m in (s, s * cy[:, None], sx)], axis=1)
 
     def centres_moved(self, i1, i2, index_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dy, dx) [nodes]: c(p) - c_0(p) in pixels at the nodes, for the windows' entries
@@ -248,6 +230,18 @@ class Placement:
                     + limited_gradient(at, nx, self.base, 1) * dx)
         move = np.where(np.isfinite(e), move, 0.0)
         return _to_pixels(move, self.nodes, self.shape)
+
+
+def _box(m: np.ndarray, axis: int, span: tuple[int, int]) -> np.ndarray:
+    """Sums of m over [i + a, i + b) along ``axis`` for every i (zero beyond the ends)."""
+    a, b = span
+    n = m.shape[axis]
+    pad = [(0, 0)] * m.ndim
+    pad[axis] = (max(0, -a) + 1, max(0, b))
+    c = np.cumsum(np.pad(m, pad), axis=axis)
+    at = lambda j: c[(slice(None),) * axis + (slice(j + pad[axis][0] - 1,  # noqa: E731
+                                                    j + pad[axis][0] - 1 + n),)]
+    return at(b) - at(a)
 
 
 def _ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:

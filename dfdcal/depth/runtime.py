@@ -1803,7 +1803,7 @@ class DepthEstimator:
             if offset not in self._placements:
                 kern1, kern2 = self.table.kernels(self.method)
                 self._placements[offset] = module.Placement(
-                    kern1, kern2, self.shape, self.window, self._bounds,
+                    kern1, kern2, self.shape, self.window,
                     lambda x, s: _fft.rfft2(x, s, axes=(-2, -1)),
                     lambda x, s: _fft.irfft2(x, s, axes=(-2, -1)), _fast_len, offset)
             return self._placements[offset]
