@@ -134,12 +134,24 @@ def _pairs(images, pairs_file, pattern, partner, pattern2, video):
 @click.option("--jobs", type=click.IntRange(min=1), default=None,
               help="Pairs processed at once, each on one core [default: the CPU count; "
                    "one pair uses every core].")
+@click.option("--threshold", type=click.FloatRange(0.0, 1.0), default=None,
+              help="Confidence below which depth is NaN [default: 0.2; 0.3 trades ~6 % of "
+                   "the pixels for ~5 % lower error, docs/runtime.md].")
+@click.option("--gain-degree", type=click.IntRange(min=0), default=None,
+              help="Degree of the brightness-ratio field divided out of image 2 (the "
+                   "apertures' different vignetting) [default: 2; 0 = per-window gain only].")
+@click.option("--recentre/--no-recentre", default=None,
+              help="Move the depth of windows cut by the border to their pixels [default: on].")
+@click.option("--place/--no-place", default=None,
+              help="Move each window's estimate from where its texture puts it to its centre "
+                   "[default: on].")
 @click.option("--fail-fast", is_flag=True,
               help="Stop at the first pair that fails (pairs already running finish: with "
                    "--jobs 1 nothing after it is written).")
 def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, method,
           confidence, sigma, depth_mm, colour, preview, window, response, black_level,
-          white_level, allow_size_mismatch, mode, jobs, fail_fast):
+          white_level, allow_size_mismatch, mode, jobs, threshold, gain_degree, recentre,
+          place, fail_fast):
     """Depth maps from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
     aperture), or from many pairs, with an h3 TABLE from `dfdcal build-table`."""
     from dfdcal.depth.batch import Outputs
@@ -159,12 +171,26 @@ def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, 
         for outcome in run_pairs(table, pairs, outputs, method, window, linearization, total,
                                  stack=stack, keep_result=any(plots.values()), progress=progress,
                                  log=lambda m: click.echo(f"dfdcal: warning: {m}", err=True),
-                                 jobs=jobs, mode=mode):
+                                 jobs=jobs, mode=mode,
+                                 **_estimator_options(method, threshold=threshold,
+                                                      gain_degree=gain_degree,
+                                                      recentre=recentre, place=place)):
             if outcome.ok and any(plots.values()):
                 _write_plots(outcome, plots, single)
             if not run.add(outcome):
                 run.finish(None)          # raises inside the stack: no partial stack file
     run.finish(output if stacked else None)
+
+
+def _estimator_options(method, **given) -> dict:
+    """The estimator keywords given on the command line; the inverse-filter baseline has
+    none of them (refused in one line)."""
+    given = {k: v for k, v in given.items() if v is not None}
+    if given and method == "inverse-filter":
+        names = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise InputError(f"{names}: options of the ratio and equalize methods, not of "
+                         "inverse-filter; leave them out or choose another --method")
+    return given
 
 
 def _stack(stacked: bool, output: str):

@@ -209,3 +209,29 @@ def test_sigma_map_from_the_tables_depth_sigma(table_path, captures, tmp_path, c
     ok = np.isfinite(depth)
     assert np.all(sigma[ok] ** 2 - own[ok] ** 2 <= (2e-3) ** 2 * (1 + 1e-4))
     assert np.all(sigma[ok] ** 2 - own[ok] ** 2 >= (1e-3) ** 2 * (1 - 1e-4))
+
+
+def test_estimator_options_reach_the_runtime(table_path, captures, tmp_path, capsys):
+    """--threshold, --gain-degree, --no-recentre and --no-place give the library's map with
+    those keywords; the inverse-filter baseline, which has none of them, refuses them."""
+    from dfdcal.depth.run import frame_reader
+
+    d, _ = captures
+    table = runtime.load_table(table_path)
+    reader, _ = frame_reader(table, None, None, None, False)
+    i1, i2 = reader(batch.Pair("s0", str(d / "s0_f2.0.png"), str(d / "s0_f1.3.png")))
+    pair = [d / "s0_f2.0.png", d / "s0_f1.3.png", "-o", tmp_path / "d.tiff", "--window", T.WINDOW]
+    options = {"threshold": 0.35, "gain_degree": 0, "recentre": False, "place": False}
+    code, _, err = _cli(["depth", table_path, *pair, "--threshold", "0.35", "--gain-degree",
+                         "0", "--no-recentre", "--no-place"], capsys)
+    assert code == 0, err
+    depth, _ = read_map(tmp_path / "d.tiff")
+    want = runtime.estimate_depth(table, i1, i2, window=T.WINDOW, **options).depth
+    np.testing.assert_allclose(depth, want, rtol=1e-6, equal_nan=True)   # float32 TIFF
+    default = runtime.estimate_depth(table, i1, i2, window=T.WINDOW)
+    assert np.isnan(depth).sum() > np.isnan(default.depth).sum()   # the higher threshold
+    (tmp_path / "d.tiff").unlink()
+    code, _, err = _cli(["depth", table_path, *pair, "--method", "inverse-filter",
+                         "--no-place"], capsys)
+    assert code == 2 and "--place" in err and err.count("\n") == 1
+    assert not (tmp_path / "d.tiff").exists()
