@@ -19,31 +19,32 @@ puts c(p) pixels away from the region's centre c_0(p), and on a slant the estima
 to c(p), not to p. ``Placement.shift`` returns the move grad e . (c(p) - c_0(p)) that takes
 each estimate back to c_0(p); runtime's ``Recentring`` then takes a partial window's c_0(p)
 to its pixel. Measured on the true-PSF tables of the lens variants (docs/runtime-accuracy.md):
-the whole windows' rms on a slanted 1/f texture falls from ~0.12 to ~0.02 % of distance.
+the whole windows' rms on a slanted 1/f texture falls from 0.12 to 0.02-0.03 % of distance.
 
 The weights are needed only as sums over regions, so they are computed on cells of
 ``CELL`` x ``CELL`` pixels: the images' cell means convolved with the cell sums of the
 derivative kernels (d kern / d e by central differences of the table's entries), at every
 ``ENTRY_SPACING``-th entry, their region sums read from cumulative sums, linear in the entry
 between those, at the cell centres. The gradient of the index map is taken over
-``GRADIENT_BASELINE_PER_WINDOW`` N with the minmod limiter (the one-sided difference of
-smaller magnitude, zero where they disagree in sign; Roe 1986, Ann. Rev. Fluid Mech. 18,
-337): on a smooth surface the slope, across an occlusion the flat side's, so a window that
-straddles a step is not moved along it.
+``GRADIENT_BASELINE_PER_WINDOW`` N with the monotonized-central limiter (the central
+difference, bounded by twice each one-sided difference, zero where they disagree in sign;
+van Leer 1977, J. Comput. Phys. 23, 276): on a smooth surface the slope, across an
+occlusion the flat side's, so a window that straddles a step is not moved along it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-#: Cell side (pixels) of the weights' sums. The sensitivity J lies in the band where the
-#: kernels change with depth, below ~1 / (blur diameter); the cell means keep it for blurs
-#: down to a few pixels, and the centres move by less than a cell between neighbouring
-#: pixels (a window sheds one column of N per pixel).
+#: Cell side (pixels, odd: a cell has a centre pixel) of the weights' sums. The sensitivity
+#: J lies in the band where the kernels change with depth, below ~1 / (blur diameter);
+#: 3 x 3 cell means keep it for blurs down to a few pixels. Measured (lens sa+0.5, 64
+#: entries, whole windows, slanted sheet): cells of 3 / 5 / 7 px gave 0.020 / 0.047 / 0.074
+#: % rms (0.067 % unplaced); every pixel, 0.018 %.
 CELL = 3
 #: Entries between the ones whose weights are computed (linear between them): the
-#: kernels' band moves smoothly with depth. Measured (lens sa+0.5, 64 entries, whole
-#: windows): spacings of 8 / 16 / 32 gave 0.015 / 0.015 / 0.039 % rms on the slanted sheet.
+#: kernels' band moves smoothly with depth. Measured (as above): spacings of 8 / 12 / 16
+#: gave 0.020 / 0.020 / 0.027 % rms.
 ENTRY_SPACING = 12
 #: Baseline of the index map's gradient over the window side N: the map is an average over
 #: N x N windows, smooth on that scale, and its noise divided by the baseline stays small.
@@ -61,7 +62,7 @@ def _base(window: int) -> int:
 
 def reach(window: int) -> int:
     """Pixels beyond a pixel's compared region whose estimates its move depends on: the
-    gradient passes' baselines, the interpolation between nodes and the cell alignment."""
+    gradient passes' baselines, the interpolation between cell centres and the cell alignment."""
     return (GRADIENT_PASSES * _base(window) + 2) * CELL
 
 
@@ -165,7 +166,7 @@ class Placement:
         self.coords = [c.astype(float) for c in centres]
         self.domain = np.outer(*[((c >= k // 2) & (c < v - k // 2)) for c, v in
                                  zip(centres, self.shape)]).astype(float)
-        self.nodes = centres
+        self.centres = centres
         # A cell centre's window in cells, [i + a, i + b) (the same for every cell; the
         # domain's mask clips it as window_bounds does), rounded alike for c and c_0.
         a = int(np.rint((CELL // 2 - window // 2) / CELL))
@@ -196,12 +197,12 @@ class Placement:
         s, sx = (_box(m, 2, self.span) for m in (w, w * cx))
         return np.stack([_box(m, 1, self.span) for m in (s, s * cy[:, None], sx)], axis=1)
 
-    def centres_moved(self, i1, i2, index_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(dy, dx) [nodes]: c(p) - c_0(p) in pixels at the nodes, for the windows' entries
-        ``index_nodes`` (fractional); 0 where a region holds no weight. ``i2`` is image 2
+    def centres_moved(self, i1, i2, index_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dy, dx) [cells]: c(p) - c_0(p) in pixels at the cell centres, for the windows' entries
+        ``index_cells`` (fractional); 0 where a region holds no weight. ``i2`` is image 2
         divided by the brightness field (runtime.GainField), as the cost sees it."""
-        m = self._moments(self._weights(i1, i2))                        # [E, 3, ny, nx]
-        e = np.clip(index_nodes, 0.0, self.K - 1.0)
+        m = self._moments(self._weights(i1, i2))                        # [E, 3, cells]
+        e = np.clip(index_cells, 0.0, self.K - 1.0)
         j = np.clip(np.searchsorted(self.entries, e, side="right") - 1, 0,
                     len(self.entries) - 2)
         t = (e - self.entries[j]) / (self.entries[j + 1] - self.entries[j])
@@ -217,7 +218,7 @@ class Placement:
         window's estimate to its region's centre c_0(p). ``fixed`` [H, W] (the table ends,
         where the index is saturated, not affine in position) are neither moved nor used
         for the gradient."""
-        ny, nx = self.nodes
+        ny, nx = self.centres
         if min(len(ny), len(nx), len(self.entries)) < 2:   # no slope to take
             return np.zeros(self.shape)
         e = index[np.ix_(ny, nx)]
@@ -229,7 +230,7 @@ class Placement:
             move = (limited_gradient(at, ny, self.base, 0) * dy
                     + limited_gradient(at, nx, self.base, 1) * dx)
         move = np.where(np.isfinite(e), move, 0.0)
-        return _to_pixels(move, self.nodes, self.shape)
+        return _to_pixels(move, self.centres, self.shape)
 
 
 def _box(m: np.ndarray, axis: int, span: tuple[int, int]) -> np.ndarray:
