@@ -1202,9 +1202,9 @@ class Recentring:
         two, their errors alike) as w_0 s_0 + w_1 s_1; extrapolated, from centres ``base`` N
         apart (windows that share few pixels, errors independent) as
         sqrt(w_0^2 s_0^2 + w_1^2 s_1^2)."""
-        out = np.asarray(values, dtype=float)
+        out = np.array(values, dtype=float)
         for axis, plan in self.axes:
-            out = _resample(out, plan, axis, sd)
+            _resample(out, plan, axis, sd)
         return out
 
 
@@ -1241,23 +1241,21 @@ def _resampling(c: np.ndarray, base: float):
     return moved, j0, j1, t, (q < c[0]) | (q > c[-1])
 
 
-def _resample(v: np.ndarray, plan, axis: int, sd: bool = False) -> np.ndarray:
-    """Values ``v`` given at the centres of ``plan`` (``_resampling``) along ``axis`` ->
-    values at the pixels. Only the moved pixels (the border bands) are computed; the others
-    are copied."""
-    out = np.array(v, dtype=float)
+def _resample(v: np.ndarray, plan, axis: int, sd: bool = False) -> None:
+    """Values ``v`` (float) given at the centres of ``plan`` (``_resampling``) along ``axis``
+    -> values at the pixels, in place. Only the moved pixels (the border bands) are
+    computed (from the values before any is moved); the others stay."""
     if plan is None:
-        return out
+        return
     moved, j0, j1, t, beyond = plan
-    src = np.moveaxis(np.asarray(v, dtype=float), axis, 0)
+    src = np.moveaxis(v, axis, 0)
     shape = (-1,) + (1,) * (v.ndim - 1)
     t = t.reshape(shape)
     a, b = src[j0] * (1.0 - t), src[j1] * t
     value = a + b
     if sd:                              # standard deviations (``Recentring.apply``)
         value = np.where(beyond.reshape(shape), np.hypot(a, b), value)
-    np.moveaxis(out, axis, 0)[moved] = value
-    return out
+    src[moved] = value
 
 
 # --------------------------------------------------------------------------- minimum
@@ -1303,10 +1301,8 @@ def _minimum(cost: np.ndarray, gain: np.ndarray, outside=None) -> _Minimum:
     local = np.ones(cost.shape, bool)
     np.less_equal(cost[1:], cost[:-1], out=local[1:])
     local[:-1] &= cost[:-1] <= cost[1:]
-    others = np.where(local, cost, np.inf)
-    for d in range(-UNIQUENESS_GAP, UNIQUENESS_GAP + 1):
-        np.put_along_axis(others, np.clip(j + d, 0, K - 1)[None], np.inf, axis=0)
-    other, peak = others.min(axis=0), cost.max(axis=0)
+    local &= np.abs(np.arange(K).reshape((K,) + (1,) * j.ndim) - j) > UNIQUENESS_GAP
+    other, peak = np.where(local, cost, np.inf).min(axis=0), cost.max(axis=0)
     if outside is not None:
         other, peak = np.minimum(other, outside[0]), np.maximum(peak, outside[1])
     runner = np.where(np.isfinite(other), other, peak)
@@ -1466,10 +1462,17 @@ def depth_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray) -> np
     inv = 1.0 / np.asarray(depth_m, dtype=np.float64)
     ok = np.isfinite(index)
     t = np.where(ok, index, 0.0)
-    seg = np.clip(t.astype(np.intp), 0, len(inv) - 2)       # t >= 0: truncation is floor
-    step = (inv[1:] - inv[:-1])[seg]
-    u = inv[seg] + (t - seg) * step                          # 1/D at t (linear in 1/D)
-    return np.where(ok, np.abs(step) * index_sd / (u * u), np.nan)
+    seg = t.astype(np.intp)                                  # t >= 0: truncation is floor
+    np.clip(seg, 0, len(inv) - 2, out=seg)
+    step = np.take(inv[1:] - inv[:-1], seg)
+    t -= seg
+    t *= step
+    u = np.add(np.take(inv, seg), t, out=t)     # 1/D at t: inv[seg] + (t - seg) step
+    sd = np.abs(step, out=step)                 # |step| index_sd / u^2, in place
+    sd *= index_sd
+    sd /= np.multiply(u, u, out=u)
+    sd[~ok] = np.nan
+    return sd
 
 
 def offcentre_error2(depth: np.ndarray, sigma: np.ndarray, k: int,
