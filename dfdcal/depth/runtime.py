@@ -1126,8 +1126,12 @@ class GainField:
         return cls(np.ones(1), 0, shape)
 
     def positive(self) -> bool:
-        """Whether the field is > 0 on every pixel, GAIN_CHECK_ROWS rows at a time (the
-        field of a whole image may be larger than memory: dfdcal.depth.dask fits it)."""
+        """Whether the field is > 0 on every pixel: at once where the constant term exceeds
+        the sum of the other terms' |coef| (every |x^p y^q| < 1 in the scaled coordinates),
+        else pixel by pixel, GAIN_CHECK_ROWS rows at a time (the field of a whole image may
+        be larger than memory: dfdcal.depth.dask fits it)."""
+        if self.coef[0] > np.sum(np.abs(self.coef[1:])):     # terms(): (0, 0) first
+            return True
         return all(np.all(self.at(slice(r, r + GAIN_CHECK_ROWS)) > 0)
                    for r in range(0, self.shape[0], GAIN_CHECK_ROWS))
 
@@ -1814,18 +1818,16 @@ class DepthEstimator:
                              f"estimator was made for {self.shape[1]}x{self.shape[0]}")
         if field is None:
             field = fit_gain_field(self.table, i1, i2, self.gain_degree).at()
-        i2 = i2 / field
         out = {}                    # the fields: the fast mode's are its interpolated grids
-        if self.mode == "fast":
-            at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads)
+        if self.mode == "fast":     # image 2 / field: divided as the fast mode converts it
+            at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads, field)
         else:
             out.update((name, np.full(self.shape, np.nan)) for name in
                        ("cost", "index", "gain", "confidence", "index_sd"))
-            at_end, entry, fraction = self._estimate_exact(i1, i2, out, progress)
+            at_end, entry, fraction = self._estimate_exact(i1, i2 / field, out, progress)
         out["gain"] *= field
-        conf = np.nan_to_num(out["confidence"], nan=0.0)
+        conf = np.nan_to_num(out["confidence"], copy=False, nan=0.0)
         K = self.table.entries
-        depth = np.full(self.shape, np.nan)
         ok = np.isfinite(out["index"]) & (conf >= self.threshold)
         # The index sd is that of a whole window (nu = N^2 eta); a partial window compares
         # the share `fraction` of its samples, so its variance is 1 / fraction times larger.
@@ -1838,7 +1840,9 @@ class DepthEstimator:
             index_sd = np.where(at_end, index_sd, np.minimum(
                 self._recentring.apply(index_sd, sd=True), _max_index_sd(K)))
         # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
-        depth[ok] = 1.0 / np.interp(index[ok], np.arange(K), 1.0 / self.table.depth_m)
+        depth = np.interp(index, np.arange(K), 1.0 / self.table.depth_m)
+        np.divide(1.0, depth, out=depth)
+        depth[~ok] = np.nan
         sigma = depth_sd(self.table.depth_m, index, index_sd)
         if self._recentring is None:
             # a partial window's region is off its pixel: the surface's slope times the offset
@@ -1886,9 +1890,10 @@ class DepthEstimator:
                     progress(t + 1, len(self._tiles), "tiles")
         return at_end, entry, fraction
 
-    def _estimate_fast(self, i1, i2, out, threads: int):
+    def _estimate_fast(self, i1, i2, out, threads: int, field):
         f, K = self._fast, self.table.entries
-        nodes = f.cost(i1, i2, threads)          # under _OneBlasThread (estimate, _results)
+        # image 2 / field; under _OneBlasThread (estimate, _results)
+        nodes = f.cost(i1, i2, threads, divisor=field)
         grids = np.empty((5,) + f.ng)   # index, cost, gain, confidence, index sd at the nodes
 
         def fields(rows):           # minimum and confidence of a block of node rows
