@@ -64,16 +64,6 @@ CHUNK_CELLS = 9000
 CHUNK_ROWS = 32
 
 
-def parallel_map(fn, items, threads: int) -> list:
-    """[fn(item) for item in items], in ``threads`` threads when more than one. One thread
-    runs them in the caller's: a batch's maps (a map per thread) start no threads of their
-    own, whose start and fresh allocator arenas cost page faults in every map."""
-    if threads <= 1:
-        return [fn(item) for item in items]
-    with ThreadPoolExecutor(threads) as pool:
-        return list(pool.map(fn, items))
-
-
 def _weight2(shape_fft, other: np.ndarray | None, rfft2) -> np.ndarray:
     """w(f)^2 = |f|^-2 mean_e |H_other,e(f)|^2 on an rfft grid (module docstring); the
     frequency is clipped at the grid's lowest nonzero one (f = 0 would be infinite)."""
@@ -365,7 +355,8 @@ class FastCost:
                 plane[...] = self.irfft2(sp * f[image], self.fft_shape, 1)[k - 1:H, k - 1:W]
             return out
 
-        a, b = parallel_map(response, [(self.spec1, 0), (self.spec2, 1)], min(threads, 2))
+        with ThreadPoolExecutor(max(1, min(threads, 2))) as pool:
+            a, b = pool.map(response, [(self.spec1, 0), (self.spec2, 1)])
         return a, b, centre
 
     def _layout(self, features, y0: int, y1: int) -> np.ndarray:
@@ -494,7 +485,8 @@ class FastCost:
         edges = np.linspace(0, self.ng[0], min(threads, self.ng[0]) + 1).astype(int)
         out = NodeCosts.empty(self.L, self.ng)
         run = lambda j: self._band(features, edges[j], edges[j + 1], out)  # noqa: E731
-        parallel_map(run, range(len(edges) - 1), len(edges) - 1)
+        with ThreadPoolExecutor(len(edges) - 1) as pool:
+            list(pool.map(run, range(len(edges) - 1)))
         return out
 
 

@@ -1905,9 +1905,9 @@ class DepthEstimator:
                               _index_sd(m, index, self._noise, float(self.window ** 2)))
 
         blocks = np.array_split(np.arange(f.ng[0]), min(threads, f.ng[0]))
-        fast = _fast_module()
-        fast.parallel_map(lambda b: fields(slice(b[0], b[-1] + 1)), blocks, threads)
-        up = fast.parallel_map(lambda g: fast.upsample(g, f.s, f.nout), grids, threads)
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(lambda b: fields(slice(b[0], b[-1] + 1)), blocks))
+            up = list(pool.map(lambda g: _fast_module().upsample(g, f.s, f.nout), grids))
         # The interpolated fields become the outputs (no copies). The window factor of the
         # confidence is exact per pixel; the other three are interpolated (the index sd's
         # window share is applied per pixel in ``_estimate``).
