@@ -1479,6 +1479,34 @@ def depth_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray) -> np
     return sd
 
 
+#: Pixels per block of the per-pixel output passes (``row_blocks``): a block's float64
+#: arrays (256 KB each, a dozen at a time) stay in a core's cache, so a chain of elementwise
+#: passes reads and writes main memory once, not once per pass (a batch runs two maps at
+#: once, which share the memory bandwidth).
+BLOCK_PIXELS = 1 << 15
+
+
+def row_blocks(shape) -> list[slice]:
+    """Slices of the rows of an [H, W] map, BLOCK_PIXELS pixels (at least a row) each."""
+    rows = max(1, BLOCK_PIXELS // max(1, shape[1]))
+    return [slice(r, r + rows) for r in range(0, shape[0], rows)]
+
+
+def depth_and_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray,
+                 ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(depth, depth_sd) [H, W] of the fractional index: blur is affine in 1/D (eq. 7), so
+    the index interpolates inverse depth; depth NaN where not ``ok``. Block by block of rows
+    (``row_blocks``), each pass in cache."""
+    inv, entries = 1.0 / np.asarray(depth_m, dtype=np.float64), np.arange(len(depth_m))
+    depth, sigma = np.empty(index.shape), np.empty(index.shape)
+    for rows in row_blocks(index.shape):
+        block = depth[rows]
+        np.divide(1.0, np.interp(index[rows], entries, inv), out=block)
+        block[~ok[rows]] = np.nan
+        sigma[rows] = depth_sd(depth_m, index[rows], index_sd[rows])
+    return depth, sigma
+
+
 def offcentre_error2(depth: np.ndarray, sigma: np.ndarray, k: int,
                      window: int) -> np.ndarray:
     """[H, W] squared depth error of a window whose compared region is off its pixel.
@@ -1818,6 +1846,7 @@ class DepthEstimator:
                              f"estimator was made for {self.shape[1]}x{self.shape[0]}")
         if field is None:
             field = fit_gain_field(self.table, i1, i2, self.gain_degree).at()
+        field = np.broadcast_to(field, self.shape)
         out = {}                    # the fields: the fast mode's are its interpolated grids
         if self.mode == "fast":     # image 2 / field: divided as the fast mode converts it
             at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads, field)
@@ -1825,25 +1854,25 @@ class DepthEstimator:
             out.update((name, np.full(self.shape, np.nan)) for name in
                        ("cost", "index", "gain", "confidence", "index_sd"))
             at_end, entry, fraction = self._estimate_exact(i1, i2 / field, out, progress)
-        out["gain"] *= field
-        conf = np.nan_to_num(out["confidence"], copy=False, nan=0.0)
-        K = self.table.entries
-        ok = np.isfinite(out["index"]) & (conf >= self.threshold)
-        # The index sd is that of a whole window (nu = N^2 eta); a partial window compares
-        # the share `fraction` of its samples, so its variance is 1 / fraction times larger.
-        index_sd = np.multiply(out["index_sd"], self._sd_scale, out=out["index_sd"])
-        index, index_sd = out["index"], np.minimum(index_sd, _max_index_sd(K), out=index_sd)
+        K, conf, ok = self.table.entries, out["confidence"], np.empty(self.shape, bool)
+        for rows in row_blocks(self.shape):     # in place, a block at a time (in cache)
+            out["gain"][rows] *= field[rows]
+            np.nan_to_num(conf[rows], copy=False, nan=0.0)
+            np.logical_and(np.isfinite(out["index"][rows]), conf[rows] >= self.threshold,
+                           out=ok[rows])
+            # The index sd is that of a whole window (nu = N^2 eta); a partial window compares
+            # the share `fraction` of its samples, so its variance is 1 / fraction times larger.
+            sd = out["index_sd"][rows]
+            sd *= self._sd_scale[rows]
+            np.minimum(sd, _max_index_sd(K), out=sd)
+        index, index_sd = out["index"], out["index_sd"]
         if self._recentring is not None:
             # at a table end the index is saturated, not affine in position: kept as is
             index = np.where(at_end, index,
                              np.clip(self._recentring.apply(index), 0.0, K - 1.0))
             index_sd = np.where(at_end, index_sd, np.minimum(
                 self._recentring.apply(index_sd, sd=True), _max_index_sd(K)))
-        # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
-        depth = np.interp(index, np.arange(K), 1.0 / self.table.depth_m)
-        np.divide(1.0, depth, out=depth)
-        depth[~ok] = np.nan
-        sigma = depth_sd(self.table.depth_m, index, index_sd)
+        depth, sigma = depth_and_sd(self.table.depth_m, index, index_sd, ok)
         if self._recentring is None:
             # a partial window's region is off its pixel: the surface's slope times the offset
             sigma = np.sqrt(sigma ** 2 + offcentre_error2(depth, sigma, self._k, self.window))
@@ -1911,14 +1940,18 @@ class DepthEstimator:
         # The interpolated fields become the outputs (no copies). The window factor of the
         # confidence is exact per pixel; the other three are interpolated (the index sd's
         # window share is applied per pixel in ``_estimate``).
-        out["index"] = np.clip(up[0], 0.0, K - 1.0, out=up[0])
-        out["cost"], out["gain"] = up[1], up[2]
+        out["index"], out["cost"], out["gain"], out["confidence"], out["index_sd"] = up
         fraction = self._fraction
-        out["confidence"] = np.clip(up[3], 0.0, 1.0, out=up[3])
-        out["confidence"] *= fraction
-        out["index_sd"] = np.maximum(up[4], 0.0, out=up[4])
-        entry = np.rint(out["index"]).astype(np.intp)
-        return (entry == 0) | (entry == K - 1), entry, fraction
+        entry, at_end = np.empty(self.shape, np.intp), np.empty(self.shape, bool)
+        for rows in row_blocks(self.shape):     # in place, a block at a time (in cache)
+            index, conf, sd = (out[name][rows] for name in ("index", "confidence", "index_sd"))
+            np.clip(index, 0.0, K - 1.0, out=index)
+            np.clip(conf, 0.0, 1.0, out=conf)
+            conf *= fraction[rows]
+            np.maximum(sd, 0.0, out=sd)
+            np.rint(index, out=entry[rows], casting="unsafe")
+            np.logical_or(entry[rows] == 0, entry[rows] == K - 1, out=at_end[rows])
+        return at_end, entry, fraction
 
 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
