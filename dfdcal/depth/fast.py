@@ -330,19 +330,12 @@ class FastCost:
         self.forms32 = tuple((c.astype(np.float32), sl) for c, sl in self.forms)
         self.npairs = len(self.pairs[0])
 
-    def _features(self, i1, i2, threads: int = 1, divisor=None) -> tuple:
+    def _features(self, i1, i2, threads: int = 1) -> tuple:
         """Float32 [n, rows, cols] on the convolution domain (valid region): the basis
         responses of image 1 (R1) and image 2 (R2; image 2 itself for ``ratio``), and image
-        2 (1, the contrast's); the two stacks' inverse FFTs in ``threads`` threads. Image 2
-        is ``i2 / divisor`` when a divisor is given (divided in float64 as it is converted
-        to float32: no float64 copy of the quotient)."""
+        2 (1, the contrast's); the two stacks' inverse FFTs in ``threads`` threads."""
         (H, W), k = self.shape, self.k
-        images = np.empty((2, H, W), np.float32)
-        images[0] = i1
-        if divisor is None:
-            images[1] = i2
-        else:
-            np.divide(i2, divisor, out=images[1])
+        images = np.array([i1, i2], np.float32)
         f = self.rfft2(images, self.fft_shape, threads)
         centre = images[1:, k // 2:H - (k - 1 - k // 2), k // 2:W - (k - 1 - k // 2)]
 
@@ -477,11 +470,10 @@ class FastCost:
         np.take(_cost(*s), unsorted, axis=1, out=cost, mode="clip")
         np.take(_gain(*s), unsorted, axis=1, out=gain, mode="clip")
 
-    def cost(self, i1, i2, threads: int = 1, divisor=None) -> NodeCosts:
-        """The NodeCosts of one pair (image 2 divided by ``divisor`` if given: ``_features``);
-        the node rows are split between ``threads`` threads (numpy releases the GIL in the
-        array work), each writing its rows."""
-        features = self._features(i1, i2, threads, divisor)
+    def cost(self, i1, i2, threads: int = 1) -> NodeCosts:
+        """The NodeCosts of one pair; the node rows are split between ``threads`` threads
+        (numpy releases the GIL in the array work), each writing its rows."""
+        features = self._features(i1, i2, threads)
         edges = np.linspace(0, self.ng[0], min(threads, self.ng[0]) + 1).astype(int)
         out = NodeCosts.empty(self.L, self.ng)
         run = lambda j: self._band(features, edges[j], edges[j + 1], out)  # noqa: E731

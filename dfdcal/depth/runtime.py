@@ -1921,8 +1921,9 @@ class DepthEstimator:
 
     def _estimate_fast(self, i1, i2, out, threads: int, field):
         f, K = self._fast, self.table.entries
-        # image 2 / field; under _OneBlasThread (estimate, _results)
-        nodes = f.cost(i1, i2, threads, divisor=field)
+        # image 2 / field, divided in float64 and kept in float32 (the fast mode's precision:
+        # no float64 quotient); under _OneBlasThread (estimate, _results)
+        nodes = f.cost(i1, np.divide(i2, field, out=np.empty(self.shape, np.float32)), threads)
         grids = np.empty((5,) + f.ng)   # index, cost, gain, confidence, index sd at the nodes
 
         def fields(rows):           # minimum and confidence of a block of node rows
