@@ -1848,7 +1848,7 @@ class DepthEstimator:
             field = fit_gain_field(self.table, i1, i2, self.gain_degree).at()
         field = np.broadcast_to(field, self.shape)
         out = {}                    # the fields: the fast mode's are its interpolated grids
-        if self.mode == "fast":     # image 2 / field: divided as the fast mode converts it
+        if self.mode == "fast":     # image 2 / field: divided by ``_estimate_fast`` (float32)
             at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads, field)
         else:
             out.update((name, np.full(self.shape, np.nan)) for name in
