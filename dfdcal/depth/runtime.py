@@ -1463,19 +1463,30 @@ def depth_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray) -> np
     """Depth 1-sigma (metres) from the index's: depth is interpolated in 1/D between
     entries (``DepthEstimator._estimate``), D = 1 / u(t), so |dD/dt| = D^2 |du/dt| = |du/dt|
     / u^2 with du/dt the 1/D step of the entry interval holding t. NaN where the index is."""
-    inv = 1.0 / np.asarray(depth_m, dtype=np.float64)
-    ok = np.isfinite(index)
-    t = np.where(ok, index, 0.0)
+    u, step, finite = _inverse_depth(1.0 / np.asarray(depth_m, dtype=np.float64), index)
+    return _depth_sd(u, step, finite, index_sd, step)
+
+
+def _inverse_depth(inv: np.ndarray, index: np.ndarray):
+    """(u, step, finite): 1/D at the fractional index t, linear in 1/D between the entries
+    (``inv`` their 1/D), u = inv[seg] + (t - seg) step, step the 1/D step of the entry
+    interval seg holding t; that of t = 0 where t is not ``finite``."""
+    finite = np.isfinite(index)
+    t = np.where(finite, index, 0.0)
     seg = t.astype(np.intp)                                  # t >= 0: truncation is floor
     np.clip(seg, 0, len(inv) - 2, out=seg)
     step = np.take(inv[1:] - inv[:-1], seg)
     t -= seg
     t *= step
-    u = np.add(np.take(inv, seg), t, out=t)     # 1/D at t: inv[seg] + (t - seg) step
-    sd = np.abs(step, out=step)                 # |step| index_sd / u^2, in place
+    return np.add(np.take(inv, seg), t, out=t), step, finite
+
+
+def _depth_sd(u, step, finite, index_sd, out) -> np.ndarray:
+    """``depth_sd`` from ``_inverse_depth``: |step| index_sd / u^2 into ``out``."""
+    sd = np.abs(step, out=out)
     sd *= index_sd
-    sd /= np.multiply(u, u, out=u)
-    sd[~ok] = np.nan
+    sd /= u * u
+    sd[~finite] = np.nan
     return sd
 
 
@@ -1495,15 +1506,18 @@ def row_blocks(shape) -> list[slice]:
 def depth_and_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray,
                  ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(depth, depth_sd) [H, W] of the fractional index: blur is affine in 1/D (eq. 7), so
-    the index interpolates inverse depth; depth NaN where not ``ok``. Block by block of rows
-    (``row_blocks``), each pass in cache."""
-    inv, entries = 1.0 / np.asarray(depth_m, dtype=np.float64), np.arange(len(depth_m))
+    the index interpolates inverse depth (``_inverse_depth``: np.interp's value on the
+    entries' grid, the last entry's own 1/D at t = K - 1); depth NaN where not ``ok``. Block
+    by block of rows (``row_blocks``), each pass in cache."""
+    inv = 1.0 / np.asarray(depth_m, dtype=np.float64)
     depth, sigma = np.empty(index.shape), np.empty(index.shape)
     for rows in row_blocks(index.shape):
-        block = depth[rows]
-        np.divide(1.0, np.interp(index[rows], entries, inv), out=block)
-        block[~ok[rows]] = np.nan
-        sigma[rows] = depth_sd(depth_m, index[rows], index_sd[rows])
+        t = index[rows]
+        u, step, finite = _inverse_depth(inv, t)
+        block = np.divide(1.0, u, out=depth[rows])
+        block[t == len(inv) - 1] = 1.0 / inv[-1]
+        block[~(ok[rows] & finite)] = np.nan
+        _depth_sd(u, step, finite, index_sd[rows], sigma[rows])
     return depth, sigma
 
 
@@ -1857,7 +1871,7 @@ class DepthEstimator:
         K, conf, ok = self.table.entries, out["confidence"], np.empty(self.shape, bool)
         for rows in row_blocks(self.shape):     # in place, a block at a time (in cache)
             out["gain"][rows] *= field[rows]
-            np.nan_to_num(conf[rows], copy=False, nan=0.0)
+            np.copyto(conf[rows], 0.0, where=np.isnan(conf[rows]))     # (clipped: no inf)
             np.logical_and(np.isfinite(out["index"][rows]), conf[rows] >= self.threshold,
                            out=ok[rows])
             # The index sd is that of a whole window (nu = N^2 eta); a partial window compares
