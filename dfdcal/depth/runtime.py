@@ -1641,7 +1641,11 @@ def _check_images(image1, image2):
     if i1.shape != i2.shape:
         raise ValueError(f"image 1 is {i1.shape[1]}x{i1.shape[0]} but image 2 is "
                          f"{i2.shape[1]}x{i2.shape[0]} pixels; both must have the same size")
-    if not (np.all(np.isfinite(i1)) and np.all(np.isfinite(i2))):
+    # a finite sum proves every value finite in one pass (no mask); else check each value
+    # (a sum of finite values can still overflow)
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = all(np.isfinite(i.sum()) or np.all(np.isfinite(i)) for i in (i1, i2))
+    if not finite:
         raise ValueError("images contain non-finite values")
     return i1, i2
 
