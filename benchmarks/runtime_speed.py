@@ -426,7 +426,7 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         "  99.17 %; step 99.66 -> 99.56 %), too little margin above the 99 % promised.",
         "",
         "A third round, on what follows the cost volume (the brightness field, the minimum at",
-        "the nodes and the per-pixel outputs: 30 % of a map's CPU time before), every change",
+        "the nodes and the per-pixel outputs: 25-30 % of a map's CPU time before), every change",
         "bit-identical on this scene; measured with the old and new code in one process, maps",
         "alternated, CPU time under load 3-6, medians of 10-12 alternations: a batch 0.92-0.96",
         "of the CPU time a map (161 -> 154 ms in the last run), one map on one thread 0.95:",
