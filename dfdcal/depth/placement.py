@@ -176,13 +176,18 @@ class Placement:
         self.area = ones[0]
         self.centre0 = [_ratio(m, ones[0]) for m in ones[1:]]
 
-    def _weights(self, i1, i2) -> np.ndarray:
-        """w = J_e^2 [entries, cells] on the domain's cells, zero elsewhere."""
+    def _weights(self, i1, i2, field) -> np.ndarray:
+        """w = J_e^2 [entries, cells] on the domain's cells, zero elsewhere; image 2 divided
+        by the brightness ``field`` [H, W] (runtime.GainField) at the cell centres, as the
+        cost sees it (the field is smooth over a cell)."""
         r = self.reach
         spec = None
-        for image, kern in zip((i1, i2), self.spectra):
+        at = np.ix_(*self.centres)
+        for image, kern, scale in zip((i1, i2), self.spectra, (None, field)):
             if kern is not None:
                 cells = _cell_sums(image[self.offset[0]:, self.offset[1]:], self.cells)
+                if scale is not None:
+                    cells = cells / scale[at]
                 f = kern * self.rfft2(cells, self.fft_shape)
                 spec = f if spec is None else spec - f
         J = self.irfft2(spec, self.fft_shape)[:, r:r + self.cells[0], r:r + self.cells[1]]
@@ -197,11 +202,11 @@ class Placement:
         s, sx = (_box(m, 2, self.span) for m in (w, w * cx))
         return np.stack([_box(m, 1, self.span) for m in (s, s * cy[:, None], sx)], axis=1)
 
-    def centres_moved(self, i1, i2, index_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(dy, dx) [cells]: c(p) - c_0(p) in pixels at the cell centres, for the windows' entries
-        ``index_cells`` (fractional); 0 where a region holds no weight. ``i2`` is image 2
-        divided by the brightness field (runtime.GainField), as the cost sees it."""
-        m = self._moments(self._weights(i1, i2))                        # [E, 3, cells]
+    def centres_moved(self, i1, i2, field, index_cells: np.ndarray) -> tuple:
+        """(dy, dx) [cells]: c(p) - c_0(p) in pixels at the cell centres, for the windows'
+        entries ``index_cells`` (fractional); 0 where a region holds no weight. ``field``:
+        the brightness ratio image 2 is divided by (``_weights``)."""
+        m = self._moments(self._weights(i1, i2, field))                 # [E, 3, cells]
         e = np.clip(index_cells, 0.0, self.K - 1.0)
         j = np.clip(np.searchsorted(self.entries, e, side="right") - 1, 0,
                     len(self.entries) - 2)
@@ -213,16 +218,17 @@ class Placement:
         return tuple(np.where(ok, _ratio(a, s) - c0, 0.0)
                      for a, c0 in ((sy, self.centre0[0]), (sx, self.centre0[1])))
 
-    def shift(self, i1, i2, index: np.ndarray, fixed: np.ndarray) -> np.ndarray:
+    def shift(self, i1, i2, field, index: np.ndarray, fixed: np.ndarray) -> np.ndarray:
         """[H, W] grad e . (c(p) - c_0(p)) in entries: subtracted from ``index`` it moves each
-        window's estimate to its region's centre c_0(p). ``fixed`` [H, W] (the table ends,
+        window's estimate to its region's centre c_0(p). ``i2`` is image 2 as taken, ``field``
+        its brightness ratio to image 1 [H, W] (``_weights``). ``fixed`` [H, W] (the table ends,
         where the index is saturated, not affine in position) are neither moved nor used
         for the gradient."""
         ny, nx = self.centres
         if min(len(ny), len(nx), len(self.entries)) < 2:   # no slope to take
             return np.zeros(self.shape)
         e = index[np.ix_(ny, nx)]
-        dy, dx = self.centres_moved(i1, i2, e)
+        dy, dx = self.centres_moved(i1, i2, field, e)
         e = np.where(fixed[np.ix_(ny, nx)], np.nan, e)
         move = np.zeros_like(e)
         for _ in range(GRADIENT_PASSES):

@@ -1126,8 +1126,12 @@ class GainField:
         return cls(np.ones(1), 0, shape)
 
     def positive(self) -> bool:
-        """Whether the field is > 0 on every pixel, GAIN_CHECK_ROWS rows at a time (the
-        field of a whole image may be larger than memory: dfdcal.depth.dask fits it)."""
+        """Whether the field is > 0 on every pixel: at once where the constant term exceeds
+        the sum of the other terms' |coef| (every |x^p y^q| < 1 in the scaled coordinates),
+        else pixel by pixel, GAIN_CHECK_ROWS rows at a time (the field of a whole image may
+        be larger than memory: dfdcal.depth.dask fits it)."""
+        if self.coef[0] > np.sum(np.abs(self.coef[1:])):     # terms(): (0, 0) first
+            return True
         return all(np.all(self.at(slice(r, r + GAIN_CHECK_ROWS)) > 0)
                    for r in range(0, self.shape[0], GAIN_CHECK_ROWS))
 
@@ -1202,9 +1206,9 @@ class Recentring:
         two, their errors alike) as w_0 s_0 + w_1 s_1; extrapolated, from centres ``base`` N
         apart (windows that share few pixels, errors independent) as
         sqrt(w_0^2 s_0^2 + w_1^2 s_1^2)."""
-        out = np.asarray(values, dtype=float)
+        out = np.array(values, dtype=float)
         for axis, plan in self.axes:
-            out = _resample(out, plan, axis, sd)
+            _resample(out, plan, axis, sd)
         return out
 
 
@@ -1241,23 +1245,21 @@ def _resampling(c: np.ndarray, base: float):
     return moved, j0, j1, t, (q < c[0]) | (q > c[-1])
 
 
-def _resample(v: np.ndarray, plan, axis: int, sd: bool = False) -> np.ndarray:
-    """Values ``v`` given at the centres of ``plan`` (``_resampling``) along ``axis`` ->
-    values at the pixels. Only the moved pixels (the border bands) are computed; the others
-    are copied."""
-    out = np.array(v, dtype=float)
+def _resample(v: np.ndarray, plan, axis: int, sd: bool = False) -> None:
+    """Values ``v`` (float) given at the centres of ``plan`` (``_resampling``) along ``axis``
+    -> values at the pixels, in place. Only the moved pixels (the border bands) are
+    computed (from the values before any is moved); the others stay."""
     if plan is None:
-        return out
+        return
     moved, j0, j1, t, beyond = plan
-    src = np.moveaxis(np.asarray(v, dtype=float), axis, 0)
+    src = np.moveaxis(v, axis, 0)
     shape = (-1,) + (1,) * (v.ndim - 1)
     t = t.reshape(shape)
     a, b = src[j0] * (1.0 - t), src[j1] * t
     value = a + b
     if sd:                              # standard deviations (``Recentring.apply``)
         value = np.where(beyond.reshape(shape), np.hypot(a, b), value)
-    np.moveaxis(out, axis, 0)[moved] = value
-    return out
+    src[moved] = value
 
 
 # --------------------------------------------------------------------------- minimum
@@ -1303,10 +1305,8 @@ def _minimum(cost: np.ndarray, gain: np.ndarray, outside=None) -> _Minimum:
     local = np.ones(cost.shape, bool)
     np.less_equal(cost[1:], cost[:-1], out=local[1:])
     local[:-1] &= cost[:-1] <= cost[1:]
-    others = np.where(local, cost, np.inf)
-    for d in range(-UNIQUENESS_GAP, UNIQUENESS_GAP + 1):
-        np.put_along_axis(others, np.clip(j + d, 0, K - 1)[None], np.inf, axis=0)
-    other, peak = others.min(axis=0), cost.max(axis=0)
+    local &= np.abs(np.arange(K).reshape((K,) + (1,) * j.ndim) - j) > UNIQUENESS_GAP
+    other, peak = np.where(local, cost, np.inf).min(axis=0), cost.max(axis=0)
     if outside is not None:
         other, peak = np.minimum(other, outside[0]), np.maximum(peak, outside[1])
     runner = np.where(np.isfinite(other), other, peak)
@@ -1463,13 +1463,62 @@ def depth_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray) -> np
     """Depth 1-sigma (metres) from the index's: depth is interpolated in 1/D between
     entries (``DepthEstimator._estimate``), D = 1 / u(t), so |dD/dt| = D^2 |du/dt| = |du/dt|
     / u^2 with du/dt the 1/D step of the entry interval holding t. NaN where the index is."""
+    u, step, finite = _inverse_depth(1.0 / np.asarray(depth_m, dtype=np.float64), index)
+    return _depth_sd(u, step, finite, index_sd, step)
+
+
+def _inverse_depth(inv: np.ndarray, index: np.ndarray):
+    """(u, step, finite): 1/D at the fractional index t, linear in 1/D between the entries
+    (``inv`` their 1/D), u = inv[seg] + (t - seg) step, step the 1/D step of the entry
+    interval seg holding t; that of t = 0 where t is not ``finite``."""
+    finite = np.isfinite(index)
+    t = np.where(finite, index, 0.0)
+    seg = t.astype(np.intp)                                  # t >= 0: truncation is floor
+    np.clip(seg, 0, len(inv) - 2, out=seg)
+    step = np.take(inv[1:] - inv[:-1], seg)
+    t -= seg
+    t *= step
+    return np.add(np.take(inv, seg), t, out=t), step, finite
+
+
+def _depth_sd(u, step, finite, index_sd, out) -> np.ndarray:
+    """``depth_sd`` from ``_inverse_depth``: |step| index_sd / u^2 into ``out``."""
+    sd = np.abs(step, out=out)
+    sd *= index_sd
+    sd /= u * u
+    sd[~finite] = np.nan
+    return sd
+
+
+#: Pixels per block of the per-pixel output passes (``row_blocks``): a block's float64
+#: arrays (256 KB each, a dozen at a time) stay in a core's cache, so a chain of elementwise
+#: passes reads and writes main memory once, not once per pass (a batch runs two maps at
+#: once, which share the memory bandwidth).
+BLOCK_PIXELS = 1 << 15
+
+
+def row_blocks(shape) -> list[slice]:
+    """Slices of the rows of an [H, W] map, BLOCK_PIXELS pixels (at least a row) each."""
+    rows = max(1, BLOCK_PIXELS // max(1, shape[1]))
+    return [slice(r, r + rows) for r in range(0, shape[0], rows)]
+
+
+def depth_and_sd(depth_m: np.ndarray, index: np.ndarray, index_sd: np.ndarray,
+                 ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(depth, depth_sd) [H, W] of the fractional index: blur is affine in 1/D (eq. 7), so
+    the index interpolates inverse depth (``_inverse_depth``: np.interp's value on the
+    entries' grid, the last entry's own 1/D at t = K - 1); depth NaN where not ``ok``. Block
+    by block of rows (``row_blocks``), each pass in cache."""
     inv = 1.0 / np.asarray(depth_m, dtype=np.float64)
-    ok = np.isfinite(index)
-    t = np.where(ok, index, 0.0)
-    seg = np.clip(t.astype(np.intp), 0, len(inv) - 2)       # t >= 0: truncation is floor
-    step = (inv[1:] - inv[:-1])[seg]
-    u = inv[seg] + (t - seg) * step                          # 1/D at t (linear in 1/D)
-    return np.where(ok, np.abs(step) * index_sd / (u * u), np.nan)
+    depth, sigma = np.empty(index.shape), np.empty(index.shape)
+    for rows in row_blocks(index.shape):
+        t = index[rows]
+        u, step, finite = _inverse_depth(inv, t)
+        block = np.divide(1.0, u, out=depth[rows])
+        block[t == len(inv) - 1] = 1.0 / inv[-1]
+        block[~(ok[rows] & finite)] = np.nan
+        _depth_sd(u, step, finite, index_sd[rows], sigma[rows])
+    return depth, sigma
 
 
 def offcentre_error2(depth: np.ndarray, sigma: np.ndarray, k: int,
@@ -1592,7 +1641,11 @@ def _check_images(image1, image2):
     if i1.shape != i2.shape:
         raise ValueError(f"image 1 is {i1.shape[1]}x{i1.shape[0]} but image 2 is "
                          f"{i2.shape[1]}x{i2.shape[0]} pixels; both must have the same size")
-    if not (np.all(np.isfinite(i1)) and np.all(np.isfinite(i2))):
+    # a finite sum proves every value finite in one pass (no mask); else check each value
+    # (a sum of finite values can still overflow)
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = all(np.isfinite(i.sum()) or np.all(np.isfinite(i)) for i in (i1, i2))
+    if not finite:
         raise ValueError("images contain non-finite values")
     return i1, i2
 
@@ -1843,26 +1896,29 @@ class DepthEstimator:
                              f"estimator was made for {self.shape[1]}x{self.shape[0]}")
         if field is None:
             field = fit_gain_field(self.table, i1, i2, self.gain_degree).at()
-        i2 = i2 / field
+        field = np.broadcast_to(field, self.shape)
         out = {}                    # the fields: the fast mode's are its interpolated grids
-        if self.mode == "fast":
-            at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads)
+        if self.mode == "fast":     # image 2 / field: divided by ``_estimate_fast`` (float32)
+            at_end, entry, fraction = self._estimate_fast(i1, i2, out, threads, field)
         else:
             out.update((name, np.full(self.shape, np.nan)) for name in
                        ("cost", "index", "gain", "confidence", "index_sd"))
-            at_end, entry, fraction = self._estimate_exact(i1, i2, out, progress)
-        out["gain"] *= field
-        conf = np.nan_to_num(out["confidence"], nan=0.0)
-        K = self.table.entries
-        depth = np.full(self.shape, np.nan)
-        ok = np.isfinite(out["index"]) & (conf >= self.threshold)
-        # The index sd is that of a whole window (nu = N^2 eta); a partial window compares
-        # the share `fraction` of its samples, so its variance is 1 / fraction times larger.
-        index_sd = np.multiply(out["index_sd"], self._sd_scale, out=out["index_sd"])
-        index, index_sd = out["index"], np.minimum(index_sd, _max_index_sd(K), out=index_sd)
+            at_end, entry, fraction = self._estimate_exact(i1, i2 / field, out, progress)
+        K, conf, ok = self.table.entries, out["confidence"], np.empty(self.shape, bool)
+        for rows in row_blocks(self.shape):     # in place, a block at a time (in cache)
+            out["gain"][rows] *= field[rows]
+            np.copyto(conf[rows], 0.0, where=np.isnan(conf[rows]))     # (clipped: no inf)
+            np.logical_and(np.isfinite(out["index"][rows]), conf[rows] >= self.threshold,
+                           out=ok[rows])
+            # The index sd is that of a whole window (nu = N^2 eta); a partial window compares
+            # the share `fraction` of its samples, so its variance is 1 / fraction times larger.
+            sd = out["index_sd"][rows]
+            sd *= self._sd_scale[rows]
+            np.minimum(sd, _max_index_sd(K), out=sd)
+        index, index_sd = out["index"], out["index_sd"]
         if self.place:
             # each estimate moved to its region's centre (placement.py)
-            shift = self._placement(origin).shift(i1, i2, index, at_end)
+            shift = self._placement(origin).shift(i1, i2, field, index, at_end)
             index = np.where(at_end, index, np.clip(index - shift, 0.0, K - 1.0))
         if self._recentring is not None:
             # at a table end the index is saturated, not affine in position: kept as is
@@ -1870,9 +1926,7 @@ class DepthEstimator:
                              np.clip(self._recentring.apply(index), 0.0, K - 1.0))
             index_sd = np.where(at_end, index_sd, np.minimum(
                 self._recentring.apply(index_sd, sd=True), _max_index_sd(K)))
-        # Blur is affine in 1/D (eq. 7), so the fractional index interpolates inverse depth.
-        depth[ok] = 1.0 / np.interp(index[ok], np.arange(K), 1.0 / self.table.depth_m)
-        sigma = depth_sd(self.table.depth_m, index, index_sd)
+        depth, sigma = depth_and_sd(self.table.depth_m, index, index_sd, ok)
         if self._recentring is None:
             # a partial window's region is off its pixel: the surface's slope times the offset
             sigma = np.sqrt(sigma ** 2 + offcentre_error2(depth, sigma, self._k, self.window))
@@ -1919,9 +1973,11 @@ class DepthEstimator:
                     progress(t + 1, len(self._tiles), "tiles")
         return at_end, entry, fraction
 
-    def _estimate_fast(self, i1, i2, out, threads: int):
+    def _estimate_fast(self, i1, i2, out, threads: int, field):
         f, K = self._fast, self.table.entries
-        nodes = f.cost(i1, i2, threads)          # under _OneBlasThread (estimate, _results)
+        # image 2 / field, divided in float64 and kept in float32 (the fast mode's precision:
+        # no float64 quotient); under _OneBlasThread (estimate, _results)
+        nodes = f.cost(i1, np.divide(i2, field, out=np.empty(self.shape, np.float32)), threads)
         grids = np.empty((5,) + f.ng)   # index, cost, gain, confidence, index sd at the nodes
 
         def fields(rows):           # minimum and confidence of a block of node rows
@@ -1939,14 +1995,18 @@ class DepthEstimator:
         # The interpolated fields become the outputs (no copies). The window factor of the
         # confidence is exact per pixel; the other three are interpolated (the index sd's
         # window share is applied per pixel in ``_estimate``).
-        out["index"] = np.clip(up[0], 0.0, K - 1.0, out=up[0])
-        out["cost"], out["gain"] = up[1], up[2]
+        out["index"], out["cost"], out["gain"], out["confidence"], out["index_sd"] = up
         fraction = self._fraction
-        out["confidence"] = np.clip(up[3], 0.0, 1.0, out=up[3])
-        out["confidence"] *= fraction
-        out["index_sd"] = np.maximum(up[4], 0.0, out=up[4])
-        entry = np.rint(out["index"]).astype(np.intp)
-        return (entry == 0) | (entry == K - 1), entry, fraction
+        entry, at_end = np.empty(self.shape, np.intp), np.empty(self.shape, bool)
+        for rows in row_blocks(self.shape):     # in place, a block at a time (in cache)
+            index, conf, sd = (out[name][rows] for name in ("index", "confidence", "index_sd"))
+            np.clip(index, 0.0, K - 1.0, out=index)
+            np.clip(conf, 0.0, 1.0, out=conf)
+            conf *= fraction[rows]
+            np.maximum(sd, 0.0, out=sd)
+            np.rint(index, out=entry[rows], casting="unsafe")
+            np.logical_or(entry[rows] == 0, entry[rows] == K - 1, out=at_end[rows])
+        return at_end, entry, fraction
 
 
 def estimate_depth(table: Table, image1, image2, window: int | None = None,
