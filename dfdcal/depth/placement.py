@@ -24,8 +24,9 @@ the whole windows' rms on a slanted 1/f texture falls from 0.12 to 0.02-0.03 % o
 The weights are needed only as sums over regions, so they are computed on cells of
 ``CELL`` x ``CELL`` pixels: the images' cell means convolved with the cell sums of the
 derivative kernels (d kern / d e by central differences of the table's entries), at every
-``ENTRY_SPACING``-th entry, their region sums read from cumulative sums, linear in the entry
-between those, at the cell centres. The gradient of the index map is taken over
+``ENTRY_SPACING``-th entry, linear in the entry between those (to first order about each
+cell's own window's entry, so that a window's sums are two region sums per moment read from
+cumulative sums), at the cell centres. The gradient of the index map is taken over
 ``GRADIENT_BASELINE_PER_WINDOW`` N with the monotonized-central limiter (the central
 difference, bounded by twice each one-sided difference, zero where they disagree in sign;
 van Leer 1977, J. Comput. Phys. 23, 276): on a smooth surface the slope, across an
@@ -43,8 +44,11 @@ import numpy as np
 #: % rms (0.067 % unplaced); every pixel, 0.018 %.
 CELL = 3
 #: Entries between the ones whose weights are computed (linear between them): the
-#: kernels' band moves smoothly with depth. Measured (as above): spacings of 8 / 12 / 16
-#: gave 0.020 / 0.020 / 0.027 % rms.
+#: kernels' band moves smoothly with depth. Measured (as above, each window's weights
+#: interpolated at its own entry): spacings of 8 / 12 / 16 gave 0.020 / 0.020 / 0.027 % rms;
+#: taken about each cell's own window's entry instead (``Placement.centres_moved``: six sums
+#: instead of three per computed entry, half the cost), 0.026 % at 12 (a cubic in the entry:
+#: 0.031 %).
 ENTRY_SPACING = 12
 #: Baseline of the index map's gradient over the window side N: the map is an average over
 #: N x N windows, smooth on that scale, and its noise divided by the baseline stays small.
@@ -172,7 +176,7 @@ class Placement:
         a = int(np.rint((CELL // 2 - window // 2) / CELL))
         self.span = (a, int(np.rint((CELL // 2 - window // 2 + window) / CELL)))
         self.base = _base(window)
-        ones = self._moments(self.domain[None])[0]                         # w = 1: c_0
+        ones = self._moments(self.domain)                                  # w = 1: c_0
         self.area = ones[0]
         self.centre0 = [_ratio(m, ones[0]) for m in ones[1:]]
 
@@ -194,26 +198,35 @@ class Placement:
         return J * J * self.domain
 
     def _moments(self, w: np.ndarray) -> np.ndarray:
-        """Sums [entries, 3, cy, cx] of w, w y, w x (y, x the cells' centres in image pixels)
+        """Sums [..., 3, cy, cx] of w, w y, w x (y, x the cells' centres in image pixels)
         over the cells' compared regions, separably: w and w x summed along the rows, then
         those and y times the first down the columns, each a box sum from a cumulative sum
         (float64: a tile's sums round as the whole image's)."""
         cy, cx = self.coords
-        s, sx = (_box(m, 2, self.span) for m in (w, w * cx))
-        return np.stack([_box(m, 1, self.span) for m in (s, s * cy[:, None], sx)], axis=1)
+        s, sx = (_box(m, m.ndim - 1, self.span) for m in (w, w * cx))
+        return np.stack([_box(m, m.ndim - 2, self.span) for m in (s, s * cy[:, None], sx)],
+                        axis=-3)
 
     def centres_moved(self, i1, i2, field, index_cells: np.ndarray) -> tuple:
         """(dy, dx) [cells]: c(p) - c_0(p) in pixels at the cell centres, for the windows'
         entries ``index_cells`` (fractional); 0 where a region holds no weight. ``field``:
-        the brightness ratio image 2 is divided by (``_weights``)."""
-        m = self._moments(self._weights(i1, i2, field))                 # [E, 3, cells]
+        the brightness ratio image 2 is divided by (``_weights``).
+
+        A window p weights its cells x at its own entry e(p); each cell's weight is linear
+        in the entry between the computed ones, so about the entry e(x) of the cell's own
+        window (within a few entries of e(p)) w_e(p)(x) = w_0(x) + g(x) (e(p) - e(x)), with
+        g its slope there, and the window's sums are A + e(p) B with A, B the region sums of
+        (w_0 - g e) phi and g phi for phi = 1, y, x: six sums, whatever the entries."""
+        w = self._weights(i1, i2, field)                               # [E, cells]
         e = np.clip(index_cells, 0.0, self.K - 1.0)
         j = np.clip(np.searchsorted(self.entries, e, side="right") - 1, 0,
                     len(self.entries) - 2)
-        t = (e - self.entries[j]) / (self.entries[j + 1] - self.entries[j])
-        pick = lambda a: (np.take_along_axis(a, j[None], 0)[0] * (1.0 - t)  # noqa: E731
-                          + np.take_along_axis(a, (j + 1)[None], 0)[0] * t)
-        s, sy, sx = (pick(m[:, q]) for q in range(3))
+        step = (self.entries[j + 1] - self.entries[j]).astype(float)
+        w0, w1 = (np.take_along_axis(w, i[None], 0)[0] for i in (j, j + 1))
+        g = (w1 - w0) / step
+        at_e = w0 + g * (e - self.entries[j])
+        sums = self._moments(np.stack([at_e - g * e, g]))               # [2, 3, cells]
+        s, sy, sx = sums[0] + e * sums[1]
         ok = (s > 0) & (self.area > 0)
         return tuple(np.where(ok, _ratio(a, s) - c0, 0.0)
                      for a, c0 in ((sy, self.centre0[0]), (sx, self.centre0[1])))
