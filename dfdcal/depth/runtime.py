@@ -1918,8 +1918,11 @@ class DepthEstimator:
         index, index_sd = out["index"], out["index_sd"]
         if self.place:
             # each estimate moved to its region's centre (placement.py)
-            shift = self._placement(origin).shift(i1, i2, field, index, at_end)
-            index = np.where(at_end, index, np.clip(index - shift, 0.0, K - 1.0))
+            placed = self._placement(origin).shift(i1, i2, field, index, at_end)
+            np.subtract(index, placed, out=placed)
+            np.clip(placed, 0.0, K - 1.0, out=placed)
+            np.copyto(placed, index, where=at_end)
+            index = placed
         if self._recentring is not None:
             # at a table end the index is saturated, not affine in position: kept as is
             index = np.where(at_end, index,
