@@ -103,10 +103,12 @@ def peak_memory(fn):
 
 def fast_steps(est, i1, i2, repeat):
     """Median CPU seconds of the fast mode's steps on one thread (one map): FFTs, the cell
-    layout and per-cell products, region sums and the coarse-to-fine search, and the rest
-    (minimum, confidence, interpolation, outputs)."""
+    layout and per-cell products, region sums and the coarse-to-fine search, the placement
+    (dfdcal/depth/placement.py) and the rest (minimum, confidence, interpolation, outputs)."""
     f = est._fast
-    steps = {"features": [], "cells": [], "search": [], "rest": []}
+    steps = {"features": [], "cells": [], "search": [], "placement": [], "rest": []}
+    r = est.estimate(i1, i2)
+    field = runtime.fit_gain_field(est.table, i1, i2, est.gain_degree).at()
     with runtime._OneBlasThread():
         for _ in range(repeat):
             c = time.process_time()
@@ -119,10 +121,13 @@ def fast_steps(est, i1, i2, repeat):
             f._band(features, 0, f.ng[0], fast_module.NodeCosts.empty(f.L, f.ng))
             t_band = time.process_time() - c
             c = time.process_time()
+            est._placement((0, 0)).shift(i1, i2, field, r.index, r.at_end)
+            t_place = time.process_time() - c
+            c = time.process_time()
             est._estimate(i1, i2, None, 1)
             t_all = time.process_time() - c
             for key, v in (("features", t_feat), ("cells", t_cells), ("search", t_band - t_cells),
-                           ("rest", t_all - t_feat - t_band)):
+                           ("placement", t_place), ("rest", t_all - t_feat - t_band - t_place)):
                 steps[key].append(v)
     return {key: float(np.median(v)) for key, v in steps.items()}
 
@@ -169,6 +174,11 @@ def main(argv=None):
     wall, cpu, _ = timed(lambda: list(fast_est.estimate_many((i1, i2) for _ in range(batch))), 1)
     rows["batch"] = (wall / batch, cpu / batch, rows["fast"][2], os.getloadavg()[0])
     log("batch", rows["batch"][:2])
+    unplaced = runtime.DepthEstimator(table, SHAPE, place=False)
+    unplaced.estimate(i1, i2)
+    wall, cpu, _ = timed(lambda: list(unplaced.estimate_many((i1, i2) for _ in range(batch))), 1)
+    rows["unplaced"] = (wall / batch, cpu / batch, None, os.getloadavg()[0])
+    log("batch unplaced", rows["unplaced"][:2])
     one_est = runtime.DepthEstimator(table, SHAPE, threads=1)
     one_est.estimate(i1, i2)
     rows["one"] = timed(lambda: one_est.estimate(i1, i2), args.repeat) + (os.getloadavg()[0],)
@@ -256,13 +266,15 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
     ]
     names = {"fast": f"`DepthEstimator(mode=\"fast\")`, one map ({os.cpu_count()} threads)",
              "batch": f"`estimate_many` over {batch} pairs, a map per thread (per map)",
+             "unplaced": "the same batch with `place=False` (estimates not placed)",
              "one": "`DepthEstimator(mode=\"fast\", threads=1)`, one map",
              "exact": "`DepthEstimator(mode=\"exact\")` = `estimate_depth`",
              "plain": "plain FFT + `uniform_filter` (`plain_depth`)"}
-    for key in ("fast", "batch", "one", "exact", "plain"):
+    for key in ("fast", "batch", "unplaced", "one", "exact", "plain"):
         wall, cpu, _, load = rows[key]
         lines.append(f"| {names[key]} | {wall:.3f} | {1 / wall:.2f} | {cpu:.3f} | {2 / cpu:.1f} "
-                     f"| {1e3 * wall / mpx / K:.3f} | {mem[key] / mib:.0f} | {load:.1f} |")
+                     f"| {1e3 * wall / mpx / K:.3f} | {mem.get(key, np.nan) / mib:.0f} "
+                     f"| {load:.1f} |")
     lit = literal_px * valid
     fast_cpu, batch_cpu = rows["fast"][1], rows["batch"][1]
     target = 10.0
@@ -273,7 +285,9 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
         f"**Against the target of {target:.0f} maps/s on 2 cores**: a batch "
         f"(`estimate_many`, a pair per core) takes {1e3 * batch_cpu:.0f} ms of CPU per map, "
         f"**{2 / batch_cpu:.1f} maps/s** when the two cores are the job's "
-        f"({1 / rows['batch'][0]:.1f} maps/s measured here with the load above); one map at "
+        f"({1 / rows['batch'][0]:.1f} maps/s measured here with the load above; without the "
+        f"placement {1e3 * rows['unplaced'][1]:.0f} ms, {1 / rows['unplaced'][0]:.1f} maps/s "
+        f"measured); one map at "
         f"a time on both threads takes {1e3 * fast_cpu:.0f} ms of CPU and "
         f"{1e3 * rows['fast'][0]:.0f} ms of wall time here (latency). The throughput figure "
         f"is the one that "
@@ -358,6 +372,8 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
                        "products (einsum, float32)",
               "search": "region sums (float32, channels last), quadratic forms and costs of "
                         "the coarse entries (float32) then the window (float64)",
+              "placement": "placement of each window's estimate (sensitivity weights on "
+                           "3 x 3 cells, region sums, slopes; dfdcal/depth/placement.py)",
               "rest": "minimum, confidence, interpolation to every pixel, outputs"}
     for key, label in labels.items():
         lines.append(f"| {label} | {1e3 * steps[key]:.0f} | "
