@@ -57,6 +57,14 @@ GRADIENT_BASELINE_PER_WINDOW = 0.25
 #: (their slope includes that of c(p) - c_0(p)), the second from the estimates moved by the
 #: first, which removes most of that (measured: 0.031 -> 0.023 % rms on a 1/f texture).
 GRADIENT_PASSES = 2
+#: Entries the depth may span across half a window for the estimate to be placed (fully up
+#: to this, tapered to none at twice it): the cost is about quadratic over +-8 entries of
+#: its minimum (fast.py, COARSE_STEP), the premise of the weighted mean; a window whose
+#: depths span more straddles an occlusion, where moving it along the slope adds error.
+#: Measured (lens sa+0.5, step scene, the 40 px before the step): 0.45 % rms unplaced,
+#: 0.92 / 0.76 / 0.67 / 0.56 % placed without a limit / at 8 / 6 / 4 entries; the slanted
+#: sheet's 4 entries (0.1 entry per pixel) unchanged down to 6, 1.5 % worse at 4.
+LINEAR_ENTRIES = 6.0
 
 
 def _base(window: int) -> int:
@@ -175,7 +183,7 @@ class Placement:
         # domain's mask clips it as window_bounds does), rounded alike for c and c_0.
         a = int(np.rint((CELL // 2 - window // 2) / CELL))
         self.span = (a, int(np.rint((CELL // 2 - window // 2 + window) / CELL)))
-        self.base = _base(window)
+        self.base, self.window = _base(window), int(window)
         ones = self._moments(self.domain)                                  # w = 1: c_0
         self.area = ones[0]
         self.centre0 = [_ratio(m, ones[0]) for m in ones[1:]]
@@ -246,9 +254,13 @@ class Placement:
         move = np.zeros_like(e)
         for _ in range(GRADIENT_PASSES):
             at = e - move       # the estimates placed at the regions' centres so far
-            move = (limited_gradient(at, ny, self.base, 0) * dy
-                    + limited_gradient(at, nx, self.base, 1) * dx)
-        move = np.where(np.isfinite(e), move, 0.0)
+            gy, gx = (limited_gradient(at, c, self.base, axis) for axis, c in ((0, ny), (1, nx)))
+            move = gy * dy + gx * dx
+        # the span of entries across half a window: beyond the cost's quadratic basin the
+        # estimate is not a weighted mean of the window's depths (it straddles a step)
+        span = np.maximum(np.abs(gy), np.abs(gx)) * (self.window / 2.0)
+        keep = np.clip(2.0 - span / LINEAR_ENTRIES, 0.0, 1.0)
+        move = np.where(np.isfinite(e), move * keep, 0.0)
         return _to_pixels(move, self.centres, self.shape)
 
 
