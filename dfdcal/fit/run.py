@@ -154,6 +154,9 @@ def _measured(out: FitOutput, chosen: str, smooth=None) -> None:
     rec.param_names, rec.map_theta = param_names(lik.family)[:4], mp.theta[:4]
     rec.family_config = {"camera_family": chosen}
     if rec.family == "smooth":
+        # the whole family, not only its camera: its OTF above Nyquist (optics.surface)
+        rec.param_names, rec.map_theta = param_names(lik.family), mp.theta.copy()
+        rec.family_config |= lik.family.config()
         rec.smooth = smooth_table(lik, mp.theta) if smooth is None else smooth
         rec.diagnostics.update(sampler="bootstrap over the edges of each setting, surfaces "
                                "refitted", converged=True, message="non-parametric")

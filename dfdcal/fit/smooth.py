@@ -8,9 +8,13 @@ its edges, weighted by the inverse variance of that mean (the scatter of the edg
 it, smoothed over a few nu samples), is the datum G_s(nu) of a cubic P-spline in u = 1/D
 with a second-difference penalty (Eilers & Marx 1996). The penalty lam is chosen per
 aperture by leave-one-distance-out cross-validation: each interior calibration distance in
-turn is left out, the surface refitted from the others predicts its edges' LSFs, and the
-score is their chi2 in the likelihood's noise model (dfdcal.fit.likelihood: LSF samples
-independent with the measured lsf_sigma). The posterior (dfdcal.io.psffile) is a bootstrap
+turn is left out, the surface refitted from the others predicts its mean OTF, and the score
+is the squared depth error that prediction error would cause (:func:`depth_projections`:
+the first-order shift of the runtime's eq. 72 root for a natural scene spectrum, below
+Nyquist), the loss the table is judged by. Above Nyquist, where an OTF reaches the table's
+pixel-sampled kernels only by aliasing, the lens takes the parametric family's OTF
+(dfdcal.optics.surface.blend_high_band), so psf.h5 stores that family's whole MAP. The
+posterior (dfdcal.io.psffile) is a bootstrap
 over the edges of each setting, refitted with the chosen lam and weights.
 
 :func:`held_out_score` gives the same held-out predictive score at the chosen lam, per
@@ -39,9 +43,9 @@ from dfdcal.fit.measured import (
     symmetry_centre,
 )
 from dfdcal.io.psffile import SmoothTable
-from dfdcal.optics.families import blur_radius_px, lsf_to_otf, rms_width_px
-from dfdcal.optics.surface import (aperture_basis, basis, normal_matrices, otf_from_reduced,
-                                   solve_columns)
+from dfdcal.optics.families import blur_radius_px, family_lens, lsf_to_otf, rms_width_px
+from dfdcal.optics.surface import (aperture_basis, basis, blend_high_band, normal_matrices,
+                                   otf_from_reduced, solve_columns)
 
 #: Candidate penalties (dimensionless, relative to each column's mean weight): from ~1e-3,
 #: nearly interpolating, to 1e7, the linear-in-1/D limit for any calibration set.
@@ -71,6 +75,15 @@ SUPPORT_ENERGY = 0.999
 #: Tolerance (m) matching a setting to a held-out distance: half the rounding step of the
 #: calibration distances (dfdcal.fit.edges.DISTANCE_DECIMALS).
 DISTANCE_ATOL_M = 0.5 * 10.0**-DISTANCE_DECIMALS
+#: Upper frequency (cy/px) of the cross-validation's depth score: a sampled image carries
+#: nothing above Nyquist, so the runtime's depth rests on the kernels below it.
+IMAGE_BAND = 0.5
+#: Power of the scene spectrum |S|^2 ~ rho^-p the depth score weights frequencies by:
+#: natural images fall off as 1/f in amplitude (Field 1987, J. Opt. Soc. Am. A 4).
+SCENE_SPECTRUM_POWER = 2.0
+#: Step of the family's OTF derivative in distance, relative to the distance: the blur
+#: changes by ~0.1 % of its radius, far above rounding and well inside the linear range.
+DEPTH_STEP = 1e-3
 #: Sampling (px) of the common grid the folded LSFs of a setting are averaged on (the
 #: measured LSFs' 1/4 px).
 SUPPORT_STEP_PX = 0.25
@@ -239,18 +252,60 @@ class _HeldOut:
         return float(r @ r), float(np.sum(g * g / h)), float(np.sum(np.log(h)))
 
 
-def _fold_predictions(data: ReducedData, rows, held, u_range, n_segments, lambdas):
-    """OTF on MEASURED_RHO at setting ``held`` predicted by the surfaces fitted without it,
-    one per lambda: (L, K)."""
+def _fold_reduced(data: ReducedData, rows, held, u_range, n_segments, lambdas):
+    """Reduced OTF G(nu) at setting ``held`` predicted by the surfaces fitted without it, one
+    per lambda: (L, J)."""
     keep = rows[rows != held]
     B = basis(data.u[keep], u_range, n_segments)
     b_held = basis(data.u[held], u_range, n_segments)
-    out = []
-    for lam in lambdas:
-        coef = solve_columns(B, data.mean[keep], data.weight[keep], lam)
-        out.append(otf_from_reduced(data.nu, (b_held @ coef)[0], data.width_px[held],
-                                    MEASURED_RHO))
-    return np.array(out)
+    return np.array([(b_held @ solve_columns(B, data.mean[keep], data.weight[keep], lam))[0]
+                     for lam in lambdas])
+
+
+def _fold_predictions(data: ReducedData, rows, held, u_range, n_segments, lambdas,
+                      high_band_otf):
+    """OTF on MEASURED_RHO at setting ``held`` predicted by the surfaces fitted without it,
+    one per lambda, blended above Nyquist into the family's ``high_band_otf`` (K,) as the
+    lens does (dfdcal.optics.surface.blend_high_band): (L, K)."""
+    return np.array([blend_high_band(otf_from_reduced(data.nu, G, data.width_px[held],
+                                                      MEASURED_RHO), high_band_otf, MEASURED_RHO)
+                     for G in _fold_reduced(data, rows, held, u_range, n_segments, lambdas)])
+
+
+def _edge_otfs(lens, distance_m, f_numbers, rho) -> list[np.ndarray]:
+    """The edge OTFs (pixel box along the normal included) of ``lens`` at both apertures."""
+    return [lens.psf(distance_m, f).transfer(rho, 0.0) for f in f_numbers]
+
+
+def depth_projections(lik: Likelihood, theta, data: ReducedData) -> np.ndarray:
+    """Per setting s the row p_s (J,) that turns an error r(nu) of its reduced OTF into the
+    depth error (m) it causes, p_s @ r, to first order: (n, J).
+
+    The runtime picks the distance D at which K1(D) I2 = K2(D) I1 (eq. 72, in the Fourier
+    domain), for images I_a = T_a S of a scene S. An error r of aperture 1's OTF at D shifts
+    that root by dD = <r T2, g> / <g, g> (aperture 2: -<r T1, g> / <g, g>), with
+    g = T1 dT2/dD - T2 dT1/dD and <a, b> = int a b |S|^2 d^2 rho over the sampled band
+    |rho| <= IMAGE_BAND; T_a the best parametric family's edge OTFs (``lik.family`` at
+    ``theta``, the pixel box along the edge normal included, as the data have it), close
+    enough to the lens for a first-order sensitivity. |S|^2 ~ rho^-SCENE_SPECTRUM_POWER (a
+    natural image, Field 1987), so the measure |S|^2 2 pi rho d rho ~ d nu / nu at
+    rho = nu / w."""
+    nominal = lik.edges.camera.f_numbers
+    lens = family_lens(lik.family, theta, lik.pitch, nominal)
+    dnu = np.gradient(data.nu)
+    out = np.zeros((len(data.u), len(data.nu)))
+    for s, (u, a, w) in enumerate(zip(data.u, data.f_index, data.width_px)):
+        rho = data.nu / w
+        band = (rho > 0) & (rho <= IMAGE_BAND)
+        measure = np.where(band, dnu * np.power(np.maximum(data.nu, dnu[0]),
+                                                1.0 - SCENE_SPECTRUM_POWER), 0.0)
+        d, step = 1.0 / u, DEPTH_STEP / u
+        T1, T2 = _edge_otfs(lens, d, nominal, rho)
+        (p1, p2), (q1, q2) = (_edge_otfs(lens, d + h, nominal, rho) for h in (step, -step))
+        g = (T1 * (p2 - q2) - T2 * (p1 - q1)) / (2.0 * step)
+        partner = T2 if a == 0 else -T1
+        out[s] = measure * partner * g / max(float(np.sum(measure * g * g)), np.finfo(float).tiny)
+    return out
 
 
 def interior_settings(data: ReducedData, a: int) -> np.ndarray:
@@ -260,27 +315,39 @@ def interior_settings(data: ReducedData, a: int) -> np.ndarray:
     return rows[(data.u[rows] > data.u[rows].min()) & (data.u[rows] < data.u[rows].max())]
 
 
-def cross_validate(lik: Likelihood, data: ReducedData, a: int, lambdas=LAMBDAS):
-    """Leave-one-distance-out chi2 of aperture ``a`` for every lambda, summed over its
-    interior settings: (L,). All zeros when fewer than 3 distances leave no interior one."""
+def cross_validate(data: ReducedData, projections, a: int, lambdas=LAMBDAS):
+    """Leave-one-distance-out score of aperture ``a`` for every lambda: the sum over its
+    interior settings of the squared depth error (m^2) that the surface fitted without each
+    would cause there, ``projections`` (:func:`depth_projections`) applied to its error
+    against the held-out setting's mean OTF: (L,). All zeros when fewer than 3 distances
+    leave no interior one.
+
+    The loss is the one the table is judged by. The LSF samples' chi2 weighs every
+    frequency up to 2 cy/px alike, where a blur's shape changes fastest with defocus and a
+    nearly interpolating surface predicts best; the lens uses its surface below Nyquist
+    only (above it the family's OTF, dfdcal.optics.surface.blend_high_band), where the
+    settings' means differ mostly by noise, which such a surface passes on to the table
+    (a zig-zag of the depth bias between neighbouring calibration distances). The held-out
+    mean's own noise adds the same amount at every lambda, so the minimum is unbiased."""
     rows = np.flatnonzero(data.f_index == a)
     u_range, n_seg = aperture_basis(data.u[rows])
     score = np.zeros(len(lambdas))
     for s in interior_settings(data, a):
-        held = _HeldOut(lik, np.flatnonzero(data.setting == s), data.centre_px)
-        score += held.chi2(_fold_predictions(data, rows, s, u_range, n_seg, lambdas))
+        G = _fold_reduced(data, rows, s, u_range, n_seg, lambdas)
+        score += ((data.mean[s][None, :] - G) @ projections[s]) ** 2
     return score
 
 
 def smooth_table(lik: Likelihood, theta, lambdas=LAMBDAS,
                  data: ReducedData | None = None) -> SmoothTable:
     """The `smooth` model of the used edges: per aperture the surface at the lambda of lowest
-    leave-one-distance-out chi2 (the largest lambda, i.e. linear in 1/D, when an aperture
-    has no interior distance to hold out). ``theta``: the best parametric MAP (camera);
+    leave-one-distance-out depth error (:func:`cross_validate`; the largest lambda, i.e.
+    linear in 1/D, when an aperture has no interior distance to hold out). ``theta``: the best parametric MAP (camera);
     ``data``: its :func:`reduced_data`, if already made."""
     data = reduced_data(lik, theta) if data is None else data
     lambdas = np.asarray(lambdas, float)
-    cv = np.array([cross_validate(lik, data, a, lambdas) for a in (0, 1)])
+    projections = depth_projections(lik, theta, data)
+    cv = np.array([cross_validate(data, projections, a, lambdas) for a in (0, 1)])
     lam = np.array([lambdas[int(np.argmin(c))] if np.any(c) else lambdas[-1] for c in cv])
     f_eff = np.where(data.f_index == 0, theta[2], theta[3])
     return SmoothTable(lik.s_distance.copy(), data.f_index, f_eff, data.nu, MEASURED_RHO.copy(),
@@ -345,7 +412,8 @@ def held_out_score(lik: Likelihood, theta, lam, data: ReducedData | None = None)
     """Leave-one-distance-out score of the `smooth` model at penalties ``lam`` (one per
     aperture, e.g. SmoothTable.lam): for every calibration distance that is interior for
     both apertures (:func:`scored_distances`), the surfaces refitted without it predict its
-    edges' LSFs. ``data``: :func:`reduced_data` of ``lik`` at ``theta``, if already made.
+    edges' LSFs (above Nyquist the family's OTF at ``theta``, as the smooth lens has it).
+    ``data``: :func:`reduced_data` of ``lik`` at ``theta``, if already made.
 
     Distances at the ends of the calibrated range are not scored: the smooth model does not
     extrapolate, and a table is built inside the calibrated range. Optimism left in the
@@ -357,6 +425,8 @@ def held_out_score(lik: Likelihood, theta, lam, data: ReducedData | None = None)
     """
     data = reduced_data(lik, theta) if data is None else data
     distances = scored_distances(data)
+    nominal = lik.edges.camera.f_numbers
+    lens = family_lens(lik.family, theta, lik.pitch, nominal)
     terms = np.zeros((6, len(distances)))   # chi2, gain, ln H, samples, edges, log_norm
     for i, d in enumerate(distances):
         for s in np.flatnonzero(np.isclose(1.0 / data.u, d, rtol=0, atol=DISTANCE_ATOL_M)):
@@ -364,7 +434,8 @@ def held_out_score(lik: Likelihood, theta, lam, data: ReducedData | None = None)
             rows = np.flatnonzero(data.f_index == a)
             u_range, n_seg = aperture_basis(data.u[rows])
             held = _HeldOut(lik, np.flatnonzero(data.setting == s), data.centre_px)
-            H = _fold_predictions(data, rows, s, u_range, n_seg, [lam[a]])[0]
+            high = lens.psf(1.0 / data.u[s], nominal[a]).transfer(MEASURED_RHO, 0.0)
+            H = _fold_predictions(data, rows, s, u_range, n_seg, [lam[a]], high)[0]
             terms[:, i] += (*held.offset_terms(H), held.n_samples, held.n_edges, held.log_norm)
     return HeldOutScore(distances, *terms[:3], terms[3].astype(int), terms[4].astype(int),
                         terms[5])
@@ -409,7 +480,8 @@ def smooth_candidate(lik: Likelihood, theta) -> tuple[Candidate, SmoothTable]:
 
 
 def describe_smooth(table: SmoothTable, camera_family: str) -> list[str]:
-    """Report lines: the penalty chosen per aperture and what the cross-validation saw."""
+    """Report lines: the penalty chosen per aperture and what the cross-validation saw (the
+    rms over the held-out distances of the depth error, mm)."""
     lines = [f"smooth model: {len(table.distances_m)} settings, reduced frequency from the "
              f"{camera_family} camera"]
     for a, (lam, cv) in enumerate(zip(table.lam, table.cv_chi2)):
@@ -417,7 +489,10 @@ def describe_smooth(table: SmoothTable, camera_family: str) -> list[str]:
             lines.append(f"  aperture {a + 1}: no interior distance to hold out; lambda "
                          f"{lam:.3g} (linear in 1/D)")
             continue
-        lines.append(f"  aperture {a + 1}: lambda {lam:.3g} by leave-one-distance-out chi2 "
-                     f"{cv.min():.1f} (nearly interpolating {cv[0]:.1f}, linear in 1/D "
-                     f"{cv[-1]:.1f})")
+        u = 1.0 / table.distances_m[table.f_index == a]
+        held = int(np.sum((u > u.min()) & (u < u.max())))
+        mm = 1e3 * np.sqrt(np.asarray(cv) / held)
+        lines.append(f"  aperture {a + 1}: lambda {lam:.3g} by leave-one-distance-out depth "
+                     f"error {mm.min():.2f} mm rms (nearly interpolating {mm[0]:.2f}, linear "
+                     f"in 1/D {mm[-1]:.2f})")
     return lines

@@ -33,12 +33,17 @@ This module is the only place that reads or writes the format. Layout (format_ve
     /smooth                 (1.2, family "smooth" only) datasets distances_m (n,), f_index (n,),
                             f_numbers (n,), nu (J,), rho (K,), lam (2,), support_px (n,),
                             weight (n, J), edge_otf (E, J), edge_setting (E,),
-                            cv_lambdas (L,), cv_chi2 (2, L)
+                            cv_lambdas (L,), cv_chi2 (2, L) (the leave-one-distance-out
+                            score of each: the held-out squared depth error, m^2, summed
+                            over the interior distances; older files: the LSFs' chi2)
 
 For the `measured` family, ``map`` holds the camera (focal length, focus distance, f-numbers)
 used to interpolate in the blur-radius domain and posterior draws are bootstrap resamples
-of the edges of every setting. For `smooth` (dfdcal.fit.smooth) ``map`` holds the camera
-that defines the reduced frequency; the surfaces are refitted on read from the edges'
+of the edges of every setting. For `smooth` (dfdcal.fit.smooth) ``map`` holds the MAP of
+the parametric family named by family_config ``camera_family`` (with that family's settings):
+its camera defines the reduced frequency and its OTF is the model above Nyquist
+(dfdcal.optics.surface.blend_high_band; a file whose ``map`` holds the camera only keeps
+the surface over the whole band); the surfaces are refitted on read from the edges'
 reduced OTFs, the weights and the stored penalties, and posterior draws refit bootstrap
 resamples of the edges of every setting with them.
 
@@ -65,7 +70,8 @@ from dfdcal.io.format import check_content, check_version, dataset, seal, utc_no
 from dfdcal.io.h5read import H5Reader
 from dfdcal.io.settings import CaptureSettings
 from dfdcal.optics.camera import Camera
-from dfdcal.optics.families import MeasuredLens, family_lens, get_family
+from dfdcal.optics.families import (FAMILY_NAMES, MeasuredLens, family_lens, get_family,
+                                    param_names)
 from dfdcal.optics.surface import SmoothLens, fit_surface
 
 FORMAT = "dfdcal-psf"
@@ -115,7 +121,7 @@ class SmoothTable:
     edge_otf: np.ndarray           # (E, J) every used edge's OTF at rho = nu / w
     edge_setting: np.ndarray       # (E,)
     cv_lambdas: np.ndarray         # (L,) candidate penalties
-    cv_chi2: np.ndarray            # (2, L) their leave-one-distance-out chi2
+    cv_chi2: np.ndarray            # (2, L) their leave-one-distance-out score
 
     def means(self, rows=None) -> np.ndarray:
         """Per setting the mean of its edges (``rows``: a resample of edge indices)."""
@@ -336,7 +342,22 @@ class PSFFile:
                                      t.weight[t.f_index == a], float(t.lam[a]), t.nu)
                          for a in (0, 1))
         return SmoothLens(camera, surfaces, t.rho, t.distances_m, t.f_index, t.support_px,
-                          self.nominal_camera.f_numbers)
+                          self.nominal_camera.f_numbers, high_band=self._camera_family_lens())
+
+    def _camera_family_lens(self):
+        """The `smooth` model's parametric family at its MAP (family_config camera_family and
+        its settings, map the family's whole vector): the OTF above Nyquist
+        (dfdcal.optics.surface.blend_high_band). None for a file that stores the camera
+        only (written before the blend)."""
+        config = dict(self.family_config)
+        name = config.pop("camera_family", None)
+        if name is None or name not in FAMILY_NAMES:
+            return None
+        family = get_family(name, **config)
+        if len(self.map_theta) != len(param_names(family)):
+            return None
+        return family_lens(family, self.map_theta, self.nominal_camera.pixel_pitch_m,
+                           self.nominal_camera.f_numbers)
 
     def measured_lens(self, table: MeasuredTable | None = None):
         """The measured LSFs of every calibration setting (/measured, or ``table``) as a

@@ -21,6 +21,15 @@ column by column in nu by weighted penalized least squares,
 
 whose limit lam -> inf is G linear in u (the null space of D2). The penalty is scaled by
 each column's mean weight, so ``lam`` is dimensionless and one value suits every column.
+
+Above the sensor's Nyquist frequency (0.5 cy/px) an OTF reaches the pixel-sampled kernels
+of a table only by aliasing (Goodman, Introduction to Fourier Optics, sec. 2.4), folded onto
+the lowest frequencies, which carry most of a natural scene's energy and so of the depth
+signal. There the measured OTFs are noisiest relative to what they carry (the OTF of a
+blur of several pixels is down to a few 1e-2) and the edge method's own sampling acts, so
+the lens blends the surface into the best parametric family's OTF (the camera it already
+uses; smooth in 1/D by construction) over HIGH_BAND_CY_PX: the surface keeps the band the
+depth is measured in, the physics supplies the aliased remainder.
 """
 
 from __future__ import annotations
@@ -39,6 +48,10 @@ DEGREE = 3
 #: B-spline segments per calibration interval in u: enough freedom for the penalty, not
 #: the knot count, to set the smoothness (Eilers & Marx 1996, sec. 3).
 SEGMENTS_PER_INTERVAL = 2
+#: Frequencies (cy/px) over which the lens passes from its surface to the parametric
+#: family's OTF (a raised cosine): from Nyquist, where aliasing begins, to 1.5x Nyquist,
+#: one sample spacing of a 1/4-px LSF's band short of the pixel box's first zero.
+HIGH_BAND_CY_PX = (0.5, 0.75)
 #: Relative tolerance on a distance at the ends of the calibrated range: distances are
 #: compared to 1 um at 1 m (dfdcal.fit.edges rounds them so).
 DISTANCE_RTOL = 1e-6
@@ -90,6 +103,21 @@ def otf_from_reduced(nu, G, width_px: float, rho) -> np.ndarray:
     return H * band_taper(rho)
 
 
+def high_band_weight(rho) -> np.ndarray:
+    """Weight of the parametric family's OTF at ``rho``: 0 below HIGH_BAND_CY_PX[0], 1 above
+    HIGH_BAND_CY_PX[1], a raised cosine between (no step, no ringing in the kernel)."""
+    lo, hi = HIGH_BAND_CY_PX
+    t = np.clip((np.asarray(rho, float) - lo) / (hi - lo), 0.0, 1.0)
+    return np.sin(0.5 * np.pi * t) ** 2
+
+
+def blend_high_band(surface_otf, family_otf, rho) -> np.ndarray:
+    """The surface's OTF below HIGH_BAND_CY_PX, the family's above (:func:`high_band_weight`);
+    both edge OTFs (the pixel box along the edge normal included)."""
+    b = high_band_weight(rho)
+    return (1.0 - b) * surface_otf + b * family_otf
+
+
 def fit_surface(u, mean, weight, lam: float, nu) -> OTFSurface:
     """The P-spline surface of one aperture through its settings' mean reduced OTFs
     ``mean`` (n, J) at 1/D ``u`` (n,) with weights ``weight`` (n, J)."""
@@ -123,7 +151,9 @@ class SmoothLens:
     calibrated range read from its aperture's :class:`OTFSurface`, at the reduced frequency
     of the thin-lens blur of ``camera`` (eq. 7, 15; the best parametric camera). A distance
     outside the calibrated distances of that aperture is refused (ValueError): the surface
-    is not checked against measurements there."""
+    is not checked against measurements there. ``high_band``: the parametric family's lens
+    whose OTF takes over above Nyquist (:func:`blend_high_band`); None (files written before
+    it) keeps the surface over the whole band."""
 
     camera: Camera
     surfaces: tuple[OTFSurface, OTFSurface]
@@ -133,6 +163,7 @@ class SmoothLens:
     supports_px: np.ndarray = field(compare=False)  # (n,) half-width of their LSFs
     nominal_f_numbers: tuple[float, float] | None = None
     family: str = "smooth"
+    high_band: object = field(default=None, compare=False)
 
     def psf(self, distance_m, f_number) -> RadialPSF:
         f = _effective_f(f_number, self.camera, self.nominal_f_numbers or self.camera.f_numbers)
@@ -145,6 +176,9 @@ class SmoothLens:
                              "it does not extrapolate; calibrate over the whole working range")
         width = float(rms_width_px(self.camera.blur_radius_px(distance_m, f)))
         values = otf_from_reduced(surface.nu, surface.reduced_otf(u), width, self.rho)
+        if self.high_band is not None:
+            family_otf = self.high_band.psf(distance_m, f_number).transfer(self.rho, 0.0)
+            values = blend_high_band(values, family_otf, self.rho)
         return MeasuredPSF(self.rho, values, width * self._scaled_support(a, u))
 
     def _scaled_support(self, a: int, u: float) -> float:

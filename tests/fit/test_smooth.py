@@ -14,16 +14,18 @@ from dfdcal.fit.prior import Prior
 from dfdcal.fit.smooth import (
     HeldOutScore,
     _HeldOut,
+    depth_projections,
     edge_centres,
     held_out_score,
     nu_grid,
+    reduced_data,
     smooth_table,
 )
 from dfdcal.io.psffile import PSFRecord, read_psf_file, write_psf_file
 from dfdcal.optics.camera import Camera, inverse_spaced
-from dfdcal.optics.families import get_family, rms_width_px
+from dfdcal.optics.families import family_lens, get_family, rms_width_px
 from dfdcal.optics.lens import RimLens, ThinLens
-from dfdcal.optics.surface import SmoothLens, fit_surface
+from dfdcal.optics.surface import HIGH_BAND_CY_PX, SmoothLens, fit_surface
 from dfdcal.simulate.measurements import VERTICAL_DEG, simulate_measurements
 from dfdcal.table.request import TableRequest, build_table_file
 
@@ -71,6 +73,50 @@ def test_surface_through_exact_otfs_predicts_a_held_out_distance(lens):
     assert np.max(np.abs(0.5 * (fixed[0] + fixed[2]) - fixed[1])) > 10 * chord
 
 
+def test_smooth_lens_takes_the_family_otf_above_nyquist():
+    lens = ThinLens(CAM35, sigma_px=0.6, sigma_per_px=0.04)
+    D = inverse_spaced(1.2, 1.7, 5)
+    f = CAM35.f_numbers[1]
+    w = rms_width_px(CAM35.blur_radius_px(D, f))
+    nu = nu_grid(w)
+    G = np.array([lens.psf(d, f).transfer(nu / wi, 0.0) for d, wi in zip(D, w)])
+    surface = fit_surface(1 / D, G, np.ones_like(G), 1.0, nu)
+    family = family_lens(get_family("pillbox"), _theta(CAM35), CAM35.pixel_pitch_m)
+    args = (CAM35, (surface, surface), np.linspace(0, 2, 513), D, np.ones(5, int),
+            np.full(5, 30.0))
+    plain, blended = SmoothLens(*args), SmoothLens(*args, high_band=family)
+    lo, hi = HIGH_BAND_CY_PX
+    # the lens's OTF table is read by a cubic spline, whose every point feels its neighbours
+    below, above = np.linspace(0.0, lo - 0.01, 40), np.linspace(hi + 0.01, 1.9, 40)
+    d = 0.5 * (D[1] + D[2])
+    np.testing.assert_allclose(blended.psf(d, f).otf(below), plain.psf(d, f).otf(below),
+                               atol=1e-6)
+    # above: the family's OTF, to the cubic interpolation of the lens's 1/256 cy/px table
+    np.testing.assert_allclose(blended.psf(d, f).otf(above),
+                               family.psf(d, f).transfer(above, 0.0), atol=1e-6)
+
+
+def test_depth_projections_turn_a_distance_shift_into_that_depth_error():
+    """Kernels of distance D + delta labelled D: a scene at D + delta is read as D, a depth
+    error of -delta, and the projections of both apertures' OTF errors add up to it. First
+    order: the second-order term is ~delta / D = 0.1 % of it."""
+    lens = ThinLens(TRUE_CAM, sigma_px=0.6, sigma_per_px=0.04)
+    lik = _likelihood(lens, NOMINAL, inverse_spaced(0.80, 0.95, 4), 0.002)
+    theta = _theta(TRUE_CAM)
+    data = reduced_data(lik, theta)
+    P = depth_projections(lik, theta, data)
+    family = family_lens(lik.family, theta, lik.pitch, NOMINAL.f_numbers)
+    delta = 1e-3
+    for d in np.unique(np.round(1.0 / data.u, 6)):
+        shift = 0.0
+        for s in np.flatnonzero(np.isclose(1.0 / data.u, d)):
+            f, rho = NOMINAL.f_numbers[data.f_index[s]], data.nu / data.width_px[s]
+            error = (family.psf(d + delta, f).transfer(rho, 0.0)
+                     - family.psf(d, f).transfer(rho, 0.0))
+            shift += P[s] @ error
+        assert shift == pytest.approx(-delta, rel=0.02)
+
+
 def test_edge_centres_remove_a_smooth_bias_of_the_family_offsets():
     # edges centred at 0 exactly; the "family" offsets biased by 0.2-0.4 px smoothly in 1/D
     lens = RimLens(TRUE_CAM, rim_weight=0.4)
@@ -92,14 +138,17 @@ def test_edge_centres_remove_a_smooth_bias_of_the_family_offsets():
 def test_cross_validation_picks_a_larger_penalty_for_noisier_data():
     lens = RimLens(TRUE_CAM, rim_weight=0.4)
     D = inverse_spaced(0.80, 0.95, 7)
+    # almost noiseless LSFs: the held-out depth error is the surface's interpolation error
+    # (~0.05 mm), a penalty near interpolating; at 2e-3 per sample (3 edges a setting) the
+    # settings' means scatter by ~1 mm of depth, and the linear limit predicts best
     lam = {}
-    for noise in (0.002, 0.02):
+    for noise in (1e-5, 2e-3):
         lik = _likelihood(lens, NOMINAL, D, noise)
         table = smooth_table(lik, _theta(TRUE_CAM))
         lam[noise] = table.lam
-        # the choice is an interior minimum of the held-out chi2 or the linear limit
+        # the choice is an interior minimum of the held-out score or the linear limit
         assert np.all(table.cv_chi2.min(axis=1) <= table.cv_chi2[:, [0, -1]].min(axis=1))
-    assert np.all(lam[0.02] > lam[0.002])
+    assert np.all(lam[2e-3] > lam[1e-5])
 
 
 def test_held_out_score_is_the_likelihood_of_the_held_out_lsfs():
@@ -109,9 +158,6 @@ def test_held_out_score_is_the_likelihood_of_the_held_out_lsfs():
     table = smooth_table(lik, _theta(TRUE_CAM))
     score = held_out_score(lik, _theta(TRUE_CAM), table.lam)
     np.testing.assert_allclose(score.distance_m, D[1:-1], atol=1e-6)   # interior only
-    # the same folds as the cross-validation, at the chosen lambda of each aperture
-    best = np.take_along_axis(table.cv_chi2, np.argmin(table.cv_chi2, axis=1)[:, None], 1)
-    np.testing.assert_allclose(score.chi2.sum(), best.sum(), rtol=1e-9)
     # noise-limited prediction: chi2 per LSF sample within a few tenths of 1 (the chi^2 of
     # the noise alone is 1 +- sqrt(2 / N), N ~ 1e3 per distance); misfit would be >> 1
     assert np.all(score.chi2 / score.n_samples < 2.0)
