@@ -229,3 +229,24 @@ def test_psf_file_round_trip_posterior_and_no_extrapolation(tmp_path):
         build_table_file(TableRequest(str(tmp_path / "psf.h5"), str(tmp_path / "t.h5"),
                                       0.78, 0.95, entries=4))
     assert not (tmp_path / "t.h5").exists()
+
+
+def test_psf_file_carries_the_family_above_nyquist(tmp_path):
+    """A smooth psf.h5 whose /map is its camera family's whole MAP reads back with that
+    family's OTF above Nyquist; one with the camera alone (a family of more parameters, as
+    written before the blend) keeps the surface over the whole band."""
+    lens = RimLens(TRUE_CAM, rim_weight=0.4)
+    lik = _likelihood(lens, NOMINAL, inverse_spaced(0.80, 0.95, 4), 0.002)
+    table = smooth_table(lik, _theta(TRUE_CAM))
+    rec = _record(lik, table, TRUE_CAM)
+    write_psf_file(tmp_path / "whole.h5", rec, command_line="test")
+    rec.family_config = {"camera_family": "pillbox-gauss"}
+    write_psf_file(tmp_path / "camera.h5", rec, command_line="test")
+    whole, camera = (read_psf_file(tmp_path / n).lens for n in ("whole.h5", "camera.h5"))
+    assert camera.high_band is None
+    pillbox = family_lens(get_family("pillbox"), _theta(TRUE_CAM), NOMINAL.pixel_pitch_m,
+                          NOMINAL.f_numbers)
+    d, above = 0.87, np.linspace(HIGH_BAND_CY_PX[1] + 0.01, 1.9, 20)
+    for f in NOMINAL.f_numbers:
+        np.testing.assert_allclose(whole.psf(d, f).otf(above),
+                                   pillbox.psf(d, f).transfer(above, 0.0), atol=1e-6)
