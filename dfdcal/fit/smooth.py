@@ -191,13 +191,22 @@ def folded_supports(lik: Likelihood, data: ReducedData) -> np.ndarray:
                   for e in rows]
         # unclipped: the tails' noise then averages out of the area instead of adding to it
         out[s] = energy_halfwidth(x, np.mean(folded, axis=0), SUPPORT_ENERGY)
-    # support / w changes slowly with defocus: a median of three neighbours in 1/D keeps one
-    # setting's noisy tail from doubling the kernels (and the runtime's window) of a table
+    return median_supports(out, data.width_px, data.u, data.f_index)
+
+
+def median_supports(support_px, width_px, u, f_index) -> np.ndarray:
+    """Per aperture, support / w replaced by its median over three neighbouring settings in
+    1/D: support / w changes slowly with defocus, and the median keeps one setting's noisy
+    tail from doubling the kernels (and the runtime's window) of a table. At the ends of the
+    range the window mirrors about the end setting (its neighbour counts twice): padding by
+    repetition would count an outlying end twice and keep it."""
+    out = np.asarray(support_px, float).copy()
     for a in (0, 1):
-        rows = np.flatnonzero(data.f_index == a)
-        rows = rows[np.argsort(data.u[rows])]
-        scaled = median_filter(out[rows] / data.width_px[rows], size=3, mode="nearest")
-        out[rows] = scaled * data.width_px[rows]
+        rows = np.flatnonzero(f_index == a)
+        rows = rows[np.argsort(u[rows])]
+        if len(rows) >= 2:
+            scaled = median_filter(out[rows] / width_px[rows], size=3, mode="mirror")
+            out[rows] = scaled * width_px[rows]
     return out
 
 

@@ -17,6 +17,7 @@ from dfdcal.fit.smooth import (
     depth_projections,
     edge_centres,
     held_out_score,
+    median_supports,
     nu_grid,
     reduced_data,
     smooth_table,
@@ -250,3 +251,16 @@ def test_psf_file_carries_the_family_above_nyquist(tmp_path):
     for f in NOMINAL.f_numbers:
         np.testing.assert_allclose(whole.psf(d, f).otf(above),
                                    pillbox.psf(d, f).transfer(above, 0.0), atol=1e-6)
+
+
+def test_median_supports_reject_a_noisy_tail_at_either_end():
+    """support / w of a blur changes slowly with defocus; one setting whose noisy tail
+    doubled its support, an end one included, takes a neighbour's ratio."""
+    u = np.tile(np.linspace(1 / 0.95, 1 / 0.80, 6), 2)
+    f_index = np.repeat([0, 1], 6)
+    width = rms_width_px(TRUE_CAM.blur_radius_px(1 / u, np.asarray(TRUE_CAM.f_numbers)[f_index]))
+    ratio = 2.5
+    support = ratio * width
+    noisy = support.copy()
+    noisy[[0, 8, 11]] *= 2.0                       # the far end, an interior, the near end
+    np.testing.assert_allclose(median_supports(noisy, width, u, f_index), support)
