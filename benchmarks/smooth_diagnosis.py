@@ -13,7 +13,7 @@ pixel-integrated ones (what the oracle table is built from).
 Models compared (rows), all at the calibration distances and half-way between them:
 
 - smooth: the psf.h5 of `dfdcal fit --model smooth` (the penalty chosen by CV);
-- smooth lam=L: the same data refitted at another penalty;
+- smooth lam=L: the same data refitted at another penalty (both apertures);
 - noise-free: the same surface machinery fed the true edge OTFs (the lens's LSF, eq. 74-77)
   at the calibration settings: interpolation and reduced-frequency terms without noise;
 - radial: the true edge OTF used directly as a radial 2-D OTF (the LSF -> 2-D step alone);
@@ -97,7 +97,7 @@ def refit(lens: SmoothLens, psf_file, means, lam=None) -> SmoothLens:
                                  t.weight[t.f_index == a], float(lams[a]), t.nu)
                      for a in (0, 1))
     return SmoothLens(lens.camera, surfaces, lens.rho, lens.distances_m, lens.f_index,
-                      lens.supports_px, lens.nominal_f_numbers)
+                      lens.supports_px, lens.nominal_f_numbers, high_band=lens.high_band)
 
 
 class Radial:
@@ -169,7 +169,8 @@ def main(argv=None):
         models["truncated"] = Truncated(truth)
     models["smooth, true above Nyquist"] = Spliced(smooth, truth, True)
     models["smooth, true below Nyquist"] = Spliced(smooth, truth, False)
-    models[fam] = read_psf_file(work / f"psf_{fam}.h5").lens
+    if smooth.high_band is not None:                # the family's MAP, as smooth has it
+        models[fam] = smooth.high_band
     cal = np.unique(t.distances_m)
     cal = cal[(cal >= NEAR - 0.02) & (cal <= FAR + 0.02)]
     mids = 0.5 * (cal[1:] + cal[:-1])
