@@ -262,8 +262,7 @@ class _HeldOut:
 
 
 def _fold_reduced(data: ReducedData, rows, held, u_range, n_segments, lambdas):
-    """Reduced OTF G(nu) at setting ``held`` predicted by the surfaces fitted without it, one
-    per lambda: (L, J)."""
+    """Reduced OTF at setting ``held`` from the surfaces fitted without it, per lambda: (L, J)."""
     keep = rows[rows != held]
     B = basis(data.u[keep], u_range, n_segments)
     b_held = basis(data.u[held], u_range, n_segments)
@@ -274,8 +273,7 @@ def _fold_reduced(data: ReducedData, rows, held, u_range, n_segments, lambdas):
 def _fold_predictions(data: ReducedData, rows, held, u_range, n_segments, lambdas,
                       high_band_otf):
     """OTF on MEASURED_RHO at setting ``held`` predicted by the surfaces fitted without it,
-    one per lambda, blended above Nyquist into the family's ``high_band_otf`` (K,) as the
-    lens does (dfdcal.optics.surface.blend_high_band): (L, K)."""
+    one per lambda, above Nyquist the family's ``high_band_otf`` (K,) as in the lens: (L, K)."""
     return np.array([blend_high_band(otf_from_reduced(data.nu, G, data.width_px[held],
                                                       MEASURED_RHO), high_band_otf, MEASURED_RHO)
                      for G in _fold_reduced(data, rows, held, u_range, n_segments, lambdas)])
@@ -329,15 +327,10 @@ def cross_validate(data: ReducedData, projections, a: int, lambdas=LAMBDAS):
     interior settings of the squared depth error (m^2) that the surface fitted without each
     would cause there, ``projections`` (:func:`depth_projections`) applied to its error
     against the held-out setting's mean OTF: (L,). All zeros when fewer than 3 distances
-    leave no interior one.
-
-    The loss is the one the table is judged by. The LSF samples' chi2 weighs every
-    frequency up to 2 cy/px alike, where a blur's shape changes fastest with defocus and a
-    nearly interpolating surface predicts best; the lens uses its surface below Nyquist
-    only (above it the family's OTF, dfdcal.optics.surface.blend_high_band), where the
-    settings' means differ mostly by noise, which such a surface passes on to the table
-    (a zig-zag of the depth bias between neighbouring calibration distances). The held-out
-    mean's own noise adds the same amount at every lambda, so the minimum is unbiased."""
+    leave no interior one. The loss is the one the table is judged by (the LSFs' chi2 weighs
+    every frequency to 2 cy/px alike and chose nearly interpolating surfaces, which pass
+    each setting's noise into the table); the held-out mean's own noise adds the same
+    amount at every lambda, so the minimum is unbiased."""
     rows = np.flatnonzero(data.f_index == a)
     u_range, n_seg = aperture_basis(data.u[rows])
     score = np.zeros(len(lambdas))
