@@ -55,12 +55,13 @@ def replay_fit(ms: MeasurementSet, psf: PSFFile, source: str = "measurements") -
     """The :class:`FitOutput` of the fit stored in ``psf`` of the measurements ``ms``.
 
     InputError when ``psf`` was fitted to other measurements (content hashes differ), or
-    holds the non-parametric `measured` model (whose shape parameters are not stored)."""
+    holds a non-parametric model (`measured`, `smooth`: no parametric fit of its own)."""
     if psf.measurements_content_sha256 and psf.measurements_content_sha256 != ms.content_sha256:
         raise InputError(f"{psf.path}: fitted to other measurements than {source} (content "
                          "hashes differ); pass the measurements.h5 it was fitted to")
-    if psf.family == "measured":
-        raise InputError(f"{psf.path}: the `measured` model stores no parametric MAP to replay")
+    if psf.family in ("measured", "smooth"):
+        raise InputError(f"{psf.path}: the `{psf.family}` model is not a parametric fit to "
+                         "replay (its LSFs are the measured ones)")
     edges = collect_edges(ms, source)
     family = get_family(psf.family, **psf.family_config)
     lik = Likelihood(edges, family, Prior.for_family(family, ms.camera))
