@@ -230,10 +230,16 @@ def test_the_c_reader_checks_the_musts_and_prints_kernel_sums(table, path, tmp_p
 # --- the shipped reference table -------------------------------------------------------------
 
 REFERENCE = REFERENCE_TABLE
+#: float32 ulps (of an array's largest value) a rebuild on other numpy/scipy builds may differ by
+FLOAT32_ULPS = 4
 
 
 @pytest.mark.skipif(not REFERENCE.exists(), reason="tables/reference.h5 not built yet")
-def test_reference_table_is_valid_and_rebuilds_to_the_same_id(tmp_path):
+def test_reference_table_is_valid_and_rebuilds_from_its_documented_command(tmp_path):
+    """The documented recipe rebuilds the shipped table. Bit-identical (the same table_id) on
+    the numpy/scipy builds it was made with; another FFT or BLAS build moves the last bits of
+    some values (seen: 8 of 87616 h3 values by 1e-12 of their scale), so the arrays are
+    compared to a few float32 ulps of each array's scale, the depths exactly."""
     assert tableio.validate(REFERENCE) == []
     ref = tableio.read_table(REFERENCE)
     cmd = shlex.split(ref.provenance["command_line"])
@@ -242,7 +248,12 @@ def test_reference_table_is_valid_and_rebuilds_to_the_same_id(tmp_path):
     assert cmd[0] == "dfdcal" and "--output" in cmd
     cmd[cmd.index("--output") + 1] = str(tmp_path / "rebuilt.h5")
     main(cmd[1:])
-    assert tableio.read_table(tmp_path / "rebuilt.h5").table_id == ref.table_id
+    again = tableio.read_table(tmp_path / "rebuilt.h5")
+    np.testing.assert_array_equal(again.depth_m, ref.depth_m)
+    for name in ("h1", "h2", "h3", "depth_sigma_m"):
+        a, b = getattr(again, name), getattr(ref, name)
+        ulps = FLOAT32_ULPS * np.finfo(np.float32).eps * float(np.max(np.abs(b)))
+        np.testing.assert_allclose(a, b, rtol=0, atol=ulps, err_msg=name)
     params = json.loads(ref.provenance["parameters"])
     assert params["entries"] == len(ref.depth_m)
 
