@@ -21,9 +21,13 @@ the agreement of fast with exact. Writes docs/runtime-speed.md.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import os
+import json
 import platform
+import resource
+import subprocess
 import sys
 import time
 import tracemalloc
@@ -37,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import dfdcal.depth.fast as fast_module  # noqa: E402
+import dfdcal.depth.heap as heap  # noqa: E402
 import dfdcal.depth.runtime as runtime  # noqa: E402
 import dfdcal.simulate as simulate  # noqa: E402
 from dfdcal.optics.camera import REFERENCE_CAMERA  # noqa: E402
@@ -90,6 +95,37 @@ def timed(fn, repeat):
         walls.append(time.perf_counter() - t)
         cpus.append(time.process_time() - c)
     return float(np.median(walls)), float(np.median(cpus)), out
+
+
+#: Maps estimated before a batch is timed: the heap grows to a batch's working set once, as
+#: in any long run (a video), and is not what the per-map figures are about.
+WARM_UP_MAPS = 8
+
+
+def consume(results):
+    """Run through ``results`` keeping none (a stream's maps are written and dropped)."""
+    collections.deque(results, maxlen=0)
+
+
+def batch_rates(est, i1, i2, batch):
+    """Per map of ``est.estimate_many`` over ``batch`` pairs, after WARM_UP_MAPS, the maps
+    dropped as they come: wall s, CPU s (user + system), system s, minor page faults."""
+    consume(est.estimate_many((i1, i2) for _ in range(WARM_UP_MAPS)))
+    r0, t = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+    consume(est.estimate_many((i1, i2) for _ in range(batch)))
+    wall, r1 = time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF)
+    user, system = r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime
+    return (wall / batch, (user + system) / batch, system / batch,
+            (r1.ru_minflt - r0.ru_minflt) / batch)
+
+
+def retained_batch(table_path, batch):
+    """:func:`batch_rates` in a fresh process that called heap.retain_freed_memory() before
+    anything else (its settings are process-wide and must precede the threads' arenas)."""
+    out = subprocess.run([sys.executable, __file__, "--table", str(table_path),
+                          "--retained-batch", str(batch)], capture_output=True, text=True,
+                         check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def peak_memory(fn):
@@ -154,7 +190,14 @@ def main(argv=None):
     ap.add_argument("--table", type=Path, default=ROOT / "tables" / "reference.h5")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "runtime-speed.md")
+    ap.add_argument("--retained-batch", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.retained_batch:
+        retained = heap.retain_freed_memory()
+        i1, i2, _ = scene()
+        est = runtime.DepthEstimator(runtime.load_table(args.table), SHAPE)
+        print(json.dumps([*batch_rates(est, i1, i2, args.retained_batch), retained]))
+        return
     table = runtime.load_table(args.table)
     n = runtime.default_window(table, runtime.DEFAULT_COST_METHOD)
     i1, i2, truth = scene()
@@ -171,14 +214,15 @@ def main(argv=None):
     rows["fast"] = timed(lambda: fast_est.estimate(i1, i2), args.repeat) + (os.getloadavg()[0],)
     log("fast", rows["fast"][:2])
     batch = 4 * args.repeat
-    wall, cpu, _ = timed(lambda: list(fast_est.estimate_many((i1, i2) for _ in range(batch))), 1)
-    rows["batch"] = (wall / batch, cpu / batch, rows["fast"][2], os.getloadavg()[0])
-    log("batch", rows["batch"][:2])
+    kernel = {}                  # per batch row: system CPU s and minor page faults per map
     unplaced = runtime.DepthEstimator(table, SHAPE, place=False)
-    unplaced.estimate(i1, i2)
-    wall, cpu, _ = timed(lambda: list(unplaced.estimate_many((i1, i2) for _ in range(batch))), 1)
-    rows["unplaced"] = (wall / batch, cpu / batch, None, os.getloadavg()[0])
-    log("batch unplaced", rows["unplaced"][:2])
+    for key, est in (("batch", fast_est), ("unplaced", unplaced)):
+        wall, cpu, *kernel[key] = batch_rates(est, i1, i2, batch)
+        rows[key] = (wall, cpu, None, os.getloadavg()[0])
+        log(key, rows[key][:2], kernel[key])
+    wall, cpu, *kernel["retained"], accepted = retained_batch(args.table, batch)
+    rows["retained"] = (wall, cpu, None, os.getloadavg()[0])
+    log("retained", rows["retained"][:2], kernel["retained"], accepted)
     one_est = runtime.DepthEstimator(table, SHAPE, threads=1)
     one_est.estimate(i1, i2)
     rows["one"] = timed(lambda: one_est.estimate(i1, i2), args.repeat) + (os.getloadavg()[0],)
@@ -232,12 +276,12 @@ def main(argv=None):
 
     write_report(args.out, table, n, fast_est, rows, (t_setup_fast, t_setup_exact), agree,
                  plain_same, literal_px, literal_same, int(valid.sum()), mem, sizes, entries,
-                 steps, batch)
+                 steps, batch, kernel)
     print(f"wrote {args.out}")
 
 
 def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, literal_px,
-                 literal_same, valid, mem, sizes, entries, steps, batch):
+                 literal_same, valid, mem, sizes, entries, steps, batch, kernel):
     K, mib = table.entries, 2**20
     f = fast_est._fast
     mpx = valid / 1e6
@@ -266,35 +310,43 @@ def write_report(path, table, n, fast_est, rows, setup, agree, plain_same, liter
     ]
     names = {"fast": f"`DepthEstimator(mode=\"fast\")`, one map ({os.cpu_count()} threads)",
              "batch": f"`estimate_many` over {batch} pairs, a map per thread (per map)",
+             "retained": "the same batch after `heap.retain_freed_memory()` (a fresh process)",
              "unplaced": "the same batch with `place=False` (estimates not placed)",
              "one": "`DepthEstimator(mode=\"fast\", threads=1)`, one map",
              "exact": "`DepthEstimator(mode=\"exact\")` = `estimate_depth`",
              "plain": "plain FFT + `uniform_filter` (`plain_depth`)"}
-    for key in ("fast", "batch", "unplaced", "one", "exact", "plain"):
+    for key in ("fast", "batch", "retained", "unplaced", "one", "exact", "plain"):
         wall, cpu, _, load = rows[key]
         lines.append(f"| {names[key]} | {wall:.3f} | {1 / wall:.2f} | {cpu:.3f} | {2 / cpu:.1f} "
                      f"| {1e3 * wall / mpx / K:.3f} | {mem.get(key, np.nan) / mib:.0f} "
                      f"| {load:.1f} |")
     lit = literal_px * valid
-    fast_cpu, batch_cpu = rows["fast"][1], rows["batch"][1]
+    fast_cpu = rows["fast"][1]
     target = 10.0
+    labels = {"fast": "one map on both threads", "batch": "the batch",
+              "retained": "the batch keeping freed memory"}
+    best = max(labels, key=lambda k: 1 / rows[k][0])
+    inflated = max(r[3] for r in rows.values()) > 2
+
+    def batch_note(key):
+        sys_s, faults = kernel[key]
+        return (f"{1 / rows[key][0]:.1f} maps/s, {1e3 * rows[key][1]:.0f} ms of CPU per map of "
+                f"which {1e3 * sys_s:.0f} ms in the kernel, {faults:.0f} minor page faults")
+
     lines += [
         f"| literal eq. (72) (`reference_cost`, {literal_px:.2f} s per pixel, extrapolated) "
         f"| {lit:.0f} | {1 / lit:.1e} | | | {1e3 * lit / mpx / K:.0f} | | |",
         "",
-        f"**Against the target of {target:.0f} maps/s on 2 cores**: a batch "
-        f"(`estimate_many`, a pair per core) takes {1e3 * batch_cpu:.0f} ms of CPU per map, "
-        f"**{2 / batch_cpu:.1f} maps/s** when the two cores are the job's "
-        f"({1 / rows['batch'][0]:.1f} maps/s measured here with the load above; without the "
-        f"placement {1e3 * rows['unplaced'][1]:.0f} ms, {1 / rows['unplaced'][0]:.1f} maps/s "
-        f"measured); one map at "
-        f"a time on both threads takes {1e3 * fast_cpu:.0f} ms of CPU and "
-        f"{1e3 * rows['fast'][0]:.0f} ms of wall time here (latency). The throughput figure "
-        f"is the one that "
-        f"{'meets' if 2 / batch_cpu >= target else 'does NOT meet'} the target"
-        + (("; the wall times of this run are inflated by the other jobs (load above 2)."
-           if max(r[3] for r in rows.values()) > 2 else
-           " (the machine was otherwise idle: load at most 2).")),
+        f"**Against the target of {target:.0f} maps/s on 2 cores** (measured wall time): one "
+        f"map at a time on both threads {1 / rows['fast'][0]:.1f} maps/s ("
+        f"{1e3 * rows['fast'][0]:.0f} ms latency); a batch (`estimate_many`, a map per "
+        f"thread) {batch_note('batch')}; the same batch in a process that keeps freed memory "
+        f"(`dfdcal.depth.heap.retain_freed_memory()`, which `dfdcal depth` calls) "
+        f"{batch_note('retained')}. Without the placement the batch gives "
+        f"{1 / rows['unplaced'][0]:.1f} maps/s. The best ({labels[best]}) "
+        f"{'meets' if 1 / rows[best][0] >= target else 'does NOT meet'} the target"
+        + ("; the wall times of this run are inflated by the other jobs (load above 2)."
+           if inflated else " (the machine was otherwise idle: load at most 2)."),
         "",
         f"Speed-up of the fast mode (one map): **{rows['exact'][0] / rows['fast'][0]:.1f}x** "
         f"over the exact mode, **{rows['plain'][0] / rows['fast'][0]:.1f}x** over the plain "

@@ -155,8 +155,10 @@ def depth(table, images, pairs_file, pattern, partner, pattern2, video, output, 
     """Depth maps from IMAGE1 (smaller aperture, the table's f_number_1) and IMAGE2 (larger
     aperture), or from many pairs, with an h3 TABLE from `dfdcal build-table`."""
     from dfdcal.depth.batch import Outputs
+    from dfdcal.depth.heap import retain_freed_memory
     from dfdcal.depth.run import run_pairs
 
+    retain_freed_memory()      # before any thread: maps reuse one heap (dfdcal.depth.heap)
     pairs, total, single = _pairs(images, pairs_file, pattern, partner, pattern2, video)
     stacked = bool(video) and Path(output).suffix.lower() in (".tif", ".tiff", ".npz")
     plots = {"colour": colour, "preview": preview}
