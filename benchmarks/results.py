@@ -32,6 +32,14 @@ LENS_TEXT = {
 }
 
 
+#: What the model `--model auto` chose is, when it is not a parametric family.
+CHOSEN_TEXT = {
+    "smooth": "the smooth measured model (per aperture a P-spline surface of the measured "
+              "OTFs over frequency and 1/D, its penalty cross-validated over held-out "
+              "distances; docs/fit.md)",
+}
+
+
 def markdown(report) -> str:
     rows = ["| scene / edge | method | rms % of range | rms % of distance | points | coverage | paper (% range, % distance) |",
             "|---|---|---:|---:|---:|---:|---|"]
@@ -72,7 +80,7 @@ with aperture-dependent vignetting (8 % at the corners at f/2, 19 % at f/1.3). C
 16 averaged frames per aperture, as in the paper (sec. III).
 
 Tables: **measured** = the non-parametric model from the measured LSFs (the paper's
-"experimentally derived operators"); **{report.family}** = the parametric family chosen by
+"experimentally derived operators"); **{report.family}** = {CHOSEN_TEXT.get(report.family, "the parametric family")} chosen by
 the model comparison of `dfdcal fit --model auto`; **{ORACLE}** = the oracle table built
 from the very PSFs the images were rendered with (`dfdcal.table.oracle`), the floor a
 calibrated table is measured against. Criteria: **ratio** = the paper's
