@@ -15,9 +15,8 @@ floating-point rounding (tests/depth/test_dask.py).
 
 Threads: Dask already runs one task per worker thread, so each task's estimator must not
 start more. Every task runs under ``threadpoolctl.threadpool_limits(1)`` (BLAS / OpenMP
-pools) and asks for its estimator with ``threads=1`` (numpy's FFT is always single-threaded;
-scipy.fft is single-threaded unless given ``workers``; today's ``estimate_depth`` still
-passes ``workers=-1`` with one tile thread: docs/runtime.md, "Threads per task").
+pools) and asks for its estimator with ``threads=1``, whose FFTs then run on that thread
+(docs/runtime.md, "Threads per task").
 Parallelism then comes from Dask: ``num_workers`` threads, or distributed workers x
 ``--nthreads``.
 """

@@ -1824,10 +1824,12 @@ class DepthEstimator:
         # Equal tiles of at most `tile` a side: no thin edge tiles paying the full overlap.
         self._step = sy, sx = tuple(-(-v // -(-v // tile)) for v in self.shape)
         self._tiles = [(y, x) for y in range(0, H, sy) for x in range(0, W, sx)]
-        self._threads = max(1, min(threads or os.cpu_count() or 1, len(self._tiles)))
+        requested = max(1, threads or os.cpu_count() or 1)
+        self._threads = min(requested, len(self._tiles))
         # A tile's regions span (tile + N - 1) domain rows, plus k - 1 rows of support.
         block = (min(sy + n + k - 2, H), min(sx + n + k - 2, W))
-        fft_workers = -1 if self._threads == 1 else 1
+        # a lone tile thread's FFTs take the threads asked for (threads=1, a Dask task: one)
+        fft_workers = requested if self._threads == 1 else 1
         self._conv1 = _Convolver(kern1, block, fft_workers, rank_tol)
         self._conv2 = None if kern2 is None else _Convolver(kern2, block, fft_workers, rank_tol)
 
@@ -2045,7 +2047,9 @@ def estimate_depth(table: Table, image1, image2, window: int | None = None,
         affordable); memory per thread ~ 12 K tile^2 bytes for the cost volume plus
         ~ 160 (tile + N + k)^2 bytes of temporaries.
     threads : int, optional
-        Tiles processed in parallel (default: CPU count); results do not depend on it.
+        Threads to use (default: CPU count): tiles in parallel, or the FFTs of one tile
+        thread when there is one tile; ``threads=1`` (a Dask task) starts no other thread.
+        Results do not depend on it.
     rank_tol : float, optional
         Convolve with a truncated-SVD basis of the kernels (relative Frobenius error
         <= rank_tol) instead of every kernel; None (default) = the exact kernels.

@@ -630,3 +630,32 @@ def test_cli_depth_warns_on_swapped_images(table_path, frames, tmp_path, capsys)
                             tmp_path / "d.tiff", "--window", T.WINDOW], capsys)
     assert code == 0 and "warning" in stderr and "swapped" in stderr
 
+
+
+# One thread means one: a Dask task (dfdcal.depth.dask) asks for threads=1 and must not
+# compute on more (FFT workers included). One computing thread cannot use more CPU time than
+# wall time, whatever the machine's load; in a fresh process (scipy.fft keeps its workers).
+CPU_OVER_WALL = """
+import sys, time
+import numpy as np
+import dfdcal.depth.runtime as runtime
+table = runtime.load_table(sys.argv[1])
+rng = np.random.default_rng(0)
+i1 = rng.random((400, 400)); i2 = i1.copy()
+est = runtime.DepthEstimator(table, i1.shape, mode=sys.argv[2], threads=1)
+est.estimate(i1, i2)
+c, t = time.process_time(), time.perf_counter()
+for _ in range(3):
+    est.estimate(i1, i2)
+print((time.process_time() - c) / (time.perf_counter() - t))
+"""
+#: CPU / wall of one computing thread: 1 plus the clocks' granularity and the interpreter's
+#: idle helper threads (two threads at full use would give ~2)
+ONE_THREAD_CPU_OVER_WALL = 1.1
+
+
+@pytest.mark.parametrize("mode", ["exact", "fast"])
+def test_one_thread_computes_on_one_core(mode):
+    out = subprocess.run([sys.executable, "-c", CPU_OVER_WALL, str(REFERENCE_TABLE), mode],
+                         capture_output=True, text=True, check=True)
+    assert float(out.stdout.split()[-1]) <= ONE_THREAD_CPU_OVER_WALL
