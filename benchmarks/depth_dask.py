@@ -106,7 +106,7 @@ def batch(table, shape, n_pairs, folder):
                                        for i, p in enumerate(pairs)])
     rows.append((f"loop over {n_pairs} pairs (`dfdcal depth --pairs`)", dt, th, cpu, 0.0))
     for workers in (1, 2):
-        bag = depth_bag(table, pairs, out, npartitions=n_pairs)
+        bag = depth_bag(table, pairs, out, FrameReader(), npartitions=n_pairs)  # as the loop
         with dask.config.set(scheduler="threads", num_workers=workers):
             dt, th, outcomes, cpu = measured(bag.compute)
         assert all(o.ok for o in outcomes), [o.error for o in outcomes if not o.ok]
@@ -163,9 +163,12 @@ The process had {base_threads} OS threads before the runs (interpreter, BLAS poo
 
 Tiles agree with the untiled map to floating-point rounding (last column). CPU time is
 that of all the process's threads; under load from other jobs it is the steadier measure. Peak threads
-above {base_threads} + Dask's worker threads are FFT threads the runtime starts inside a task:
-today's `estimate_depth(threads=1)` passes scipy.fft `workers=-1` (docs/runtime.md,
-"Threads per task").
+above {base_threads} + Dask's worker threads are each task's estimator's own pool of one thread (its
+work runs there while the task's thread waits) and scipy.fft's idle workers: with
+`threads=1` a task computes on one core (docs/runtime.md, "Threads per task";
+tests/depth/test_runtime.py checks its CPU time stays within its wall time). Tiles pay
+for their overlap (half the window plus the kernel support on every inner side): chunks
+of 300 px cost about three times the untiled CPU, chunks of 600 px one and a half.
 """
 
 
