@@ -23,8 +23,8 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
-import os
 import json
+import os
 import platform
 import resource
 import subprocess

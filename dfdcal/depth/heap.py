@@ -6,7 +6,7 @@ stacks of basis images, the cost bands). glibc serves blocks above its mmap thre
 its heaps, and gives every thread an arena of its own (heaps of at most 64 MiB, above which
 it falls back to mmap): so each map faults its temporaries in afresh, page by page, and two
 threads' faults contend for the process's page tables. Measured on the 2-core machine
-(a map per thread, 800 x 600, the reference table): a loop keeping its last 8 maps faulted
+(a map per thread, 800 x 600, the reference table; by hand): a loop holding its last 8 maps faulted
 7-11 thousand pages and spent 30-45 ms in the kernel per map beside ~130 ms of user time,
 10.5 maps/s; with the settings below 10-100 faults and 5-14 ms, 11.5 maps/s. A stream that
 drops each map once written faults far less either way (docs/runtime-speed.md: 137 -> 15
