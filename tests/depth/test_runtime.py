@@ -632,13 +632,16 @@ def test_cli_depth_warns_on_swapped_images(table_path, frames, tmp_path, capsys)
 
 
 
-# One thread means one: a Dask task (dfdcal.depth.dask) asks for threads=1 and must not
-# compute on more (FFT workers included). One computing thread cannot use more CPU time than
-# wall time, whatever the machine's load; in a fresh process (scipy.fft keeps its workers).
+# One thread means one: a Dask task (dfdcal.depth.dask) limits BLAS to one thread, asks for
+# threads=1 and must not compute on more (FFT workers included). One computing thread cannot
+# use more CPU time than wall time, whatever the machine's load; in a fresh process
+# (scipy.fft keeps its workers), under the task's BLAS limit.
 CPU_OVER_WALL = """
 import sys, time
 import numpy as np
+from threadpoolctl import threadpool_limits
 import dfdcal.depth.runtime as runtime
+threadpool_limits(1)
 table = runtime.load_table(sys.argv[1])
 rng = np.random.default_rng(0)
 i1 = rng.random((400, 400)); i2 = i1.copy()
@@ -650,8 +653,8 @@ for _ in range(3):
 print((time.process_time() - c) / (time.perf_counter() - t))
 """
 #: CPU / wall of one computing thread: 1 plus the clocks' granularity and the interpreter's
-#: idle helper threads (two threads at full use would give ~2)
-ONE_THREAD_CPU_OVER_WALL = 1.1
+#: idle helper threads (seen: 1.000-1.006; the exact mode's FFTs on both cores gave 1.11-1.24)
+ONE_THREAD_CPU_OVER_WALL = 1.05
 
 
 @pytest.mark.parametrize("mode", ["exact", "fast"])
