@@ -631,7 +631,6 @@ def test_cli_depth_warns_on_swapped_images(table_path, frames, tmp_path, capsys)
     assert code == 0 and "warning" in stderr and "swapped" in stderr
 
 
-
 # One thread means one: a Dask task (dfdcal.depth.dask) limits BLAS to one thread, asks for
 # threads=1 and must not compute on more (FFT workers included). One computing thread cannot
 # use more CPU time than wall time, whatever the machine's load; in a fresh process
