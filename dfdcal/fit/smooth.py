@@ -241,11 +241,6 @@ class _HeldOut:
         self.slope = (-4.0 * np.pi * MEASURED_RHO * np.sin(2.0 * np.pi * np.outer(x, MEASURED_RHO))
                       * dr / sigma[:, None])
 
-    def chi2(self, H) -> np.ndarray:
-        """chi2 of predicted OTFs H (L, K) -> (L,)."""
-        r = self.matrix @ np.atleast_2d(H).T - self.target[:, None]
-        return np.einsum("nl,nl->l", r, r)
-
     def offset_terms(self, H) -> tuple[float, float, float]:
         """(chi2, sum_e g_e^2 / H_e, sum_e ln H_e) of one predicted OTF H (K,): per edge the
         gradient g_e = sum w (y - m) m' and curvature H_e = sum w m'^2 of chi2 in its centre
